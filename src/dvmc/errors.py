@@ -1,0 +1,100 @@
+"""Exceptions and validation helpers shared by every layer.
+
+Every bad input raises a :class:`ConfigError` (or another :class:`DvmcError`) whose message names
+the offending field and its value, e.g. ``ConfigError: sigma must be > 0, got -0.1``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+
+class DvmcError(Exception):
+    """Base class of every error dvmc raises on purpose."""
+
+
+class ConfigError(DvmcError, ValueError):
+    """A parameter, config file or scenario is invalid. The message names the field and value."""
+
+    def __init__(self, field: str, value: Any, reason: str) -> None:
+        self.field = field
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{field} {reason}, got {value!r}")
+
+
+class MessageError(DvmcError, ValueError):
+    """A message could not be decoded or failed validation (truncated, wrong version, NaN...)."""
+
+
+def check_finite(field: str, value: Any) -> float:
+    """Return ``value`` as a float, raising :class:`ConfigError` if it is not a finite number."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise ConfigError(field, value, "must be a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(field, value, "must be finite")
+    return v
+
+
+def check_positive(field: str, value: Any, *, allow_zero: bool = False) -> float:
+    v = check_finite(field, value)
+    if v < 0 or (v == 0 and not allow_zero):
+        raise ConfigError(field, value, "must be >= 0" if allow_zero else "must be > 0")
+    return v
+
+
+def check_negative(field: str, value: Any) -> float:
+    v = check_finite(field, value)
+    if v >= 0:
+        raise ConfigError(field, value, "must be < 0 (repulsive)")
+    return v
+
+
+def check_int(field: str, value: Any, *, minimum: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ConfigError(field, value, "must be an integer")
+    if minimum is not None and value < minimum:
+        raise ConfigError(field, value, f"must be >= {minimum}")
+    return int(value)
+
+
+def as_points(field: str, x: Any, *, allow_nonfinite: bool = False) -> np.ndarray:
+    """Return ``x`` as a float array shaped ``(..., 3)``; raise :class:`ConfigError` otherwise."""
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(field, x, "must be an array of numbers shaped (..., 3)") from exc
+    if a.ndim == 0 or a.shape[-1] != 3:
+        raise ConfigError(field, getattr(a, "shape", x), "must be shaped (..., 3)")
+    if not allow_nonfinite and not np.all(np.isfinite(a)):
+        raise ConfigError(field, x if a.size <= 12 else f"array with {a.size} values", "must be finite")
+    return a
+
+
+def as_vector(field: str, x: Any, n: int) -> np.ndarray:
+    """Return ``x`` as a finite float vector of length ``n``; raise :class:`ConfigError` otherwise."""
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(field, x, f"must be {n} numbers") from exc
+    if a.shape != (n,):
+        raise ConfigError(field, x, f"must be {n} numbers")
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(field, x, "must be finite")
+    return a
+
+
+def check_keys(field: str, given: Iterable[str], allowed: Iterable[str]) -> None:
+    """Raise :class:`ConfigError` naming the first key of ``given`` not in ``allowed``."""
+    allowed_set = set(allowed)
+    for key in given:
+        if key not in allowed_set:
+            raise ConfigError(
+                f"{field}.{key}" if field else key, key,
+                f"is not a known key (known: {', '.join(sorted(allowed_set))})",
+            )

@@ -1,0 +1,393 @@
+"""The virtual UR5 (paper Section IV) on Pinocchio, and the position-servo model of a physical arm.
+
+* :class:`UR5Model` — immutable: the UR5 of the example-robot-data package loaded with Pinocchio,
+  placed at a base pose in the world, with twelve body points (the last is the tool centre point)
+  and their Jacobians computed in one pass.
+* :class:`VirtualUR5` — the simulated virtual robot: joint-space dynamics under ``Σ J_iᵀ f_i`` with
+  gravity compensation, joint damping, joint-limit dead-zone springs, an attitude spring keeping the
+  tool pointing down and an optional spring to the physical arm's measured configuration.
+  ``step`` integrates one control cycle and returns the joint target ``q_d``.
+* :class:`PositionServoArm` — the stand-in for a real position-controlled UR5 that follows ``q_d``
+  within the UR5's joint speed limits.
+
+Body points (in the frames of the UR5 joints, which coincide with the URDF link frames):
+
+====  =================  =======================  ============================
+ idx  link               offset in link frame [m]  where
+====  =================  =======================  ============================
+  0   shoulder_link      (0, 0, 0)                 shoulder, 0.089 m above base
+  1   upper_arm_link     (0, 0, 0)                 shoulder-lift axis
+  2   upper_arm_link     (0, 0, 0.14)              upper arm, 1/3
+  3   upper_arm_link     (0, 0, 0.28)              upper arm, 2/3
+  4   upper_arm_link     (0, -0.06, 0.425)         elbow
+  5   forearm_link       (0, 0, 0.10)              forearm, 1/4
+  6   forearm_link       (0, 0, 0.20)              forearm, 1/2
+  7   forearm_link       (0, 0, 0.30)              forearm, 3/4
+  8   wrist_1_link       (0, 0, 0)                 wrist 1
+  9   wrist_2_link       (0, 0, 0)                 wrist 2
+ 10   wrist_3_link       (0, 0.04, 0)              wrist 3 / flange
+ 11   wrist_3_link       (0, 0.0823 + L, 0)        tool centre point, L = tool length
+====  =================  =======================  ============================
+
+The tool axis is the ``tool0`` frame's z axis (wrist_3's y axis); "pointing down" means it is -z.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from dvmc.errors import ConfigError, DvmcError, as_points, as_vector, check_finite, check_positive
+
+NQ = 6
+N_POINTS = 12
+TOOL_INDEX = 11
+_URDF_REL = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
+
+#: (joint index 1..6, offset in that joint's frame); index 11's offset gets the tool length added.
+DEFAULT_BODY_POINTS: tuple[tuple[int, tuple[float, float, float]], ...] = (
+    (1, (0.0, 0.0, 0.0)),
+    (2, (0.0, 0.0, 0.0)),
+    (2, (0.0, 0.0, 0.14)),
+    (2, (0.0, 0.0, 0.28)),
+    (2, (0.0, -0.06, 0.425)),
+    (3, (0.0, 0.0, 0.10)),
+    (3, (0.0, 0.0, 0.20)),
+    (3, (0.0, 0.0, 0.30)),
+    (4, (0.0, 0.0, 0.0)),
+    (5, (0.0, 0.0, 0.0)),
+    (6, (0.0, 0.04, 0.0)),
+    (6, (0.0, 0.0823, 0.0)),
+)
+
+#: A comfortable elbow-up configuration with the tool pointing down in front of the robot.
+Q_HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
+
+
+def ur5_urdf_path() -> tuple[Path, Path]:
+    """Locate the UR5 URDF shipped by the ``example-robot-data`` wheel, and its package root."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as exc:  # pragma: no cover - install error
+        raise DvmcError("the example-robot-data package is not installed") from exc
+    urdf = Path(str(dist.locate_file(_URDF_REL)))
+    if not urdf.is_file():  # pragma: no cover - install error
+        raise DvmcError(f"UR5 URDF not found where example-robot-data should put it: {urdf}")
+    return urdf, urdf.parents[4]
+
+
+@lru_cache(maxsize=1)
+def _load_ur5() -> tuple[pin.Model, pin.GeometryModel]:
+    urdf, share = ur5_urdf_path()
+    model = pin.buildModelFromUrdf(str(urdf))
+    geom = pin.buildGeomFromUrdf(
+        model, str(urdf), pin.GeometryType.COLLISION, package_dirs=[str(share)]
+    )
+    return model, geom
+
+
+def _rotz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Result of one kinematics pass: body points and what is needed for their Jacobians.
+
+    ``points`` (12, 3) world positions; ``tool_axis`` (3,) unit approach axis of the tool;
+    ``Jv``/``Jw`` (3, 6) the linear/angular parts of the joint Jacobians in Pinocchio's WORLD
+    convention (column k: twist of joint k at the world origin).
+    """
+
+    q: np.ndarray
+    points: np.ndarray
+    tool_axis: np.ndarray
+    Jv: np.ndarray
+    Jw: np.ndarray
+
+    @property
+    def tool(self) -> np.ndarray:
+        return self.points[TOOL_INDEX]
+
+
+class UR5Model:
+    """Immutable UR5 model placed in the world (Pinocchio ``Model``, body points, limits).
+
+    ``base_position`` (3,) and ``base_yaw`` [rad] place the robot's base frame in the world.
+    ``tool_length`` [m] is the distance from the ``tool0`` flange to the tool centre point.
+    ``body_points`` overrides :data:`DEFAULT_BODY_POINTS` (12 entries of (joint 1..6, offset)).
+    ``armature`` [kg m²] adds reflected rotor inertia to the virtual model (the virtual robot's
+    inertia is a design choice: it keeps one 2 ms explicit step stable under the paper's stiffest
+    springs). Gravity is compensated exactly, so the virtual dynamics use zero gravity.
+    """
+
+    def __init__(
+        self,
+        base_position: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+        base_yaw: float = 0.0,
+        *,
+        tool_length: float = 0.10,
+        body_points: tuple[tuple[int, tuple[float, float, float]], ...] = DEFAULT_BODY_POINTS,
+        armature: tuple[float, ...] = (0.6, 0.6, 0.4, 0.1, 0.1, 0.05),
+    ) -> None:
+        base_position = as_points("base_position", base_position).reshape(3)
+        base_yaw = check_finite("base_yaw", base_yaw)
+        tool_length = check_positive("tool_length", tool_length, allow_zero=True)
+        if len(body_points) != N_POINTS:
+            raise ConfigError("body_points", len(body_points), f"must have {N_POINTS} entries")
+        joints = np.empty(N_POINTS, dtype=int)
+        offsets = np.empty((N_POINTS, 3))
+        for i, entry in enumerate(body_points):
+            try:
+                j, off = entry
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"body_points[{i}]", entry, "must be (joint, (x, y, z))") from exc
+            if not isinstance(j, int) or not 1 <= j <= NQ:
+                raise ConfigError(f"body_points[{i}].joint", j, "must be an integer in 1..6")
+            joints[i] = j
+            offsets[i] = as_points(f"body_points[{i}].offset", off).reshape(3)
+        offsets[TOOL_INDEX, 1] += tool_length
+        arm = as_vector("armature", armature, NQ)
+        if np.any(arm < 0):
+            raise ConfigError("armature", armature, "must be >= 0")
+
+        base_model, geom = _load_ur5()
+        model = base_model.copy()
+        base = pin.SE3(_rotz(base_yaw), base_position)
+        model.jointPlacements[1] = base * model.jointPlacements[1]
+        model.armature = arm
+        model.gravity = pin.Motion.Zero()
+        self.model: pin.Model = model
+        self.geometry: pin.GeometryModel = geom
+        self.base_position = base_position.copy()
+        self.base_yaw = base_yaw
+        self.base_rotation = _rotz(base_yaw)
+        self.tool_length = tool_length
+        self.point_joints = joints
+        self.point_offsets = offsets
+        # support[i, k] = 1 if joint k moves point i (serial chain: k < joint of point i)
+        self.support = (np.arange(NQ)[None, :] < joints[:, None]).astype(float)
+        self._support_t = np.ascontiguousarray(self.support.T)
+        self._offsets_h = np.c_[offsets, np.ones(N_POINTS)][:, :, None]
+        # [f, vec(p fᵀ)] (12 values) -> [f, p × f] (6 values): (p×f)_a = ε_abc p_b f_c
+        wm = np.zeros((12, 6))
+        wm[:3, :3] = np.eye(3)
+        for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            wm[3 + 3 * b + c, 3 + a] = 1.0
+            wm[3 + 3 * c + b, 3 + a] = -1.0
+        self._wrench_map = wm
+        self.q_lower = model.lowerPositionLimit.copy()
+        self.q_upper = model.upperPositionLimit.copy()
+        self.v_max = model.velocityLimit.copy()
+
+    def create_data(self) -> pin.Data:
+        return self.model.createData()
+
+    def kinematics(self, data: pin.Data, q: np.ndarray) -> Kinematics:
+        """One pass of forward kinematics and joint Jacobians (``pin.computeJointJacobians``).
+
+        Point ``i`` on joint ``j`` sits at ``p_i = oMi[j]·offset_i``; its linear Jacobian column k
+        (k moving it) is ``v_k + ω_k × p_i`` (WORLD-frame twist of joint k).
+        """
+        J = pin.computeJointJacobians(self.model, data, q)
+        H = np.array([M.homogeneous for M in data.oMi.tolist()])             # (7, 4, 4)
+        points = (H[self.point_joints] @ self._offsets_h)[:, :3, 0]            # (12, 3)
+        return Kinematics(q=q, points=points, tool_axis=H[NQ, :3, 1].copy(), Jv=J[:3].copy(),
+                          Jw=J[3:].copy())
+
+    def point_jacobians(self, kin: Kinematics) -> np.ndarray:
+        """Linear Jacobians of all body points, (12, 3, 6)."""
+        cross = np.cross(kin.Jw.T[None, :, :], kin.points[:, None, :])  # (12, 6, 3)
+        Jp = (kin.Jv.T[None, :, :] + cross) * self.support[:, :, None]
+        return Jp.transpose(0, 2, 1)
+
+    def generalized_force(
+        self, kin: Kinematics, forces: np.ndarray, moment: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``τ = Σ_i J_iᵀ f_i + J_ωᵀ m`` for point forces ``forces`` (12, 3) and a moment ``m``
+        (3,) on the last link, without forming the point Jacobians:
+        ``τ_k = v_k·F_k + ω_k·M_k`` with ``F_k = Σ_{i moved by k} f_i``,
+        ``M_k = Σ_{i moved by k} p_i × f_i`` (+ m).
+        """
+        n = forces.shape[0]
+        outer = (kin.points[:, :, None] * forces[:, None, :]).reshape(n, 9)  # p_i f_iᵀ
+        W = self._support_t @ np.hstack([forces, outer])                     # (6, 12)
+        FM = W @ self._wrench_map                                            # (6, 6): F_k, M_k
+        if moment is not None:
+            FM[:, 3:] += moment
+        J = np.vstack([kin.Jv, kin.Jw])                                      # (6, 6)
+        return np.einsum("ik,ki->k", J, FM)
+
+    def tool_jacobian(self, kin: Kinematics) -> np.ndarray:
+        """Linear Jacobian of the tool point (3, 6)."""
+        p = kin.points[TOOL_INDEX]
+        return (kin.Jv + np.cross(kin.Jw.T, p).T) * self.support[TOOL_INDEX][None, :]
+
+    def mass_matrix(self, data: pin.Data, q: np.ndarray) -> np.ndarray:
+        M = pin.crba(self.model, data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def inverse_kinematics(
+        self,
+        target: np.ndarray,
+        q0: np.ndarray | None = None,
+        *,
+        tol: float = 1e-4,
+        max_iter: int = 200,
+    ) -> np.ndarray:
+        """Damped least-squares IK for the tool point at ``target`` with the tool pointing down.
+
+        Used to build initial configurations and reachability checks, never in the control loop.
+        Raises :class:`ConfigError` when the target is out of reach.
+        """
+        target = as_points("target", target).reshape(3)
+        q = (Q_HOME if q0 is None else as_vector("q0", q0, NQ)).copy()
+        data = self.create_data()
+        down = np.array([0.0, 0.0, -1.0])
+        for _ in range(max_iter):
+            kin = self.kinematics(data, q)
+            e_p = target - kin.tool
+            e_r = np.cross(kin.tool_axis, down)
+            if np.linalg.norm(e_p) < tol and np.linalg.norm(e_r) < 1e-3:
+                return q
+            J = np.vstack([self.tool_jacobian(kin), kin.Jw])
+            e = np.concatenate([e_p, e_r])
+            lam = 1e-3
+            dq = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(6), e)
+            q = np.clip(q + np.clip(dq, -0.3, 0.3), self.q_lower, self.q_upper)
+        raise ConfigError("target", target.round(4).tolist(), "is out of the UR5's reach")
+
+
+@dataclass(frozen=True)
+class VirtualRobotParams:
+    """Parameters of the virtual robot's intrinsic mechanism (joint space and attitude).
+
+    ``joint_damping`` [N m s/rad] per joint; ``limit_margin`` [rad] dead zone inside the joint
+    limits after which ``limit_stiffness`` [N m/rad] pushes back; ``attitude_stiffness`` [N m/rad]
+    and ``attitude_damping`` [N m s/rad] of the rotational spring aligning the tool axis with -z;
+    ``twin_stiffness`` [N m/rad] of the optional spring to the physical arm's measured
+    configuration (0 disables it); ``substeps`` of explicit integration per control cycle.
+    """
+
+    joint_damping: tuple[float, ...] = (4.0, 4.0, 3.0, 1.0, 1.0, 0.5)
+    limit_margin: float = 0.1
+    limit_stiffness: float = 200.0
+    attitude_stiffness: float = 20.0
+    attitude_damping: float = 2.0
+    twin_stiffness: float = 0.0
+    substeps: int = 1
+
+    def __post_init__(self) -> None:
+        jd = as_vector("joint_damping", self.joint_damping, NQ)
+        if np.any(jd < 0):
+            raise ConfigError("joint_damping", self.joint_damping, "must be >= 0")
+        object.__setattr__(self, "joint_damping", tuple(float(x) for x in jd))
+        for name in ("limit_margin", "limit_stiffness", "attitude_stiffness",
+                     "attitude_damping", "twin_stiffness"):
+            check_positive(name, getattr(self, name), allow_zero=True)
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ConfigError("substeps", self.substeps, "must be an integer >= 1")
+
+
+@dataclass
+class VirtualUR5:
+    """The virtual robot's state and dynamics (the "virtual twin").
+
+    Equation of motion (gravity compensated exactly, so ``g(q)`` cancels):
+    ``M(q) q̈ + C(q, q̇) q̇ = Σ_i J_iᵀ f_i + J_ωᵀ m_att - D q̇ + τ_lim(q) + τ_twin``,
+    with ``m_att = k_att (a × (-ẑ)) - c_att ω_tool`` for tool axis ``a``,
+    ``τ_lim = -k_lim · deadzone(q)`` outside ``[q_min + margin, q_max - margin]``, and
+    ``τ_twin = -k_twin (q - q_measured)``. Integrated with semi-implicit Euler
+    (``q̇ += h q̈; q += h q̇``), ``q̈`` from Pinocchio's ABA.
+    """
+
+    model: UR5Model
+    q: np.ndarray
+    params: VirtualRobotParams = field(default_factory=VirtualRobotParams)
+    v: np.ndarray = field(default_factory=lambda: np.zeros(NQ))
+
+    def __post_init__(self) -> None:
+        self.q = as_vector("q", self.q, NQ).copy()
+        self.v = as_vector("v", self.v, NQ).copy()
+        self.data = self.model.create_data()
+        self._D = np.asarray(self.params.joint_damping)
+        self._lo = self.model.q_lower + self.params.limit_margin
+        self._hi = self.model.q_upper - self.params.limit_margin
+
+    def kinematics(self) -> Kinematics:
+        return self.model.kinematics(self.data, self.q)
+
+    def intrinsic_torque(self, kin: Kinematics, q_measured: np.ndarray | None = None) -> np.ndarray:
+        """Joint damping, joint-limit dead zone, attitude spring and twin spring torques."""
+        p = self.params
+        q = self.q
+        tau = -self._D * self.v
+        over = np.maximum(q - self._hi, 0.0) + np.minimum(q - self._lo, 0.0)
+        if over.any():
+            tau -= p.limit_stiffness * over
+        if p.attitude_stiffness > 0 or p.attitude_damping > 0:
+            omega = kin.Jw @ self.v
+            a0, a1, _ = kin.tool_axis.tolist()
+            # a × (-ẑ) = (-a_y, a_x, 0)
+            m = np.array([-a1, a0, 0.0]) * p.attitude_stiffness - p.attitude_damping * omega
+            tau += kin.Jw.T @ m
+        if p.twin_stiffness > 0 and q_measured is not None:
+            tau -= p.twin_stiffness * (q - q_measured)
+        return tau
+
+    def integrate(self, tau: np.ndarray, h: float) -> None:
+        """Advance ``(q, q̇)`` by ``h`` under total joint torque ``tau`` (semi-implicit Euler)."""
+        a = pin.aba(self.model.model, self.data, self.q, self.v, tau)
+        self.v = self.v + h * a
+        self.q = self.q + h * self.v
+
+    def kinetic_energy(self) -> float:
+        M = self.model.mass_matrix(self.data, self.q)
+        return 0.5 * float(self.v @ M @ self.v)
+
+    def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        self.q = as_vector("q", q, NQ).copy()
+        self.v = np.zeros(NQ) if v is None else as_vector("v", v, NQ).copy()
+
+
+@dataclass
+class PositionServoArm:
+    """A position-controlled UR5 following ``q_d``: ``q̇ = clip(K (q_d - q), ±v_max)``.
+
+    The first-order servo with gain ``gain`` [1/s] stands for the UR5's internal joint position
+    controller; joint speeds never exceed the UR5 limits (3.15 rad/s base joints, 3.2 rad/s
+    wrists, from the URDF), scaled by ``speed_scale`` ≤ 1. Joint limits are enforced.
+    """
+
+    model: UR5Model
+    q: np.ndarray
+    gain: float = 100.0
+    speed_scale: float = 1.0
+    dq: np.ndarray = field(default_factory=lambda: np.zeros(NQ))
+
+    def __post_init__(self) -> None:
+        self.q = as_vector("q", self.q, NQ).copy()
+        check_positive("gain", self.gain)
+        s = check_positive("speed_scale", self.speed_scale)
+        if s > 1.0:
+            raise ConfigError("speed_scale", s, "must be <= 1")
+        self._vmax = self.model.v_max * s
+
+    def step(self, q_d: np.ndarray, dt: float) -> np.ndarray:
+        """Follow ``q_d`` for ``dt`` seconds; returns the new measured ``q``.
+
+        Exact for the linear servo while unsaturated; the clip bounds every joint's speed.
+        """
+        err = q_d - self.q
+        # largest speed that does not overshoot within dt, for a stable servo at any dt
+        v = np.clip(err * min(self.gain, 1.0 / dt), -self._vmax, self._vmax)
+        self.q = np.clip(self.q + v * dt, self.model.q_lower, self.model.q_upper)
+        self.dq = v
+        return self.q

@@ -1,0 +1,175 @@
+"""One pick-and-place action as waypoints and a grasp/release state machine (paper Section IV:
+"task waypoints x_goal are the block's grasping position and the position above it")."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from dvmc.errors import ConfigError, as_vector, check_finite, check_positive
+from dvmc.messages import Status
+
+
+class TaskEvent(StrEnum):
+    GRASPED = "grasped"
+    RELEASED = "released"
+    DONE = "done"
+
+
+class SequenceUpdate(NamedTuple):
+    target: np.ndarray            # (3,) current waypoint, the goal to give the controller
+    status: Status
+    events: tuple[TaskEvent, ...]  # what happened during this update, in order
+
+
+@dataclass(frozen=True, slots=True)
+class _Step:
+    waypoint: int        # index into PickPlaceSequence.waypoints
+    dwell_s: float | None  # None: a move (ends on reach); else a dwell of that length
+    status: Status
+    event: TaskEvent | None = None
+    grasp: bool | None = None  # holding after the step ends (None: unchanged)
+
+
+class PickPlaceSequence:
+    """Waypoints and grasp/release timing of one block transfer.
+
+    With ``h = approach_height``, ``b`` the block centre and ``p`` the place position (the cell
+    centre at block height), the waypoints are::
+
+        0: b + h·ẑ (above the block)   1: b (grasp)   2: b + h·ẑ
+        3: p + h·ẑ (above the cell)    4: p (place)   5: p + h·ẑ
+
+    Steps (status while the step is current):
+
+    ===  ================================  ===========  ============================
+    0    move to waypoint 0                MOVING
+    1    move to waypoint 1                MOVING
+    2    dwell ``grasp_time_s`` at 1       GRASPING     ends: event ``grasped``, holding
+    3    move to waypoint 2                HOLDING
+    4    move to waypoint 3                HOLDING
+    5    move to waypoint 4                HOLDING
+    6    dwell ``release_time_s`` at 4     RELEASING    ends: event ``released``, not holding
+    7    move to waypoint 5                MOVING       ends: event ``done``
+    —    finished                          IDLE
+    ===  ================================  ===========  ============================
+
+    A move step ends on the :meth:`update` where ``‖tool - target‖ ≤ reach_tolerance_m`` and the
+    caller says its goal filter has settled; at most one move step ends per update. A dwell
+    starts at the time of the update that ended the move before it and ends on the first update
+    with ``t - t_start ≥ dwell`` (a zero dwell ends in the same update). Each event is reported
+    exactly once.
+
+    Validation: positions finite ``(3,)``; ``reach_tolerance_m > 0``;
+    ``approach_height > reach_tolerance_m`` (so consecutive waypoints are distinguishable);
+    ``grasp_time_s, release_time_s ≥ 0``; ``t`` in :meth:`update` finite and non-decreasing.
+    """
+
+    def __init__(
+        self,
+        block_pos: Any,
+        cell_pos: Any,
+        approach_height: float = 0.10,
+        grasp_time_s: float = 0.5,
+        release_time_s: float = 0.5,
+        reach_tolerance_m: float = 0.01,
+    ) -> None:
+        b = as_vector("block_pos", block_pos, 3)
+        p = as_vector("cell_pos", cell_pos, 3)
+        tol = check_positive("reach_tolerance_m", reach_tolerance_m)
+        h = check_positive("approach_height", approach_height)
+        if h <= tol:
+            raise ConfigError("approach_height", approach_height,
+                              f"must be > reach_tolerance_m ({tol})")
+        self.approach_height = h
+        self.reach_tolerance_m = tol
+        self.grasp_time_s = check_positive("grasp_time_s", grasp_time_s, allow_zero=True)
+        self.release_time_s = check_positive("release_time_s", release_time_s, allow_zero=True)
+        up = np.array([0.0, 0.0, h])
+        wp = np.array([b + up, b, b + up, p + up, p, p + up])
+        wp.setflags(write=False)
+        self._waypoints = wp
+        self._steps: tuple[_Step, ...] = (
+            _Step(0, None, Status.MOVING),
+            _Step(1, None, Status.MOVING),
+            _Step(1, self.grasp_time_s, Status.GRASPING, TaskEvent.GRASPED, grasp=True),
+            _Step(2, None, Status.HOLDING),
+            _Step(3, None, Status.HOLDING),
+            _Step(4, None, Status.HOLDING),
+            _Step(4, self.release_time_s, Status.RELEASING, TaskEvent.RELEASED, grasp=False),
+            _Step(5, None, Status.MOVING, TaskEvent.DONE),
+        )
+        self._step = 0
+        self._holding = False
+        self._dwell_start: float | None = None
+        self._t_last = -math.inf
+
+    # -- read-only views ---------------------------------------------------------------------
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        """All waypoints in visiting order, ``(6, 3)`` read-only (for plotting)."""
+        return self._waypoints
+
+    @property
+    def step(self) -> int:
+        """Index of the current step (0-7; 8 when finished)."""
+        return self._step
+
+    @property
+    def done(self) -> bool:
+        return self._step >= len(self._steps)
+
+    @property
+    def holding(self) -> bool:
+        """True between the end of the grasp dwell and the end of the release dwell."""
+        return self._holding
+
+    @property
+    def status(self) -> Status:
+        return Status.IDLE if self.done else self._steps[self._step].status
+
+    @property
+    def target(self) -> np.ndarray:
+        """Current waypoint ``(3,)`` (the last one once finished)."""
+        k = self._steps[min(self._step, len(self._steps) - 1)].waypoint
+        return self._waypoints[k]
+
+    def distance_to_target(self, tool_pos: Any) -> float:
+        """``‖tool_pos - target‖`` [m]."""
+        return float(np.linalg.norm(as_vector("tool_pos", tool_pos, 3) - self.target))
+
+    # -- stepping ----------------------------------------------------------------------------
+
+    def update(self, t: float, tool_pos: Any, goal_settled: bool) -> SequenceUpdate:
+        """Advance with the tool at ``tool_pos`` at time ``t``; returns target, status, events."""
+        t = check_finite("t", t)
+        if t < self._t_last:
+            raise ConfigError("t", t, f"must be >= the previous update time {self._t_last}")
+        self._t_last = t
+        dist = self.distance_to_target(tool_pos)
+        goal_settled = bool(goal_settled)
+        events: list[TaskEvent] = []
+        moved = False
+        while not self.done:
+            st = self._steps[self._step]
+            if st.dwell_s is None:
+                if moved or not (goal_settled and dist <= self.reach_tolerance_m):
+                    break
+                moved = True
+            else:
+                if self._dwell_start is None:
+                    self._dwell_start = t
+                if t - self._dwell_start < st.dwell_s:
+                    break
+                self._dwell_start = None
+            if st.grasp is not None:
+                self._holding = st.grasp
+            if st.event is not None:
+                events.append(st.event)
+            self._step += 1
+        return SequenceUpdate(self.target, self.status, tuple(events))

@@ -1,0 +1,378 @@
+"""A deterministic in-process message bus, with seeded fault injection.
+
+Each agent gets its own :class:`InProcessEndpoint` from :meth:`InProcessBus.endpoint`. A message
+published through an endpoint is delivered to every open subscription whose prefix matches the
+topic (see :mod:`dvmc.transport.base`), on every endpoint — except the publisher's own
+subscriptions unless ``echo`` is set. Delivery is synchronous and single-threaded: nothing here is
+thread-safe, and nothing depends on wall-clock time.
+
+Timing model
+------------
+The bus has its own clock ``now`` (seconds), which only :meth:`InProcessBus.advance_to` moves.
+A delivery of a message published at bus time ``t_pub`` to one subscription becomes visible at
+``t_pub + delay`` with
+
+    delay = latency_s + jitter_s * u,     u ~ U[0, 1) drawn from ``rng``, one per delivery,
+
+and is dropped with probability ``drop_probability`` (one independent draw per delivery, i.e.
+per message and receiving subscription, like independent network links). Deliveries whose time
+has come are moved into the subscriptions' queues by ``advance_to`` (in order of delivery time,
+ties in global publish order), or immediately at publish when ``delay == 0``. A subscription's
+:meth:`~InProcessSubscription.drain` returns its queue, so:
+
+- with zero latency and jitter a message is visible at the very next ``drain()`` of every
+  matching subscription, and queues are in global publish order (``advance_to`` is optional);
+- with a fixed latency, order is still publish order, held back until the clock reaches it;
+- with jitter, deliveries may overtake each other (intended, to test receivers).
+
+Random draws happen at publish time, in publish order and, within one publish, in subscription
+creation order, so a seeded :class:`numpy.random.Generator` makes a run repeatable bit for bit.
+
+With ``encode_roundtrip=True`` every published message goes through
+:func:`~dvmc.transport.codec.encode` and :func:`~dvmc.transport.codec.decode` once (receivers get
+the decoded copy), so in-process runs exercise the codec the network uses.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dvmc.errors import ConfigError, check_positive
+from dvmc.messages import Message
+from dvmc.transport.base import (
+    TransportError,
+    check_message,
+    topic_matches,
+    validate_prefix,
+    validate_topic,
+)
+from dvmc.transport.codec import decode, encode
+
+__all__ = ["BusStats", "InProcessBus", "InProcessEndpoint", "InProcessSubscription"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class BusStats:
+    """Counters of one bus since construction (one delivery = one message to one subscription)."""
+
+    published: int
+    delivered: int    # moved into a subscription's queue
+    dropped: int      # lost to drop_probability
+    pending: int      # held back by latency, not yet delivered
+    discarded: int    # due for a subscription that was closed before delivery
+
+
+class InProcessSubscription:
+    """Queue of the messages received under one prefix. Created by an endpoint's ``subscribe``."""
+
+    __slots__ = ("_endpoint", "_prefix", "_queue", "_closed")
+
+    def __init__(self, endpoint: InProcessEndpoint, prefix: str) -> None:
+        self._endpoint = endpoint
+        self._prefix = prefix
+        self._queue: list[Message] = []
+        self._closed = False
+
+    @property
+    def prefix(self) -> str:
+        return self._prefix
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def endpoint(self) -> InProcessEndpoint:
+        return self._endpoint
+
+    def __len__(self) -> int:
+        """Number of messages queued (visible at the next drain)."""
+        return len(self._queue)
+
+    def drain(self) -> list[Message]:
+        """Return every message received since the last drain, in arrival order (no copy)."""
+        out = self._queue
+        if out:
+            self._queue = []
+        else:
+            out = []
+        return out
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._queue = []
+        self._endpoint._forget(self)
+        self._endpoint._bus._remove_subscription(self)
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else f"{len(self._queue)} queued"
+        return f"InProcessSubscription({self._endpoint.name!r}, {self._prefix!r}, {state})"
+
+
+class InProcessEndpoint:
+    """One agent's :class:`~dvmc.transport.base.Transport` on an :class:`InProcessBus`."""
+
+    __slots__ = ("_bus", "_name", "_echo", "_closed", "_subscriptions")
+
+    def __init__(self, bus: InProcessBus, name: str, echo: bool) -> None:
+        self._bus = bus
+        self._name = name
+        self._echo = echo
+        self._closed = False
+        self._subscriptions: list[InProcessSubscription] = []
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def echo(self) -> bool:
+        """Whether this endpoint's own subscriptions receive what it publishes."""
+        return self._echo
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def publish(self, topic: str, msg: Message) -> None:
+        if self._closed:
+            raise TransportError(f"endpoint {self._name!r} is closed")
+        self._bus._publish(self, topic, msg)
+
+    def subscribe(self, topic_prefix: str) -> InProcessSubscription:
+        if self._closed:
+            raise TransportError(f"endpoint {self._name!r} is closed")
+        prefix = validate_prefix(topic_prefix)
+        sub = self._bus._add_subscription(self, prefix)
+        self._subscriptions.append(sub)
+        return sub
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for sub in list(self._subscriptions):
+            sub.close()
+        self._bus._remove_endpoint(self)
+        logger.debug("in-process endpoint %r closed", self._name)
+
+    def _forget(self, sub: InProcessSubscription) -> None:
+        if sub in self._subscriptions:
+            self._subscriptions.remove(sub)
+
+    def __repr__(self) -> str:
+        return f"InProcessEndpoint({self._name!r}{', closed' if self._closed else ''})"
+
+
+class InProcessBus:
+    """Deterministic in-process transport with optional latency, jitter, drops and codec pass.
+
+    Parameters
+    ----------
+    latency_s:
+        Fixed delay of every delivery [s], ``>= 0``.
+    jitter_s:
+        Width of the uniform extra delay ``U[0, jitter_s)`` [s], ``>= 0``; needs ``rng``.
+    drop_probability:
+        Probability in ``[0, 1]`` that one delivery is lost; needs ``rng`` if ``> 0``.
+    rng:
+        The only source of randomness (jitter and drops).
+    encode_roundtrip:
+        Pass every published message through the wire codec.
+    echo:
+        Default for endpoints: deliver an endpoint's messages to its own subscriptions too.
+    start_time:
+        Initial bus clock [s].
+    """
+
+    def __init__(
+        self,
+        *,
+        latency_s: float = 0.0,
+        jitter_s: float = 0.0,
+        drop_probability: float = 0.0,
+        rng: np.random.Generator | None = None,
+        encode_roundtrip: bool = False,
+        echo: bool = False,
+        start_time: float = 0.0,
+    ) -> None:
+        self._latency = check_positive("latency_s", latency_s, allow_zero=True)
+        self._jitter = check_positive("jitter_s", jitter_s, allow_zero=True)
+        p = check_positive("drop_probability", drop_probability, allow_zero=True)
+        if p > 1.0:
+            raise ConfigError("drop_probability", drop_probability, "must be <= 1")
+        self._drop = p
+        if rng is not None and not isinstance(rng, np.random.Generator):
+            raise ConfigError("rng", rng, "must be a numpy.random.Generator")
+        if rng is None and (self._jitter > 0 or self._drop > 0):
+            raise ConfigError("rng", rng, "is required when jitter_s > 0 or drop_probability > 0")
+        self._rng = rng
+        self._roundtrip = bool(encode_roundtrip)
+        self._echo = bool(echo)
+        if isinstance(start_time, bool) or not isinstance(
+            start_time, int | float | np.floating | np.integer
+        ) or not math.isfinite(start_time):
+            raise ConfigError("start_time", start_time, "must be a finite number")
+        self._now = float(start_time)
+        self._immediate = self._latency == 0.0 and self._jitter == 0.0 and self._drop == 0.0
+
+        self._endpoints: dict[str, InProcessEndpoint] = {}
+        self._subscriptions: list[InProcessSubscription] = []
+        self._routes: dict[str, tuple[InProcessSubscription, ...]] = {}
+        self._valid_topics: set[str] = set()
+        self._pending: list[tuple[float, int, InProcessSubscription, Message]] = []
+        self._seq = 0
+        self._published = 0
+        self._delivered = 0
+        self._dropped = 0
+        self._discarded = 0
+
+    # ---------------------------------------------------------------- public API
+
+    @property
+    def now(self) -> float:
+        """The bus clock [s]; moved only by :meth:`advance_to`."""
+        return self._now
+
+    @property
+    def latency_s(self) -> float:
+        return self._latency
+
+    @property
+    def jitter_s(self) -> float:
+        return self._jitter
+
+    @property
+    def drop_probability(self) -> float:
+        return self._drop
+
+    @property
+    def encode_roundtrip(self) -> bool:
+        return self._roundtrip
+
+    @property
+    def stats(self) -> BusStats:
+        return BusStats(
+            published=self._published,
+            delivered=self._delivered,
+            dropped=self._dropped,
+            pending=len(self._pending),
+            discarded=self._discarded,
+        )
+
+    def endpoint(self, name: str, *, echo: bool | None = None) -> InProcessEndpoint:
+        """Return a new endpoint named ``name`` (unique among open endpoints).
+
+        ``echo`` overrides the bus default for this endpoint.
+        """
+        if not isinstance(name, str) or not name:
+            raise ConfigError("name", name, "must be a non-empty string")
+        if name in self._endpoints:
+            raise ConfigError("name", name, "is already an open endpoint of this bus")
+        ep = InProcessEndpoint(self, name, self._echo if echo is None else bool(echo))
+        self._endpoints[name] = ep
+        logger.debug("in-process endpoint %r opened (echo=%s)", name, ep.echo)
+        return ep
+
+    def advance_to(self, t: float) -> None:
+        """Move the bus clock to ``t`` (non-decreasing) and deliver everything due by then."""
+        if isinstance(t, bool) or not isinstance(t, int | float | np.floating | np.integer):
+            raise ConfigError("t", t, "must be a number")
+        t = float(t)
+        if not math.isfinite(t):
+            raise ConfigError("t", t, "must be finite")
+        if t < self._now:
+            raise ConfigError("t", t, f"must be >= the bus clock {self._now!r}")
+        self._now = t
+        pending = self._pending
+        while pending and pending[0][0] <= t:
+            _, _, sub, msg = heapq.heappop(pending)
+            if sub._closed:
+                self._discarded += 1
+            else:
+                sub._queue.append(msg)
+                self._delivered += 1
+
+    # ---------------------------------------------------------------- internals
+
+    def _publish(self, source: InProcessEndpoint, topic: str, msg: Message) -> None:
+        if topic not in self._valid_topics:
+            validate_topic(topic)
+            self._valid_topics.add(topic)
+        check_message(msg)
+        if self._roundtrip:
+            msg = decode(encode(msg))
+        routes = self._routes.get(topic)
+        if routes is None:
+            routes = tuple(s for s in self._subscriptions if topic_matches(s._prefix, topic))
+            self._routes[topic] = routes
+        self._published += 1
+        if self._immediate:
+            n = 0
+            for sub in routes:
+                if sub._endpoint is not source or source._echo:
+                    sub._queue.append(msg)
+                    n += 1
+            self._delivered += n
+            return
+        targets = [s for s in routes if s._endpoint is not source or source._echo]
+        if not targets:
+            return
+        rng = self._rng
+        n = len(targets)
+        if self._drop > 0.0:
+            assert rng is not None
+            keep = rng.random(n) >= self._drop
+        else:
+            keep = None
+        if self._jitter > 0.0:
+            assert rng is not None
+            delays = (self._latency + self._jitter * rng.random(n)).tolist()
+        else:
+            delays = [self._latency] * n
+        now = self._now
+        for i, sub in enumerate(targets):
+            if keep is not None and not keep[i]:
+                self._dropped += 1
+                continue
+            due = now + delays[i]
+            if due <= now:  # nothing pending is due by now (flushed below / by advance_to)
+                sub._queue.append(msg)
+                self._delivered += 1
+            else:
+                self._seq += 1
+                heapq.heappush(self._pending, (due, self._seq, sub, msg))
+
+    def _add_subscription(self, endpoint: InProcessEndpoint, prefix: str) -> InProcessSubscription:
+        sub = InProcessSubscription(endpoint, prefix)
+        self._subscriptions.append(sub)
+        self._routes.clear()
+        return sub
+
+    def _remove_subscription(self, sub: InProcessSubscription) -> None:
+        try:
+            self._subscriptions.remove(sub)
+        except ValueError:  # pragma: no cover - close() is idempotent before reaching here
+            return
+        self._routes.clear()
+
+    def _remove_endpoint(self, endpoint: InProcessEndpoint) -> None:
+        if self._endpoints.get(endpoint.name) is endpoint:
+            del self._endpoints[endpoint.name]
+
+    def __repr__(self) -> str:
+        return (
+            f"InProcessBus(now={self._now!r}, endpoints={list(self._endpoints)}, "
+            f"latency_s={self._latency}, jitter_s={self._jitter}, "
+            f"drop_probability={self._drop}, encode_roundtrip={self._roundtrip})"
+        )
+
