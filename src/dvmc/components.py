@@ -5,7 +5,7 @@ Every component is a frozen dataclass whose parameters are validated on construc
 effector** (or on the robot body point the component is attached to), with the paper's sign
 conventions:
 
-* goal spring / damper: ``x = x_goal - x_EE`` (eq. 1), so a positive stiffness pulls toward the goal;
+* goal spring / damper: ``x = x_goal - x_EE`` (eq. 1): a positive stiffness pulls to the goal;
 * avoidance springs: ``x = x_obj - x_EE`` (eq. 3), so a *negative* stiffness pushes away.
 
 Energies are given where a component is conservative; ``force = -dE/dx_EE = +dE/dx`` with the
@@ -99,6 +99,11 @@ class TanhSpring:
 
     def force_unchecked(self, x: np.ndarray) -> np.ndarray:
         """:meth:`force` without input validation (for the per-cycle hot path)."""
+        if x.ndim == 1:
+            n1 = math.sqrt(float(x @ x))
+            if n1 <= 1e-9:
+                return self.stiffness * x
+            return (self.f_max * math.tanh(self.stiffness * n1 / self.f_max) / n1) * x
         n = _norm(x)
         # tanh(a n)/n → a as n → 0; use the series near zero to avoid 0/0.
         a = self.stiffness / self.f_max
@@ -121,7 +126,7 @@ class GaussianSpring:
     ``E(x) = -k σ² exp(-‖x‖²/2σ²)``,  ``F(x) = k x exp(-‖x‖²/2σ²)``,  ``x = x_obj - x_EE``.
 
     The force magnitude peaks at ``‖x‖ = σ`` with value ``|k| σ e^{-1/2} = |f_max|``, hence
-    ``σ = f_max e^{0.5} / k``. Construct from **any two** of ``stiffness`` k [N/m], ``f_max`` [N] and
+    ``σ = f_max e^{0.5} / k``. Construct from **any two** of ``stiffness`` k [N/m], ``f_max`` [N],
     ``sigma`` σ [m]; k and f_max share a sign, negative values repel (the paper's avoidance springs:
     k = -900 N/m, f_max = -40 N → σ ≈ 0.073 m). Giving all three requires them to be consistent.
     """
@@ -203,7 +208,7 @@ class UnilateralSaturatingDamper:
     ``ṙ < 0`` (approach) and its magnitude is ``min(-c(‖d‖) ṙ, f_max)``.
 
     **Direction.** The paper prints the force as ``min(...) · d/‖d‖``. Since ``d`` points from the
-    tool toward the hand, that literal reading would *pull* the tool toward an approaching hand, which
+    tool toward the hand, that literal reading would *pull* the tool toward an approaching hand,
     contradicts the paper's own text ("a repulsive force is applied to the end effector"). We
     implement the repulsive reading: ``f_brake = -min(-c ṙ, f_max) · d/‖d‖`` (away from the hand).
 
@@ -350,7 +355,7 @@ def stall_metric(forces: np.ndarray) -> np.ndarray:
     """Stall metric ρ of paper eq. (5): ``ρ = | ‖Σ_i f_i‖ - Σ_i ‖f_i‖ |``.
 
     ``forces`` is shaped ``(..., N, 3)``: the N component forces acting on one robot; leading axes
-    index several robots (or time samples) at once. ρ is large when large forces cancel (a stall) and
+    index several robots (or time samples) at once. ρ is large when large forces cancel (stall),
     zero when all forces point the same way. Returns an array shaped ``(...)``.
     """
     f = np.asarray(forces, dtype=float)
@@ -370,7 +375,7 @@ class PlaneBarrier:
     The paper attaches avoidance springs between the robot and static obstacles such as the table,
     "with increased effective height when a block is grasped". We realise it as a Gaussian spring
     (eq. 3, ``|f_max|``, ``σ``) whose anchor sits ``σ`` *below* the plane's effective height
-    ``z_eff``, so the force peaks (``|f_max|``, upward) on the effective surface and decays above it;
+    ``z_eff``: the force peaks (``|f_max|``, upward) on the effective surface and decays above it;
     below the surface it stays saturated at ``|f_max|`` (no weak spot inside the obstacle):
 
     ``F = |f_max| ψ(h) ẑ``,  ``h = z - z_eff``,

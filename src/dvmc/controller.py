@@ -40,7 +40,7 @@ from dvmc.components import (
     stall_metric_unchecked,
 )
 from dvmc.errors import ConfigError, as_points, as_vector, check_finite, check_positive
-from dvmc.robot import NQ, N_POINTS, TOOL_INDEX, UR5Model, VirtualRobotParams, VirtualUR5
+from dvmc.robot import N_POINTS, NQ, TOOL_INDEX, UR5Model, VirtualRobotParams, VirtualUR5
 
 _EMPTY_POINTS = np.zeros((0, 3))
 
@@ -58,9 +58,9 @@ class ControllerParams:
     """
 
     goal_spring: TanhSpring = field(default_factory=lambda: TanhSpring(2000.0, 20.0))
-    goal_damping: float = 60.0
+    goal_damping: float = 150.0
     goal_speed: float = 0.4
-    time_law: str = "linear"
+    time_law: str = "minimum_jerk"
     robot_avoidance: GaussianSpring | None = field(
         default_factory=lambda: GaussianSpring(stiffness=-900.0, f_max=-40.0)
     )
@@ -193,11 +193,11 @@ class VMController:
         # robot-robot Gaussian springs between all pairs of points (eq. 3)
         Q = obs.robot_points
         if obs.robot_avoidance_active and p.robot_avoidance is not None and len(Q):
-            d = Q[None, :, :] - P[:, None, :]                           # (12, M, 3)
-            r2 = np.einsum("nmk,nmk->nm", d, d)
+            # f_i = k Σ_j w_ij (q_j - p_i),  w_ij = exp(-‖q_j - p_i‖²/2σ²)  (eq. 3, all pairs)
             s = p.robot_avoidance
-            w = s.stiffness * np.exp(r2 * (-0.5 / s.sigma**2))
-            f = np.einsum("nm,nmk->nk", w, d)
+            r2 = (P * P).sum(axis=1)[:, None] + (Q * Q).sum(axis=1)[None, :] - 2.0 * (P @ Q.T)
+            w = np.exp(r2 * (-0.5 / s.sigma**2))
+            f = s.stiffness * (w @ Q - w.sum(axis=1)[:, None] * P)
             F += f
             groups["robot_avoidance"] = f.sum(axis=0)
 
@@ -228,9 +228,11 @@ class VMController:
         if obs.tool_table_z is not None:
             z_eff = z_eff.copy()
             z_eff[TOOL_INDEX] = obs.tool_table_z
-        fz = p.table.force_z(P[:, 2] - z_eff)
-        F[:, 2] += fz
-        groups["table"] = np.array([0.0, 0.0, fz.sum()])
+        h = P[:, 2] - z_eff
+        if h.min() < 6.0 * p.table.sigma:  # beyond 6σ the barrier is below 1e-6 |f_max|
+            fz = p.table.force_z(h)
+            F[:, 2] += fz
+            groups["table"] = np.array([0.0, 0.0, fz.sum()])
         return F, groups
 
     def _tool_velocity(self, kin) -> np.ndarray:
@@ -247,7 +249,7 @@ class VMController:
         for i in range(n):
             kin = vr.kinematics()
             F, groups = self.mechanism(kin, obs, t + i * h)
-            tau = self.model.generalized_force(kin, F) + vr.intrinsic_torque(kin, obs.q_measured)
+            tau = vr.total_torque(kin, F, obs.q_measured)
             if i == 0:
                 out_F, out_groups, out_kin = F, groups, kin
             vr.integrate(tau, h)

@@ -72,12 +72,13 @@ def as_points(field: str, x: Any, *, allow_nonfinite: bool = False) -> np.ndarra
     if a.ndim == 0 or a.shape[-1] != 3:
         raise ConfigError(field, getattr(a, "shape", x), "must be shaped (..., 3)")
     if not allow_nonfinite and not np.all(np.isfinite(a)):
-        raise ConfigError(field, x if a.size <= 12 else f"array with {a.size} values", "must be finite")
+        shown = x if a.size <= 12 else f"array with {a.size} values"
+        raise ConfigError(field, shown, "must be finite")
     return a
 
 
 def as_vector(field: str, x: Any, n: int) -> np.ndarray:
-    """Return ``x`` as a finite float vector of length ``n``; raise :class:`ConfigError` otherwise."""
+    """Return ``x`` as a finite float vector of length ``n``, else raise :class:`ConfigError`."""
     try:
         a = np.asarray(x, dtype=float)
     except (TypeError, ValueError) as exc:

@@ -103,12 +103,13 @@ class Kinematics:
 
     ``points`` (12, 3) world positions; ``tool_axis`` (3,) unit approach axis of the tool;
     ``Jv``/``Jw`` (3, 6) the linear/angular parts of the joint Jacobians in Pinocchio's WORLD
-    convention (column k: twist of joint k at the world origin).
+    convention (column k: twist of joint k at the world origin); ``J`` (6, 6) both stacked.
     """
 
     q: np.ndarray
     points: np.ndarray
     tool_axis: np.ndarray
+    J: np.ndarray
     Jv: np.ndarray
     Jw: np.ndarray
 
@@ -199,8 +200,9 @@ class UR5Model:
         J = pin.computeJointJacobians(self.model, data, q)
         H = np.array([M.homogeneous for M in data.oMi.tolist()])             # (7, 4, 4)
         points = (H[self.point_joints] @ self._offsets_h)[:, :3, 0]            # (12, 3)
-        return Kinematics(q=q, points=points, tool_axis=H[NQ, :3, 1].copy(), Jv=J[:3].copy(),
-                          Jw=J[3:].copy())
+        J = J.copy()
+        return Kinematics(q=q, points=points, tool_axis=H[NQ, :3, 1].copy(), J=J, Jv=J[:3],
+                          Jw=J[3:])
 
     def point_jacobians(self, kin: Kinematics) -> np.ndarray:
         """Linear Jacobians of all body points, (12, 3, 6)."""
@@ -222,8 +224,7 @@ class UR5Model:
         FM = W @ self._wrench_map                                            # (6, 6): F_k, M_k
         if moment is not None:
             FM[:, 3:] += moment
-        J = np.vstack([kin.Jv, kin.Jw])                                      # (6, 6)
-        return np.einsum("ik,ki->k", J, FM)
+        return np.einsum("ik,ki->k", kin.J, FM)
 
     def tool_jacobian(self, kin: Kinematics) -> np.ndarray:
         """Linear Jacobian of the tool point (3, 6)."""
@@ -324,23 +325,33 @@ class VirtualUR5:
     def kinematics(self) -> Kinematics:
         return self.model.kinematics(self.data, self.q)
 
-    def intrinsic_torque(self, kin: Kinematics, q_measured: np.ndarray | None = None) -> np.ndarray:
-        """Joint damping, joint-limit dead zone, attitude spring and twin spring torques."""
+    def intrinsic_torque(
+        self, kin: Kinematics, q_measured: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Joint-space torques (damping, limit dead zones, twin spring) and the attitude moment.
+
+        Returns ``(τ_joint, m_att)``; the moment acts on the last link, so its joint torque is
+        ``J_ωᵀ m_att`` (added by :meth:`UR5Model.generalized_force`).
+        """
         p = self.params
         q = self.q
         tau = -self._D * self.v
         over = np.maximum(q - self._hi, 0.0) + np.minimum(q - self._lo, 0.0)
         if over.any():
             tau -= p.limit_stiffness * over
-        if p.attitude_stiffness > 0 or p.attitude_damping > 0:
-            omega = kin.Jw @ self.v
-            a0, a1, _ = kin.tool_axis.tolist()
-            # a × (-ẑ) = (-a_y, a_x, 0)
-            m = np.array([-a1, a0, 0.0]) * p.attitude_stiffness - p.attitude_damping * omega
-            tau += kin.Jw.T @ m
         if p.twin_stiffness > 0 and q_measured is not None:
             tau -= p.twin_stiffness * (q - q_measured)
-        return tau
+        a0, a1, _ = kin.tool_axis.tolist()
+        # m = k_att a × (-ẑ) - c_att ω,   a × (-ẑ) = (-a_y, a_x, 0)
+        m = np.array([-a1, a0, 0.0]) * p.attitude_stiffness - p.attitude_damping * (kin.Jw @ self.v)
+        return tau, m
+
+    def total_torque(
+        self, kin: Kinematics, forces: np.ndarray, q_measured: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``Σ J_iᵀ f_i + J_ωᵀ m_att + τ_joint`` for point forces ``forces`` (12, 3)."""
+        tau_j, m = self.intrinsic_torque(kin, q_measured)
+        return self.model.generalized_force(kin, forces, m) + tau_j
 
     def integrate(self, tau: np.ndarray, h: float) -> None:
         """Advance ``(q, q̇)`` by ``h`` under total joint torque ``tau`` (semi-implicit Euler)."""

@@ -80,16 +80,37 @@ def _dist(points: np.ndarray, anchor: np.ndarray) -> np.ndarray:
     return np.round(np.linalg.norm(points[:, :2] - anchor, axis=1) / _QUANTUM)
 
 
-def side_preference(layout: Layout, anchor_xy: np.ndarray,
+def _numeric(x: Any) -> bool:
+    try:
+        np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def side_preference(layout: Layout, anchor_xy: Any,
                     blocks: tuple[int, ...] | None = None) -> tuple[int, ...]:
     """Block preference of an agent anchored at ``anchor_xy`` (paper Section IV).
 
     With ``u = (a - g) / ‖a - g‖`` (xy, grid centre ``g``, anchor ``a``), the blocks on the
     agent's own side (``(b - g) · u > 0``) come first, nearest to the anchor first; then the
-    remaining blocks, nearest first. Equal distances are ordered by block id.
+    remaining blocks, nearest first. Equal distances are ordered by block id. ``anchor_xy`` is
+    ``(2,)`` or ``(3,)`` (z ignored); ``blocks`` restricts the list (default: all blocks).
     """
-    ids = tuple(range(layout.n_blocks)) if blocks is None else blocks
+    if not isinstance(layout, Layout):
+        raise ConfigError("layout", layout, "must be a Layout")
+    a = np.asarray(anchor_xy, dtype=float).ravel() if _numeric(anchor_xy) else None
+    if a is None or a.shape not in ((2,), (3,)) or not np.all(np.isfinite(a)):
+        raise ConfigError("anchor_xy", anchor_xy, "must be 2 or 3 finite numbers")
+    anchor_xy = a[:2]
+    ids = (tuple(range(layout.n_blocks)) if blocks is None
+           else tuple(check_int(f"blocks[{k}]", b, minimum=0) for k, b in enumerate(blocks)))
+    bad = [b for b in ids if not 0 <= b < layout.n_blocks]
+    if bad:
+        raise ConfigError("blocks", bad, f"must be block ids < {layout.n_blocks}")
     g = layout.grid.center_array[:2]
+    if np.linalg.norm(anchor_xy - g) < 1e-9:
+        raise ConfigError("anchor_xy", anchor_xy.tolist(), "must not be above the grid centre")
     u = (anchor_xy - g) / np.linalg.norm(anchor_xy - g)
     pts = layout.blocks[list(ids)]
     own = (pts[:, :2] - g) @ u > 1e-12

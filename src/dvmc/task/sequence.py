@@ -13,6 +13,8 @@ import numpy as np
 from dvmc.errors import ConfigError, as_vector, check_finite, check_positive
 from dvmc.messages import Status
 
+_EPS = 1e-9  # slack so a clock stepping in floats (0.1 + 0.1 + ...) ends a dwell on time
+
 
 class TaskEvent(StrEnum):
     GRASPED = "grasped"
@@ -61,8 +63,8 @@ class PickPlaceSequence:
     A move step ends on the :meth:`update` where ``‖tool - target‖ ≤ reach_tolerance_m`` and the
     caller says its goal filter has settled; at most one move step ends per update. A dwell
     starts at the time of the update that ended the move before it and ends on the first update
-    with ``t - t_start ≥ dwell`` (a zero dwell ends in the same update). Each event is reported
-    exactly once.
+    with ``t - t_start ≥ dwell - 1e-9`` (a zero dwell ends in the same update). Each event is
+    reported exactly once.
 
     Validation: positions finite ``(3,)``; ``reach_tolerance_m > 0``;
     ``approach_height > reach_tolerance_m`` (so consecutive waypoints are distinguishable);
@@ -150,21 +152,22 @@ class PickPlaceSequence:
         t = check_finite("t", t)
         if t < self._t_last:
             raise ConfigError("t", t, f"must be >= the previous update time {self._t_last}")
+        tool = as_vector("tool_pos", tool_pos, 3)
         self._t_last = t
-        dist = self.distance_to_target(tool_pos)
         goal_settled = bool(goal_settled)
         events: list[TaskEvent] = []
         moved = False
         while not self.done:
             st = self._steps[self._step]
             if st.dwell_s is None:
+                dist = float(np.linalg.norm(tool - self._waypoints[st.waypoint]))
                 if moved or not (goal_settled and dist <= self.reach_tolerance_m):
                     break
                 moved = True
             else:
                 if self._dwell_start is None:
                     self._dwell_start = t
-                if t - self._dwell_start < st.dwell_s:
+                if t - self._dwell_start < st.dwell_s - _EPS:
                     break
                 self._dwell_start = None
             if st.grasp is not None:

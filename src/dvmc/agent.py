@@ -1,0 +1,325 @@
+"""A robot agent: one robot's controller, task logic and negotiation, fed only by messages.
+
+:class:`RobotAgent` is what runs on each robot (in-process in :mod:`dvmc.sim`, or as its own
+process in the distributed runtime). Each control cycle, :meth:`RobotAgent.step` takes the
+measured joint state of *its own* arm and returns the joint target ``q_d``; everything it knows
+of other agents comes from the messages it drains from its transport handle:
+
+* ``state/robot/<id>`` — other robots' 12 body points, tool, status (:class:`RobotState`);
+* ``claim`` — block and cell claims of every agent, robot or human (:class:`Claim`);
+* ``negotiation/...`` — priority rounds (:mod:`dvmc.negotiation`);
+* ``perception/hand/<id>`` — perceived hand keypoints (:class:`HandObservation`).
+
+It publishes its own :class:`RobotState` every ``state_period`` cycles and its claims when it
+makes them. The transport is any object with ``publish(topic, msg)`` and ``subscribe(prefix)``
+(see :class:`dvmc.transport.Transport`); this module does not import a transport.
+
+Stale neighbours: a robot whose state has not been heard for ``neighbour_timeout_s`` is not
+forgotten: its last published body points stay in the avoidance springs (it may still be there);
+after ``lease_s`` its block and cell claims are released in this agent's claim book
+(:meth:`dvmc.task.ClaimBook.drop_agent`) so the remaining agents can finish its share.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
+from dvmc.errors import ConfigError, MessageError, check_positive
+from dvmc.messages import (
+    N_HAND_KEYPOINTS,
+    Claim,
+    HandObservation,
+    NegotiationBid,
+    PriorityRelease,
+    RobotState,
+    Status,
+)
+from dvmc.robot import NQ, UR5Model
+from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
+
+log = logging.getLogger(__name__)
+
+
+class _Transport(Protocol):  # structural: dvmc.transport.Transport satisfies it
+    def publish(self, topic: str, msg: Any) -> None: ...
+    def subscribe(self, topic_prefix: str) -> Any: ...
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """Pick-and-place timing and geometry (Section IV)."""
+
+    approach_height: float = 0.10
+    grasp_time_s: float = 0.5
+    release_time_s: float = 0.5
+    reach_tolerance_m: float = 0.01
+    holding_table_lift: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("approach_height", "reach_tolerance_m"):
+            check_positive(name, getattr(self, name))
+        for name in ("grasp_time_s", "release_time_s", "holding_table_lift"):
+            check_positive(name, getattr(self, name), allow_zero=True)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Everything one robot agent is configured with."""
+
+    robot_id: int
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    task: TaskParams = field(default_factory=TaskParams)
+    dt: float = 0.002
+    state_period: int = 1
+    neighbour_timeout_s: float = 0.5
+    lease_s: float = 2.0
+    hand_timeout_s: float = 0.5
+    hand_stale_growth: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.robot_id, int) or self.robot_id < 1:
+            raise ConfigError("robot_id", self.robot_id, "must be an integer >= 1")
+        check_positive("dt", self.dt)
+        if not isinstance(self.state_period, int) or self.state_period < 1:
+            raise ConfigError("state_period", self.state_period, "must be an integer >= 1")
+        for name in ("neighbour_timeout_s", "lease_s", "hand_timeout_s"):
+            check_positive(name, getattr(self, name))
+        check_positive("hand_stale_growth", self.hand_stale_growth, allow_zero=True)
+
+    @property
+    def agent_id(self) -> str:
+        return f"robot/{self.robot_id}"
+
+
+@dataclass
+class _Neighbour:
+    state: RobotState
+    t_heard: float
+
+
+@dataclass
+class _Hand:
+    obs: HandObservation
+    velocity: np.ndarray
+    t_heard: float
+
+
+class RobotAgent:
+    """One robot: controller + task + negotiation, talking to others only through messages."""
+
+    def __init__(
+        self,
+        config: AgentConfig,
+        model: UR5Model,
+        q0: np.ndarray,
+        layout: Layout,
+        assignment: Assignment,
+        order: list[int] | tuple[int, ...],
+        transport: _Transport,
+        *,
+        rest_position: np.ndarray | None = None,
+        negotiator: Any | None = None,
+        claim_settle_s: float = 0.05,
+    ) -> None:
+        self.config = config
+        self.id = config.robot_id
+        self.agent_id = config.agent_id
+        self.model = model
+        self.layout = layout
+        self.ctrl = VMController(model, q0, config.controller)
+        self.book = ClaimBook(settle_s=claim_settle_s)
+        self.selector = TaskSelector(self.agent_id, assignment, order)
+        self.transport = transport
+        self._subs = {
+            "state": transport.subscribe(RobotState.TOPIC),
+            "claim": transport.subscribe(Claim.TOPIC),
+            "negotiation": transport.subscribe("negotiation"),
+            "hand": transport.subscribe(HandObservation.TOPIC),
+        }
+        self.negotiator = negotiator
+        self.neighbours: dict[int, _Neighbour] = {}
+        self.hands: dict[int, _Hand] = {}
+        self.heard: dict[str, float] = {}
+        self.sequence: PickPlaceSequence | None = None
+        self.rest_position = (
+            self.ctrl.virtual.kinematics().tool.copy() if rest_position is None
+            else np.asarray(rest_position, dtype=float)
+        )
+        self.status = Status.IDLE
+        self.finished = False
+        self.events: list[tuple[float, str, dict]] = []
+        self.cycle = 0
+        self.dropped_messages = 0
+        self.last: ControlOutput | None = None
+        self._foreign = np.zeros((0, 3))
+        self._foreign_dirty = True
+
+    # ---------------------------------------------------------------- messages
+    def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
+        changed = False
+        for msg in self._subs["state"].drain():
+            if not isinstance(msg, RobotState):
+                self.dropped_messages += 1
+                continue
+            if msg.robot_id == self.id:
+                continue
+            nb = self.neighbours.get(msg.robot_id)
+            if nb is not None and msg.seq <= nb.state.seq:
+                continue  # late or duplicated: keep the newest
+            self.neighbours[msg.robot_id] = _Neighbour(msg, t)
+            self.heard[f"robot/{msg.robot_id}"] = t
+            changed = True
+        for msg in self._subs["claim"].drain():
+            try:
+                self.book.ingest(msg)
+            except (MessageError, ConfigError) as exc:
+                self.dropped_messages += 1
+                log.warning("robot %d dropped a bad claim: %s", self.id, exc)
+                continue
+            self.heard[msg.agent_id] = max(self.heard.get(msg.agent_id, t), t)
+        for msg in self._subs["hand"].drain():
+            if not isinstance(msg, HandObservation):
+                self.dropped_messages += 1
+                continue
+            old = self.hands.get(msg.human_id)
+            if old is not None and msg.t_capture <= old.obs.t_capture:
+                continue
+            vel = np.zeros((N_HAND_KEYPOINTS, 3))
+            if old is not None:
+                vel = (msg.keypoints - old.obs.keypoints) / (msg.t_capture - old.obs.t_capture)
+            self.hands[msg.human_id] = _Hand(msg, vel, t)
+        neg = [m for m in self._subs["negotiation"].drain()
+               if isinstance(m, NegotiationBid | PriorityRelease)]
+        return neg, changed
+
+    def _expire(self, t: float) -> None:
+        lease = self.config.lease_s
+        for agent, t_heard in list(self.heard.items()):
+            if t - t_heard > lease:
+                log.info("robot %d: no message from %s for %.2f s: releasing its claims",
+                         self.id, agent, t - t_heard)
+                self.book.drop_agent(agent)
+                self.events.append((t, "lease_expired", {"agent": agent}))
+                del self.heard[agent]
+
+    def _publish(self, msgs) -> None:
+        for m in msgs:
+            self.transport.publish(Claim.TOPIC, m)
+
+    # ---------------------------------------------------------------- task
+    def _task(self, t: float, tool: np.ndarray) -> None:
+        if self.finished:
+            return
+        if self.sequence is None:
+            res = self.selector.resolve(self.book, t)
+            if res.state is PairState.IDLE:
+                pair = self.selector.next_pair(self.book, t)
+                if pair is None:
+                    if self.selector.finished(self.book) or not self._work_left():
+                        self._finish(t)
+                    return
+                self._publish(pair.claims)
+                return
+            self._publish(res.claims)
+            if res.state is PairState.CONFIRMED:
+                b, c = res.pair.block, res.pair.cell
+                p = self.config.task
+                self.sequence = PickPlaceSequence(
+                    self.layout.blocks[b], self.layout.cell_centers()[c], p.approach_height,
+                    p.grasp_time_s, p.release_time_s, p.reach_tolerance_m,
+                )
+                self.ctrl.set_target(self.sequence.target, t)
+                self.events.append((t, "pair", {"block": b, "cell": c}))
+            return
+        seq = self.sequence
+        before = seq.step
+        upd = seq.update(t, tool, self.ctrl.goal_settled(t))
+        for ev in upd.events:
+            pair = self.selector.current
+            info = {"block": pair.block, "cell": pair.cell} if pair else {}
+            self.events.append((t, ev.value, info))
+            if ev.value == "released":
+                self._publish(self.selector.complete(self.book, t))
+        if seq.done:
+            self.sequence = None
+        elif seq.step != before and not np.array_equal(upd.target, self.ctrl.target):
+            self.ctrl.set_target(upd.target, t)
+
+    def _work_left(self) -> bool:
+        return False
+
+    def _finish(self, t: float) -> None:
+        self.finished = True
+        self.ctrl.set_target(self.rest_position, t)
+        self.events.append((t, "finished", {}))
+
+    @property
+    def holding(self) -> int:
+        if self.sequence is not None and self.sequence.holding and self.selector.current:
+            return self.selector.current.block
+        return -1
+
+    def current_status(self) -> Status:
+        if self.finished:
+            return Status.RESTING
+        if self.sequence is None:
+            return Status.IDLE
+        return self.sequence.status
+
+    # ---------------------------------------------------------------- control
+    def foreign_points(self) -> np.ndarray:
+        if self._foreign_dirty:
+            pts = [nb.state.points for nb in self.neighbours.values()]
+            self._foreign = np.concatenate(pts) if pts else np.zeros((0, 3))
+            self._foreign_dirty = False
+        return self._foreign
+
+    def hand_arrays(self, t: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """Perceived hands (H, 21, 3) and velocities; stale hands are held (never forgotten)."""
+        if not self.hands:
+            return np.zeros((0, N_HAND_KEYPOINTS, 3)), None
+        kps = np.stack([h.obs.keypoints for h in self.hands.values()])
+        vel = np.stack([h.velocity for h in self.hands.values()])
+        return kps, vel
+
+    def step(self, t: float, q_measured: np.ndarray) -> np.ndarray:
+        """One control cycle at time ``t`` with the arm at ``q_measured``; returns ``q_d``."""
+        q_measured = np.asarray(q_measured, dtype=float)
+        if q_measured.shape != (NQ,) or not np.isfinite(q_measured).all():
+            raise ConfigError("q_measured", q_measured, "must be 6 finite joint angles")
+        neg_msgs, changed = self._drain(t)
+        if changed:
+            self._foreign_dirty = True
+        if self.cycle % 50 == 0:
+            self._expire(t)
+        tool = self.ctrl.virtual.kinematics().tool if self.last is None else self.last.tool
+        self._task(t, tool)
+        goal_active, avoid_active = True, True
+        if self.negotiator is not None:
+            goal_active, avoid_active = self.negotiator.mode(self, t, neg_msgs)
+        hands, hand_vel = self.hand_arrays(t)
+        z_tool = None
+        if self.holding >= 0 and (self.sequence is None or self.sequence.step != 5):
+            z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
+        obs = Observation(
+            q_measured=q_measured, robot_points=self.foreign_points(), hands=hands,
+            hand_velocities=hand_vel, goal_active=goal_active,
+            robot_avoidance_active=avoid_active, tool_table_z=z_tool,
+        )
+        out = self.ctrl.step(obs, t, self.config.dt)
+        self.last = out
+        self.status = self.current_status()
+        if self.cycle % self.config.state_period == 0:
+            self.transport.publish(
+                f"{RobotState.TOPIC}/{self.id}",
+                RobotState(self.id, t, self.cycle, out.points, out.tool, self.status,
+                           self.holding, bool(self.negotiator is not None
+                                              and self.negotiator.prioritised)),
+            )
+        self.cycle += 1
+        return out.q_d

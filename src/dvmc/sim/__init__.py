@@ -1,0 +1,19 @@
+"""The simulated workcell: scenarios, the world that steps every agent, run outputs."""
+
+from dvmc.sim.output import summary_dict, write_outputs
+from dvmc.sim.scenario import (
+    RobotSpec,
+    RunSettings,
+    Scenario,
+    default_scenario,
+    load_scenario,
+    paper_tables,
+    scenario_from_dict,
+)
+from dvmc.sim.world import RunResult, World, segment_distances
+
+__all__ = [
+    "RobotSpec", "RunResult", "RunSettings", "Scenario", "World", "default_scenario",
+    "load_scenario", "paper_tables", "scenario_from_dict", "segment_distances", "summary_dict",
+    "write_outputs",
+]

@@ -1,0 +1,98 @@
+"""Run outputs: ``summary.json``, ``timeseries.npz``, ``events.csv``.
+
+``timeseries.npz`` (``numpy.load``; no dvmc needed), sampled at the run's log rate; R robots in
+the order of ``robot_ids``, T samples:
+
+=================  ===========  ==================================================
+key                shape        meaning
+=================  ===========  ==================================================
+``t``              (T,)         simulated time [s]
+``robot_ids``      (R,)         robot ids
+``tool``           (T, R, 3)    physical tool centre point [m]
+``points``         (T, R, 12, 3) physical body points [m]
+``tool_goal``      (T, R, 3)    the moving (filtered) goal x_g(t) [m]
+``tool_target``    (T, R, 3)    the current waypoint x_goal [m]
+``q`` / ``q_d``    (T, R, 6)    measured joints / joint target [rad]
+``status``         (T, R)       status code, names in ``status_names``
+``rho``            (T, R)       stall metric ρ [N]
+``prioritised``    (T, R)       robot holds the priority
+``yielding``       (T, R)       robot suspends its goal for another's priority
+``forces``         (T, R, G, 3) net force per component group [N], names in ``force_groups``
+``block_pos``      (T, 16, 3)   block centres [m]
+=================  ===========  ==================================================
+
+``events.csv``: ``t,source,kind,details`` with ``details`` a JSON object (placed, grasped,
+collision, negotiation, lease_expired, ...). ``pandas.read_csv`` reads it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvmc.sim.world import RunResult
+
+
+def summary_dict(res: RunResult) -> dict[str, Any]:
+    sc = res.scenario
+    negotiations = [e for e in res.events if e[2] == "agent_negotiation"]
+    counts: dict[str, int] = {}
+    for info in res.agents_info.values():
+        for rid, c in info.get("priority_counts", {}).items():
+            counts[rid] = max(counts.get(rid, 0), c)
+    d = {
+        "completion_time_s": _r(res.completion_time_s),
+        "blocks_placed": res.blocks_placed,
+        "blocks_total": sc.layout.n_blocks,
+        "deadlocked": res.deadlocked,
+        "deadlock_reason": res.deadlock_reason,
+        "collisions": len(res.collisions),
+        "d_min_rr_m": _r(res.d_min_rr_m),
+        "double_takes": res.double_takes,
+        "seed": sc.seed,
+        "robots": sc.n_robots,
+        "scenario": sc.scenario,
+        "preset": sc.preset,
+        "negotiation_enabled": sc.negotiation,
+        "priority_counts": counts,
+        "negotiations": len({(e[3].get("round"), e[3].get("winner")) for e in negotiations}),
+        "sim_time_s": _r(res.t_end),
+        "wall_time_s": _r(res.wall_time_s),
+        "realtime_factor": _r(res.realtime_factor),
+        "placements": {str(b): c for b, c in sorted(res.placements.items())},
+        "agents": res.agents_info,
+        "source": sc.source,
+    }
+    return d
+
+
+def _r(x: float | None) -> float | None:
+    if x is None or not math.isfinite(x):
+        return None
+    return round(float(x), 6)
+
+
+def write_outputs(res: RunResult, out_dir: str | Path) -> Path:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary_dict(res), indent=2) + "\n")
+    np.savez_compressed(out / "timeseries.npz", **res.series)
+    with open(out / "events.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "source", "kind", "details"])
+        for t, src, kind, info in res.events:
+            w.writerow([f"{t:.4f}", src, kind, json.dumps(info, default=_json_default)])
+    return out
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)

@@ -1,0 +1,327 @@
+"""Scenarios: the workcell, its robots and the run settings, from TOML or from defaults.
+
+A scenario file (TOML) — every key optional, unknown keys refused::
+
+    seed = 0
+    scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
+    preset = "medium"         # controller parameter set of the paper's Table II/III
+    robots = 2                # number of robots when no [[robot]] tables are given (1-4)
+    negotiation = true        # stall detection + priority negotiation (dvmc.negotiation)
+
+    [run]
+    dt = 0.002                # control cycle [s] (500 Hz)
+    max_time_s = 600.0        # simulated-time cap
+    no_progress_timeout_s = 60.0   # deadlocked if no block is placed for this long
+    wall_clock_limit_s = 0.0  # 0: no wall-clock cap
+    log_rate_hz = 50.0
+    collision_check_period = 5     # cycles between physical collision checks
+
+    [task]                    # dvmc.agent.TaskParams
+    approach_height = 0.10
+    grasp_time_s = 0.5
+    release_time_s = 0.5
+    reach_tolerance_m = 0.01
+
+    [layout]
+    grid_center = [0.0, 0.0, 0.0]
+    blocks = [[x, y, z], ...] # 16 block centres; default: Layout.paper_default()
+
+    [[robot]]                 # one table per robot (ids 1..n); defaults: the paper's Fig. 4
+    id = 1
+    base = [-0.5, 0.0, 0.0]
+    yaw_deg = 0.0
+    goal_stiffness = 2000.0   # any preset key may be overridden per robot
+    avoids_robots = true
+
+Default placement (paper Fig. 4): robots 1 and 2 face each other across the table on the x axis,
+robots 3 and 4 sit on the two remaining sides, each base 0.5 m from the grid centre and turned
+toward it.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvmc.agent import TaskParams
+from dvmc.components import GaussianSpring, TanhSpring, UnilateralSaturatingDamper
+from dvmc.controller import ControllerParams
+from dvmc.errors import ConfigError, as_points, check_finite, check_int, check_keys
+from dvmc.robot import Q_HOME, UR5Model
+from dvmc.task import Grid, Layout
+
+BASE_DISTANCE = 0.5
+#: (base position, yaw) of robots 1-4, each facing the grid centre (paper Fig. 4).
+DEFAULT_BASES: tuple[tuple[tuple[float, float, float], float], ...] = (
+    ((-BASE_DISTANCE, 0.0, 0.0), 0.0),
+    ((BASE_DISTANCE, 0.0, 0.0), math.pi),
+    ((0.0, -BASE_DISTANCE, 0.0), math.pi / 2),
+    ((0.0, BASE_DISTANCE, 0.0), -math.pi / 2),
+)
+MIN_BASE_SEPARATION = 0.3
+PRESET_KEYS = (
+    "goal_stiffness", "goal_f_max", "goal_speed", "goal_damping", "robot_avoid_stiffness",
+    "robot_avoid_f_max", "human_avoid_sigma", "human_avoid_f_max", "damper", "avoids_robots",
+)
+
+
+@lru_cache(maxsize=1)
+def paper_tables() -> dict[str, Any]:
+    """The parameter tables of the paper's appendix (``dvmc/configs/paper_tables.toml``)."""
+    text = resources.files("dvmc").joinpath("configs/paper_tables.toml").read_text()
+    return tomllib.loads(text)
+
+
+def controller_params(values: dict[str, Any], field_prefix: str = "") -> ControllerParams:
+    """Build :class:`ControllerParams` from preset-style keys (see ``paper_tables.toml``)."""
+    check_keys(field_prefix.rstrip("."), values, PRESET_KEYS)
+    base = ControllerParams()
+    g = TanhSpring(
+        stiffness=_num(values, "goal_stiffness", base.goal_spring.stiffness, field_prefix),
+        f_max=_num(values, "goal_f_max", base.goal_spring.f_max, field_prefix),
+    ) if ("goal_stiffness" in values or "goal_f_max" in values) else base.goal_spring
+    if "goal_stiffness" in values and values["goal_stiffness"] <= 0:
+        raise ConfigError(f"{field_prefix}goal_stiffness", values["goal_stiffness"],
+                          "must be > 0 (the goal spring attracts)")
+    avoid: GaussianSpring | None = base.robot_avoidance
+    if "robot_avoid_stiffness" in values or "robot_avoid_f_max" in values:
+        k = _num(values, "robot_avoid_stiffness", -900.0, field_prefix)
+        f = _num(values, "robot_avoid_f_max", -40.0, field_prefix)
+        if k >= 0:
+            raise ConfigError(f"{field_prefix}robot_avoid_stiffness", k, "must be < 0 (repulsive)")
+        avoid = GaussianSpring(stiffness=k, f_max=f)
+    if not values.get("avoids_robots", True):
+        avoid = None
+    human = base.human_avoidance
+    if "human_avoid_sigma" in values or "human_avoid_f_max" in values:
+        f = _num(values, "human_avoid_f_max", -60.0, field_prefix)
+        if f >= 0:
+            raise ConfigError(f"{field_prefix}human_avoid_f_max", f, "must be < 0 (repulsive)")
+        human = GaussianSpring(sigma=_num(values, "human_avoid_sigma", 0.18, field_prefix),
+                               f_max=f)
+    damper = None
+    if values.get("damper"):
+        d = paper_tables()["damper"]
+        damper = UnilateralSaturatingDamper(c0=d["c0"], radius=d["radius"], f_max=d["f_max"])
+    return replace(
+        base, goal_spring=g, robot_avoidance=avoid, human_avoidance=human, human_damper=damper,
+        goal_speed=_num(values, "goal_speed", base.goal_speed, field_prefix),
+        goal_damping=_num(values, "goal_damping", base.goal_damping, field_prefix),
+    )
+
+
+def _num(values: dict[str, Any], key: str, default: float, prefix: str) -> float:
+    return check_finite(prefix + key, values.get(key, default))
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot of the workcell: id, base pose and its controller parameters."""
+
+    id: int
+    base: tuple[float, float, float]
+    yaw: float
+    params: ControllerParams = field(default_factory=ControllerParams)
+
+    @property
+    def agent_id(self) -> str:
+        return f"robot/{self.id}"
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    dt: float = 0.002
+    max_time_s: float = 600.0
+    no_progress_timeout_s: float = 60.0
+    wall_clock_limit_s: float = 0.0
+    log_rate_hz: float = 50.0
+    collision_check_period: int = 5
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz"):
+            v = check_finite(name, getattr(self, name))
+            if v <= 0:
+                raise ConfigError(f"run.{name}", v, "must be > 0")
+        if check_finite("run.wall_clock_limit_s", self.wall_clock_limit_s) < 0:
+            raise ConfigError("run.wall_clock_limit_s", self.wall_clock_limit_s, "must be >= 0")
+        check_int("run.collision_check_period", self.collision_check_period, minimum=1)
+        if self.dt > 0.01:
+            raise ConfigError("run.dt", self.dt, "must be <= 0.01 s (100 Hz) for stability")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete, validated description of one run."""
+
+    robots: tuple[RobotSpec, ...]
+    layout: Layout
+    scenario: str = "A"
+    seed: int = 0
+    preset: str = "medium"
+    negotiation: bool = True
+    run: RunSettings = field(default_factory=RunSettings)
+    task: TaskParams = field(default_factory=TaskParams)
+    source: str = "defaults"
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robots)
+
+
+_TOP_KEYS = ("seed", "scenario", "preset", "robots", "robot", "negotiation", "run", "task",
+             "layout")
+
+
+def default_scenario(
+    robots: int = 2, scenario: str = "A", seed: int = 0, preset: str = "medium",
+    negotiation: bool = True, **run: Any,
+) -> Scenario:
+    """The paper's setting with ``robots`` UR5s (Fig. 4 placement)."""
+    data: dict[str, Any] = {"robots": robots, "scenario": scenario, "seed": seed,
+                            "preset": preset, "negotiation": negotiation}
+    if run:
+        data["run"] = run
+    return scenario_from_dict(data)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; errors name the offending key."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError("scenario file", str(p), "does not exist") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("scenario file", str(p), f"is not valid TOML ({exc})") from exc
+    return scenario_from_dict(data, source=str(p))
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenario:
+    check_keys("", data, _TOP_KEYS)
+    seed = check_int("seed", data.get("seed", 0), minimum=0)
+    sc = data.get("scenario", "A")
+    if sc not in ("A", "B", "checkerboard"):
+        raise ConfigError("scenario", sc, "must be 'A', 'B' or 'checkerboard'")
+    preset_name = data.get("preset", "medium")
+    presets = paper_tables()["presets"]
+    if preset_name not in presets:
+        raise ConfigError("preset", preset_name, f"must be one of {', '.join(presets)}")
+    preset = dict(presets[preset_name])
+    negotiation = data.get("negotiation", True)
+    if not isinstance(negotiation, bool):
+        raise ConfigError("negotiation", negotiation, "must be true or false")
+
+    run_d = data.get("run", {})
+    check_keys("run", run_d, RunSettings.__dataclass_fields__)
+    run = RunSettings(**run_d)
+    task_d = data.get("task", {})
+    check_keys("task", task_d, TaskParams.__dataclass_fields__)
+    task = TaskParams(**task_d)
+
+    lay_d = data.get("layout", {})
+    check_keys("layout", lay_d, ("grid_center", "blocks"))
+    center = as_points("layout.grid_center", lay_d.get("grid_center", (0.0, 0.0, 0.0))).reshape(3)
+    if "blocks" in lay_d:
+        layout = Layout(Grid(center=tuple(center)), as_points("layout.blocks", lay_d["blocks"]))
+    else:
+        layout = Layout.paper_default(center=tuple(center))
+
+    robot_tables = data.get("robot")
+    if robot_tables is None:
+        n = check_int("robots", data.get("robots", 2), minimum=1)
+        if n > 4:
+            raise ConfigError("robots", n, "must be 1-4 without [[robot]] tables")
+        robot_tables = [{"id": i + 1} for i in range(n)]
+    elif "robots" in data and data["robots"] != len(robot_tables):
+        raise ConfigError("robots", data["robots"],
+                          f"disagrees with the {len(robot_tables)} [[robot]] tables")
+    if not isinstance(robot_tables, list) or not robot_tables:
+        raise ConfigError("robot", robot_tables, "must be a non-empty array of tables")
+    specs = []
+    for k, rt in enumerate(robot_tables):
+        pre = f"robot[{k}]."
+        if not isinstance(rt, dict):
+            raise ConfigError(f"robot[{k}]", rt, "must be a table")
+        check_keys(f"robot[{k}]", rt, ("id", "base", "yaw_deg") + PRESET_KEYS)
+        rid = check_int(pre + "id", rt.get("id", k + 1), minimum=1)
+        if "base" in rt:
+            base = tuple(as_points(pre + "base", rt["base"]).reshape(3).tolist())
+        elif rid <= 4:
+            base = DEFAULT_BASES[rid - 1][0]
+        else:
+            raise ConfigError(pre + "base", None, "is required for robot ids above 4")
+        yaw = (math.radians(check_finite(pre + "yaw_deg", rt["yaw_deg"])) if "yaw_deg" in rt
+               else _facing_yaw(base, center))
+        overrides = {k2: v for k2, v in rt.items() if k2 in PRESET_KEYS}
+        params = controller_params({**preset, **overrides}, pre)
+        specs.append(RobotSpec(rid, base, yaw, params))
+    ids = [s.id for s in specs]
+    if len(set(ids)) != len(ids):
+        raise ConfigError("robot.id", ids, "must be unique")
+    for i in range(len(specs)):
+        for j in range(i + 1, len(specs)):
+            d = math.dist(specs[i].base[:2], specs[j].base[:2])
+            if d < MIN_BASE_SEPARATION:
+                raise ConfigError(
+                    f"robot[{j}].base", list(specs[j].base),
+                    f"overlaps robot {specs[i].id} (bases {d:.3f} m apart, "
+                    f"minimum {MIN_BASE_SEPARATION} m)",
+                )
+    scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
+                    negotiation, run, task, source)
+    check_reach(scen)
+    return scen
+
+
+def _facing_yaw(base: tuple[float, float, float], center: np.ndarray) -> float:
+    return math.atan2(center[1] - base[1], center[0] - base[0])
+
+
+def robot_model(spec: RobotSpec) -> UR5Model:
+    return UR5Model(spec.base, spec.yaw)
+
+
+@lru_cache(maxsize=64)
+def _reachable(base: tuple[float, float, float], yaw: float, target: tuple[float, ...]) -> bool:
+    model = UR5Model(base, yaw)
+    try:
+        model.inverse_kinematics(np.array(target), home_configuration(model))
+    except ConfigError:
+        return False
+    return True
+
+
+def check_reach(scen: Scenario) -> None:
+    """Every block and cell must be reachable (grasp height and above) by at least one robot."""
+    h = scen.task.approach_height
+    pts = [("layout.blocks", i, b) for i, b in enumerate(scen.layout.blocks)]
+    pts += [("cell", i, c) for i, c in enumerate(scen.layout.cell_centers())]
+    for name, i, p in pts:
+        ok = any(
+            _reachable(s.base, s.yaw, tuple(p.tolist()))
+            and _reachable(s.base, s.yaw, tuple((p + (0, 0, h)).tolist()))
+            for s in scen.robots
+        )
+        if not ok:
+            raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's reach")
+
+
+def home_configuration(model: UR5Model) -> np.ndarray:
+    """:data:`~dvmc.robot.Q_HOME` (the joint angles are relative to the robot's own base)."""
+    return Q_HOME.copy()
+
+
+def rest_position(spec: RobotSpec, layout: Layout) -> np.ndarray:
+    """Where a robot waits with nothing to do: 0.22 m in front of its base, 0.3 m up."""
+    c = layout.grid.center_array
+    b = np.asarray(spec.base)
+    u = (c - b)[:2]
+    u = u / np.linalg.norm(u)
+    return np.array([b[0] + 0.22 * u[0], b[1] + 0.22 * u[1], c[2] + 0.30])
