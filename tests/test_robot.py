@@ -418,6 +418,7 @@ def test_servo_respects_speed_limits_and_converges(ur5: UR5Model, dt: float,
         speed = np.abs(q - prev) / dt
         assert np.all(speed <= v_max * (1 + 1e-12))
         assert np.all(np.abs(arm.dq) <= v_max * (1 + 1e-12))
+        np.testing.assert_allclose(arm.dq, (q - prev) / dt, rtol=1e-9, atol=1e-12)
         # approaches monotonically, never overshoots
         assert np.all(np.abs(q_d - q) <= np.abs(q_d - prev) + 1e-15)
         assert np.all(np.sign(q_d - q) * np.sign(q_d - prev) >= 0)
@@ -446,6 +447,11 @@ def test_servo_enforces_joint_limits(ur5: UR5Model) -> None:
         arm.step(q_d, 0.002)
     assert arm.q[2] == pytest.approx(ur5.q_upper[2])
     assert np.all(arm.q <= ur5.q_upper) and np.all(arm.q >= ur5.q_lower)
+    # pinned at the limit, the arm does not move, and it reports so
+    q_before = arm.q.copy()
+    arm.step(q_d, 0.002)
+    np.testing.assert_array_equal(arm.q, q_before)
+    assert arm.dq[2] == 0.0
 
 
 def test_urdf_speed_limits_are_the_ur5s(ur5: UR5Model) -> None:

@@ -39,6 +39,7 @@ from dvmc.messages import (
     RobotState,
     Status,
 )
+from dvmc.negotiation import OwnInfo
 from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
 
@@ -158,6 +159,8 @@ class RobotAgent:
         self.last: ControlOutput | None = None
         self._foreign = np.zeros((0, 3))
         self._foreign_dirty = True
+        self._goal_was_active = True
+        self._n_logged = 0
 
     # ---------------------------------------------------------------- messages
     def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
@@ -271,6 +274,37 @@ class RobotAgent:
             return Status.IDLE
         return self.sequence.status
 
+    # ---------------------------------------------------------------- negotiation
+    def _negotiate(self, t: float, tool: np.ndarray, msgs) -> tuple[bool, bool]:
+        neg = self.negotiator
+        foreign = self.foreign_points()
+        nearest = (float(np.sqrt(((foreign - tool) ** 2).sum(axis=1)).min()) if len(foreign)
+                   else float("inf"))
+        status = self.current_status()
+        target = self.ctrl.target
+        own = OwnInfo(
+            rho=self.last.rho if self.last is not None else 0.0,
+            resting=self.finished,
+            handling=self.sequence is not None and self.sequence.handling,
+            nearest_robot_m=nearest,
+            target=target,
+            target_distance_m=float(np.linalg.norm(target - tool)),
+            position=tool,
+        )
+        holder_alive = True
+        if neg.holder is not None and neg.holder != self.id:
+            nb = self.neighbours.get(neg.holder)
+            holder_alive = nb is not None and t - nb.t_heard <= neg.params.lease_s
+        mode, out = neg.update(t, own, msgs, holder_alive=holder_alive)
+        for m in out:
+            topic = (f"negotiation/bid/{self.id}" if isinstance(m, NegotiationBid)
+                     else f"negotiation/release/{self.id}")
+            self.transport.publish(topic, m)
+        while self._n_logged < len(neg.log):
+            self.events.append((t, "negotiation", neg.log[self._n_logged]))
+            self._n_logged += 1
+        return mode
+
     # ---------------------------------------------------------------- control
     def foreign_points(self) -> np.ndarray:
         if self._foreign_dirty:
@@ -301,7 +335,10 @@ class RobotAgent:
         self._task(t, tool)
         goal_active, avoid_active = True, True
         if self.negotiator is not None:
-            goal_active, avoid_active = self.negotiator.mode(self, t, neg_msgs)
+            goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
+            if goal_active and not self._goal_was_active:
+                self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
+        self._goal_was_active = goal_active
         hands, hand_vel = self.hand_arrays(t)
         z_tool = None
         if self.holding >= 0 and (self.sequence is None or self.sequence.step != 5):

@@ -68,7 +68,7 @@ class ControllerParams:
         default_factory=lambda: GaussianSpring(sigma=0.18, f_max=-60.0)
     )
     human_damper: UnilateralSaturatingDamper | None = None
-    table: PlaneBarrier = field(default_factory=lambda: PlaneBarrier(f_max=15.0, sigma=0.01))
+    table: PlaneBarrier = field(default_factory=lambda: PlaneBarrier(f_max=60.0, sigma=0.01))
     table_clearance: float = 0.05
     table_z: float = 0.0
     virtual: VirtualRobotParams = field(default_factory=VirtualRobotParams)

@@ -54,6 +54,7 @@ from dvmc.agent import TaskParams
 from dvmc.components import GaussianSpring, TanhSpring, UnilateralSaturatingDamper
 from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError, as_points, check_finite, check_int, check_keys
+from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
 from dvmc.task import Grid, Layout
 
@@ -169,6 +170,7 @@ class Scenario:
     run: RunSettings = field(default_factory=RunSettings)
     task: TaskParams = field(default_factory=TaskParams)
     source: str = "defaults"
+    negotiation_params: NegotiationParams = field(default_factory=NegotiationParams)
 
     @property
     def n_robots(self) -> int:

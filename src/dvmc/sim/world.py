@@ -31,6 +31,7 @@ import numpy as np
 
 from dvmc.agent import AgentConfig, RobotAgent
 from dvmc.messages import RobotState
+from dvmc.negotiation import Negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
 from dvmc.task import assign, placement_order

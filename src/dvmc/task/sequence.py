@@ -63,8 +63,10 @@ class PickPlaceSequence:
     A move step ends on the :meth:`update` where ``‖tool - target‖ ≤ reach_tolerance_m`` and the
     caller says its goal filter has settled; at most one move step ends per update. A dwell
     starts at the time of the update that ended the move before it and ends on the first update
-    with ``t - t_start ≥ dwell - 1e-9`` (a zero dwell ends in the same update). Each event is
-    reported exactly once.
+    with ``t - t_start ≥ dwell - 1e-9`` (a zero dwell ends in the same update). If the tool
+    leaves ``2·reach_tolerance_m`` of the dwell's waypoint (pushed away by another agent), the
+    dwell starts again when it is back: a block is only grasped or released in place. Each event
+    is reported exactly once.
 
     Validation: positions finite ``(3,)``; ``reach_tolerance_m > 0``;
     ``approach_height > reach_tolerance_m`` (so consecutive waypoints are distinguishable);
@@ -132,6 +134,12 @@ class PickPlaceSequence:
         return self._holding
 
     @property
+    def handling(self) -> bool:
+        """True during the grasping or releasing motion: descent to, and dwell at, the grasp or
+        place position (steps 1, 2, 5, 6) — the motions rule (ii) of the negotiation protects."""
+        return self._step in (1, 2, 5, 6)
+
+    @property
     def status(self) -> Status:
         return Status.IDLE if self.done else self._steps[self._step].status
 
@@ -165,6 +173,10 @@ class PickPlaceSequence:
                     break
                 moved = True
             else:
+                dist = float(np.linalg.norm(tool - self._waypoints[st.waypoint]))
+                if dist > 2.0 * self.reach_tolerance_m:
+                    self._dwell_start = None  # pushed away mid-dwell: grasp/release restarts
+                    break
                 if self._dwell_start is None:
                     self._dwell_start = t
                 if t - self._dwell_start < st.dwell_s - _EPS:

@@ -1,0 +1,313 @@
+"""Stall detection and decentralised priority negotiation (paper Section III-B).
+
+Stall detection
+---------------
+A robot is *in stall* when its stall metric ρ (eq. 5, computed by the controller from its
+component forces) has stayed above ``rho_threshold`` (4.0 N) for ``stall_hold_s`` (debounce,
+default 0.3 s; a single-cycle spike — e.g. when a new waypoint starts — is not a stall).
+:class:`StallDetector` implements this; ``stall_hold_s = 0`` gives the paper's raw test.
+
+The protocol (no coordinator)
+-----------------------------
+Every robot runs the same :class:`Negotiator`, fed with its own situation (:class:`OwnInfo`) and the
+negotiation messages it receives; it returns its mode and the messages to publish.
+
+* **Epochs.** Each robot counts completed priority periods, its *epoch*. A round's identifier is
+  the epoch in which it is held, so every participant names the same round the same way. A
+  message from a later epoch moves a lagging robot forward (it missed a release).
+* **Bidding.** Only when no robot is prioritised, a robot bids (:class:`~dvmc.messages.
+  NegotiationBid`) if it is in stall, or — rule (ii), applied also without stall — if it is
+  grasping or releasing within ``proximity_m`` of the closest robot. A bid carries the flags of
+  rules (i)-(iii), the robot's counter ``c_i`` and its tool position.
+* **Closing.** A round's bid set is every bid of that round stamped within ``window_s`` of the
+  round's earliest bid. Each robot decides at local time ``t_first + window_s + settle_s``;
+  ``settle_s`` must exceed the worst message latency (the same assumption as block claims), so by
+  then every robot holds the same set and computes the same winner. A robot that stops answering
+  simply contributes no bid: it delays nobody beyond the window.
+* **The rules**, applied to the bid set in order: (i) resting robots are never prioritised;
+  (ii) robots handling a block near another robot; (iii) robots within ``near_target_m`` (6 cm) of
+  their target; (iv) otherwise all remaining bidders. Within the chosen group the winner is drawn
+  with ``P(i) = exp(-α c_i) / Σ_j exp(-α c_j)`` from a generator seeded with
+  ``(seed, round id)``: every robot draws the same number. A group of one needs no draw.
+* **Priority.** The winner drops its robot-avoidance springs and goes to its goal (human
+  avoidance stays); every other robot within ``local_radius_m`` of it (all, by default) suspends
+  its goal spring and only avoids. The winner increments its counter and, when it reaches the
+  target it had at the decision (or its target changes, or ``max_priority_s`` passes), publishes
+  :class:`~dvmc.messages.PriorityRelease`; everyone resumes and the epoch advances.
+* **Faults.** If the prioritised robot falls silent (no state heard for ``lease_s``) or keeps the
+  priority beyond ``max_priority_s + lease_s``, the others end its period themselves.
+  Late bids for past epochs are ignored; bids arriving in any order give the same set.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dvmc.errors import ConfigError, check_positive
+from dvmc.messages import NegotiationBid, PriorityRelease
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class NegotiationParams:
+    """Parameters of stall detection and negotiation (defaults: the paper's where it gives one)."""
+
+    rho_threshold: float = 4.0        # N (paper)
+    stall_hold_s: float = 0.3         # debounce
+    proximity_m: float = 0.25         # rule (ii): handling this close to the closest robot
+    near_target_m: float = 0.06       # rule (iii) (paper: 6 cm)
+    alpha: float = 1.0                # rule (iv) bias
+    window_s: float = 0.05            # bids collected this long after a round's first bid
+    settle_s: float = 0.02            # > worst message latency
+    max_priority_s: float = 8.0       # a priority period never lasts longer
+    lease_s: float = 1.0              # silent prioritised robot: period ended by the others
+    local_radius_m: float | None = None  # only robots this close take part / yield (None: all)
+    reach_tolerance_m: float = 0.02   # the winner "reached its goal"
+
+    def __post_init__(self) -> None:
+        for name in ("rho_threshold", "proximity_m", "near_target_m", "alpha", "window_s",
+                     "settle_s", "max_priority_s", "lease_s", "reach_tolerance_m"):
+            check_positive(name, getattr(self, name))
+        check_positive("stall_hold_s", self.stall_hold_s, allow_zero=True)
+        if self.local_radius_m is not None:
+            check_positive("local_radius_m", self.local_radius_m)
+
+
+class StallDetector:
+    """``stalled`` once ρ > threshold has held continuously for ``hold_s`` (debounce)."""
+
+    def __init__(self, threshold: float = 4.0, hold_s: float = 0.3) -> None:
+        self.threshold = check_positive("threshold", threshold)
+        self.hold_s = check_positive("hold_s", hold_s, allow_zero=True)
+        self._since: float | None = None
+        self.stalled = False
+        self.detected_at: float | None = None
+
+    def update(self, t: float, rho: float) -> bool:
+        if not math.isfinite(rho):
+            raise ConfigError("rho", rho, "must be finite")
+        if rho > self.threshold:
+            if self._since is None:
+                self._since = t
+            if not self.stalled and t - self._since >= self.hold_s - 1e-12:
+                self.stalled = True
+                self.detected_at = t
+        else:
+            self._since = None
+            self.stalled = False
+        return self.stalled
+
+
+@dataclass(frozen=True)
+class OwnInfo:
+    """A robot's own situation, given to its negotiator each cycle."""
+
+    rho: float
+    resting: bool
+    handling: bool             # grasping or releasing
+    nearest_robot_m: float     # to the closest point of any other robot
+    target: np.ndarray         # current waypoint
+    target_distance_m: float
+    position: np.ndarray       # tool
+
+
+@dataclass(frozen=True)
+class Decision:
+    round_id: int
+    winner: int | None
+    rule: str                  # "ii", "iii", "iv", or "none" (only resting bidders)
+    participants: tuple[int, ...]
+    probabilities: dict[int, float]
+
+
+def decide(bids: list[NegotiationBid], params: NegotiationParams, seed: int) -> Decision:
+    """The winner of one round from its bid set (pure: every robot computes the same)."""
+    if not bids:
+        raise ConfigError("bids", bids, "must not be empty")
+    round_id = bids[0].round_id
+    by_robot: dict[int, NegotiationBid] = {}
+    for b in sorted(bids, key=lambda b: (b.robot_id, b.t)):
+        by_robot.setdefault(b.robot_id, b)  # a robot's first bid in the round counts
+    ordered = [by_robot[k] for k in sorted(by_robot)]
+    participants = tuple(b.robot_id for b in ordered)
+    eligible = [b for b in ordered if not b.resting]                        # rule (i)
+    if not eligible:
+        return Decision(round_id, None, "none", participants, {})
+    group = [b for b in eligible if b.handling and b.nearest_robot_m < params.proximity_m]
+    rule = "ii"
+    if not group:
+        group = [b for b in eligible if b.target_distance_m < params.near_target_m]
+        rule = "iii"
+    if not group:
+        group, rule = eligible, "iv"
+    c = np.array([b.count for b in group], dtype=float)
+    w = np.exp(-params.alpha * (c - c.min()))
+    p = w / w.sum()
+    if len(group) == 1:
+        k = 0
+    else:
+        u = np.random.default_rng([seed, round_id]).random()
+        k = int(min(np.searchsorted(np.cumsum(p), u, side="right"), len(group) - 1))
+    probs = {b.robot_id: float(pi) for b, pi in zip(group, p, strict=True)}
+    return Decision(round_id, group[k].robot_id, rule, participants, probs)
+
+
+@dataclass
+class _Round:
+    bids: dict[int, NegotiationBid] = field(default_factory=dict)
+
+    @property
+    def t_first(self) -> float:
+        return min(b.t for b in self.bids.values())
+
+
+class Negotiator:
+    """One robot's negotiation state machine: ``update(t, own, msgs) → (mode, outgoing)``.
+
+    ``mode`` is ``(goal_active, robot_avoidance_active)`` for the controller.
+    """
+
+    def __init__(self, robot_id: int, params: NegotiationParams | None = None, seed: int = 0):
+        self.id = robot_id
+        self.params = params or NegotiationParams()
+        self.seed = seed
+        self.stall = StallDetector(self.params.rho_threshold, self.params.stall_hold_s)
+        self.epoch = 0
+        self.count = 0
+        self.counts: dict[int, int] = {}
+        self.holder: int | None = None        # robot currently prioritised (maybe self)
+        self.holder_since = 0.0
+        self.holder_target: np.ndarray | None = None
+        self.holder_position: np.ndarray | None = None
+        self._rounds: dict[int, _Round] = {}
+        self._bid_sent: int | None = None
+        self.log: list[dict] = []
+        self._decision_t: float | None = None
+        self._last_decision: Decision | None = None
+
+    @property
+    def prioritised(self) -> bool:
+        return self.holder == self.id
+
+    @property
+    def yielding(self) -> bool:
+        return self.holder is not None and self.holder != self.id and self._local()
+
+    def _local(self) -> bool:
+        r = self.params.local_radius_m
+        if r is None or self.holder_position is None or self._own_pos is None:
+            return True
+        return float(np.linalg.norm(self.holder_position - self._own_pos)) <= r
+
+    _own_pos: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ messages
+    def _ingest(self, msgs) -> list[PriorityRelease]:
+        releases = []
+        for m in msgs:
+            if isinstance(m, PriorityRelease):
+                releases.append(m)
+            elif isinstance(m, NegotiationBid):
+                if m.round_id < self.epoch:
+                    continue  # late bid of a finished round
+                if m.round_id > self.epoch:
+                    self._advance(m.round_id, m.t, reason="caught up")
+                r = self._rounds.setdefault(m.round_id, _Round())
+                r.bids.setdefault(m.robot_id, m)
+        return releases
+
+    def _advance(self, epoch: int, t: float, reason: str) -> None:
+        if self.holder is not None and self.log:
+            self.log[-1].setdefault("resolved_after_s", t - self.holder_since)
+            self.log[-1].setdefault("ended_by", reason)
+        self.epoch = epoch
+        self.holder = None
+        self.holder_target = None
+        self._rounds = {k: v for k, v in self._rounds.items() if k >= epoch}
+        self._bid_sent = None
+
+    # ------------------------------------------------------------------ cycle
+    def update(
+        self, t: float, own: OwnInfo, msgs, *, holder_alive: bool = True
+    ) -> tuple[tuple[bool, bool], list]:
+        p = self.params
+        self._own_pos = own.position
+        out: list = []
+        stalled = self.stall.update(t, own.rho)
+        for rel in self._ingest(msgs):
+            if rel.round_id == self.epoch and self.holder is not None:
+                self._advance(self.epoch + 1, rel.t, reason="release")
+            elif rel.round_id >= self.epoch:
+                self._advance(rel.round_id + 1, rel.t, reason="release")
+
+        if self.holder is not None:
+            if self.holder == self.id:
+                reached = (self.holder_target is not None and float(np.linalg.norm(
+                    own.position - self.holder_target)) <= p.reach_tolerance_m
+                    and not own.handling)
+                changed = (self.holder_target is not None
+                           and not np.array_equal(own.target, self.holder_target))
+                timeout = t - self.holder_since >= p.max_priority_s
+                if reached or changed or timeout:
+                    out.append(PriorityRelease(self.id, self.epoch, t))
+                    self._advance(self.epoch + 1, t, reason="reached" if (reached or changed)
+                                  else "timeout")
+            elif not holder_alive or t - self.holder_since >= p.max_priority_s + p.lease_s:
+                log.info("robot %d: priority of robot %d expired", self.id, self.holder)
+                self._advance(self.epoch + 1, t, reason="lease")
+
+        if self.holder is None:
+            wants = stalled or (own.handling and own.nearest_robot_m < p.proximity_m)
+            if wants and self._bid_sent != self.epoch:
+                bid = NegotiationBid(
+                    self.id, self.epoch, t, stalled, own.resting, own.handling,
+                    min(own.nearest_robot_m, 1e6), own.target_distance_m, self.count,
+                    own.position,
+                )
+                out.append(bid)
+                self._rounds.setdefault(self.epoch, _Round()).bids.setdefault(self.id, bid)
+                self._bid_sent = self.epoch
+            r = self._rounds.get(self.epoch)
+            if r is not None and r.bids and t >= r.t_first + p.window_s + p.settle_s:
+                t0 = r.t_first
+                bids = [b for b in r.bids.values() if b.t <= t0 + p.window_s]
+                d = decide(bids, p, self.seed)
+                self._apply(d, t, bids)
+                if self.prioritised:
+                    self.holder_target = np.asarray(own.target, dtype=float).copy()
+
+        if self.holder == self.id:
+            return (True, False), out
+        if self.yielding:
+            return (False, True), out
+        return (True, True), out
+
+    def _apply(self, d: Decision, t: float, bids: list[NegotiationBid]) -> None:
+        self._last_decision = d
+        entry = {"t": t, "round": d.round_id, "participants": list(d.participants),
+                 "rule": d.rule, "winner": d.winner, "probabilities": d.probabilities}
+        if d.winner is None:
+            self.log.append(entry | {"resolved_after_s": 0.0})
+            self._advance(self.epoch + 1, t, reason="void")
+            return
+        self.holder = d.winner
+        self.holder_since = t
+        wb = next(b for b in bids if b.robot_id == d.winner)
+        self.holder_position = wb.position
+        self.counts[d.winner] = self.counts.get(d.winner, 0) + 1
+        if d.winner == self.id:
+            self.count += 1
+        self.holder_target = None
+        self.log.append(entry)
+
+    def summary(self) -> dict:
+        return {
+            "priority_counts": {f"robot/{k}": v for k, v in sorted(self.counts.items())},
+            "own_priority_count": self.count,
+            "negotiations": len(self.log),
+        }
