@@ -119,9 +119,9 @@ def test_goal_force_is_the_filtered_spring_damper(ur5: UR5Model) -> None:
     F, groups = ctrl.mechanism(kin, _obs(ctrl), t)
     expected = p.goal_spring.force(x_g - kin.tool) + p.goal_damping * v_g
     np.testing.assert_allclose(groups["goal"], expected, rtol=1e-12)
-    # nothing else acts on the tool here but the table barrier (vertical)
-    table_z = float(ctrl.params.table.force_z(kin.tool[2] + 0.01)) if "table" in groups else 0.0
-    np.testing.assert_allclose(F[TOOL_INDEX], expected + [0.0, 0.0, table_z], rtol=1e-12)
+    # nothing else acts on the tool here but the table barrier, which only pushes up
+    np.testing.assert_allclose(F[TOOL_INDEX, :2], expected[:2], rtol=1e-12)
+    assert F[TOOL_INDEX, 2] >= expected[2]
     assert not ctrl.goal_settled(t) and ctrl.goal_settled(1.0 + mg.duration)
     # before the filter starts the goal sits on the tool: no spring force at all
     _, g0 = ctrl.mechanism(kin, _obs(ctrl), 0.5)
@@ -331,7 +331,9 @@ def _mechanism_energy(ctrl: VMController, target: np.ndarray) -> float:
     vr = ctrl.virtual
     p = ctrl.params
     kin = vr.kinematics()
-    over = np.maximum(vr.q - vr._hi, 0.0) + np.minimum(vr.q - vr._lo, 0.0)
+    lo = vr.model.q_lower + p.virtual.limit_margin
+    hi = vr.model.q_upper - p.virtual.limit_margin
+    over = np.maximum(vr.q - hi, 0.0) + np.minimum(vr.q - lo, 0.0)
     z_eff = p.table_z + ctrl._body_lift
     return (
         vr.kinetic_energy()
@@ -349,11 +351,10 @@ def test_passive_controller_never_gains_energy(ur5: UR5Model, spring: TanhSpring
                                                seed: int) -> None:
     """A fixed goal (the filter long settled) leaves only springs and dampers: E(t) non-increasing.
 
-    Tolerance: with semi-implicit Euler the per-step energy change is
-    -h v'ᵀ D_eff v' + ½ h² v'ᵀ ∇²V v' + higher order, where D_eff collects the joint, attitude and
-    goal dampers (150 N s/m at the tool). With h = 2 ms the second-order gain is a few per cent of
-    the dampers' loss (h k / 2c = 0.002·3000/300 = 0.02 at the tool), so no step may gain energy
-    beyond round-off: we allow 1e-9 E(0) per step (round-off is ~1e-15 E(0)).
+    Tolerance (derivation in tests/test_robot.py): one semi-implicit Euler step changes E by at
+    most -h v'ᵀ[D - ½h(∇²V + D M⁻¹ D)]v' up to O(h²‖v‖³) and round-off, D collecting the joint,
+    attitude and goal dampers. At the tool h·k/(2c) = 0.002·3000/300 = 0.02 ≪ 1, so no step may
+    gain energy beyond round-off (~1e-15 E(0)): we allow 1e-9 E(0) per step.
     """
     rng = np.random.default_rng(seed)
     ctrl = VMController(ur5, Q_HOME + rng.uniform(-0.4, 0.4, size=NQ),

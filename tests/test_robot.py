@@ -356,7 +356,9 @@ def test_intrinsic_torque_damping_limits_and_twin(ur5: UR5Model) -> None:
 def _passive_energy(vr: VirtualUR5, spring: TanhSpring, target: np.ndarray) -> float:
     kin = vr.kinematics()
     p = vr.params
-    over = np.maximum(vr.q - vr._hi, 0.0) + np.minimum(vr.q - vr._lo, 0.0)
+    lo = vr.model.q_lower + p.limit_margin
+    hi = vr.model.q_upper - p.limit_margin
+    over = np.maximum(vr.q - hi, 0.0) + np.minimum(vr.q - lo, 0.0)
     return (vr.kinetic_energy() + float(spring.energy(target - kin.tool))
             + _attitude_energy(p.attitude_stiffness, kin.tool_axis)
             + 0.5 * p.limit_stiffness * float(over @ over))
@@ -366,12 +368,14 @@ def _passive_energy(vr: VirtualUR5, spring: TanhSpring, target: np.ndarray) -> f
 def test_passive_virtual_robot_never_gains_energy(ur5: UR5Model, seed: int) -> None:
     """Springs (goal, attitude, joint limits) and dampers only: E = T + V must not increase.
 
-    Tolerance. Semi-implicit Euler (v' = v + h M⁻¹(-∇V - Dv), q' = q + h v') changes the energy by
-    ΔE = -h v'ᵀDv' + ½h² v'ᵀ∇²V v' + O(h²‖v‖ ‖a‖, h³): the integrator's own gain, the h² term, is
-    smaller than the dampers' loss whenever h·λ_max(∇²V) < 2·λ_min(D) along the motion, which holds
-    here by orders of magnitude, so the true per-step increase is 0 up to round-off. Each energy
-    is a sum of O(1-10 J) terms evaluated to ~1e-15 relative; we allow 1e-9·E(0) per step, far
-    above round-off and far below the O(h·P_diss) ≈ 1e-4 J a step of a gaining scheme would show.
+    Tolerance. One semi-implicit Euler step (v' = v + h a, M a = -∇V - D v, q' = q + h v') changes
+    E by  ΔE = -h v'ᵀDv' + h²(½ v'ᵀ∇²V v' + aᵀDv' - ½ aᵀMa) + O(h²‖v‖³, h³)  (D: all dampers in
+    joint space, here Jᵀ c J + D_joint + the attitude damper). Completing the square in a gives
+    ΔE ≤ -h v'ᵀ[D - ½h(∇²V + D M⁻¹ D)]v', which is ≤ 0 while h(∇²V + D M⁻¹ D) < 2D: for the tool,
+    h·k/(2c) = 0.002·2000/120 ≈ 0.03, so the scheme itself cannot gain energy. What is left is
+    round-off (E is a sum of 1-20 J terms known to ~1e-15 relative) and the dropped O(h²‖v‖³)
+    Coriolis/M(q) residual; we allow 1e-9·E(0) per step, several orders above the former and far
+    below the ~1e-3·E(0) per step a genuinely non-passive element would produce at these speeds.
     """
     rng = np.random.default_rng(seed)
     q0 = Q_HOME + rng.uniform(-0.5, 0.5, size=NQ)  # tilted tool: attitude spring loaded

@@ -280,7 +280,6 @@ class RobotAgent:
         foreign = self.foreign_points()
         nearest = (float(np.sqrt(((foreign - tool) ** 2).sum(axis=1)).min()) if len(foreign)
                    else float("inf"))
-        status = self.current_status()
         target = self.ctrl.target
         own = OwnInfo(
             rho=self.last.rho if self.last is not None else 0.0,

@@ -399,6 +399,7 @@ class PositionServoArm:
         err = q_d - self.q
         # largest speed that does not overshoot within dt, for a stable servo at any dt
         v = np.clip(err * min(self.gain, 1.0 / dt), -self._vmax, self._vmax)
-        self.q = np.clip(self.q + v * dt, self.model.q_lower, self.model.q_upper)
-        self.dq = v
+        q = np.clip(self.q + v * dt, self.model.q_lower, self.model.q_upper)
+        self.dq = (q - self.q) / dt  # the speed actually achieved (0 when pinned at a limit)
+        self.q = q
         return self.q

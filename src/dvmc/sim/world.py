@@ -152,12 +152,8 @@ class World:
         self._update_physical_points()
         self.d_min_rr = float("inf")
 
-    def _make_negotiator(self, spec):
-        try:
-            from dvmc.negotiation import NegotiationParams, Negotiator
-        except ImportError:  # pragma: no cover - negotiation layer not installed
-            return None
-        return Negotiator(spec.id, NegotiationParams(), seed=self.scenario.seed)
+    def _make_negotiator(self, spec) -> Negotiator:
+        return Negotiator(spec.id, self.scenario.negotiation_params, seed=self.scenario.seed)
 
     # ------------------------------------------------------------------ physics
     def _update_physical_points(self) -> None:
