@@ -159,7 +159,8 @@ class VMController:
         """Start a new moving goal from the current virtual tool position toward ``target``."""
         target = as_points("target", target).reshape(3)
         start = self.virtual.kinematics().tool
-        self._goal = MovingGoal(start, target, speed or self.params.goal_speed, t,
+        self._goal = MovingGoal(start, target,
+                                self.params.goal_speed if speed is None else speed, t,
                                 self.params.time_law)
         self._target = target.copy()
 

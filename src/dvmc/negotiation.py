@@ -262,7 +262,11 @@ class Negotiator:
                 self._advance(self.epoch + 1, t, reason="lease")
 
         if self.holder is None:
-            wants = stalled or (own.handling and own.nearest_robot_m < p.proximity_m)
+            # nobody to negotiate with: no bid (a lone robot's ρ can exceed the threshold near
+            # the table without any conflict)
+            others = math.isfinite(own.nearest_robot_m) and (
+                p.local_radius_m is None or own.nearest_robot_m <= p.local_radius_m)
+            wants = others and (stalled or (own.handling and own.nearest_robot_m < p.proximity_m))
             if wants and self._bid_sent != self.epoch:
                 bid = NegotiationBid(
                     self.id, self.epoch, t, stalled, own.resting, own.handling,

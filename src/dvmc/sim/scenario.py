@@ -83,14 +83,15 @@ def paper_tables() -> dict[str, Any]:
 def controller_params(values: dict[str, Any], field_prefix: str = "") -> ControllerParams:
     """Build :class:`ControllerParams` from preset-style keys (see ``paper_tables.toml``)."""
     check_keys(field_prefix.rstrip("."), values, PRESET_KEYS)
+    for key in ("goal_stiffness", "goal_f_max", "goal_speed"):
+        if key in values and check_finite(field_prefix + key, values[key]) <= 0:
+            raise ConfigError(field_prefix + key, values[key],
+                              "must be > 0 (the goal spring attracts)")
     base = ControllerParams()
     g = TanhSpring(
         stiffness=_num(values, "goal_stiffness", base.goal_spring.stiffness, field_prefix),
         f_max=_num(values, "goal_f_max", base.goal_spring.f_max, field_prefix),
     ) if ("goal_stiffness" in values or "goal_f_max" in values) else base.goal_spring
-    if "goal_stiffness" in values and values["goal_stiffness"] <= 0:
-        raise ConfigError(f"{field_prefix}goal_stiffness", values["goal_stiffness"],
-                          "must be > 0 (the goal spring attracts)")
     avoid: GaussianSpring | None = base.robot_avoidance
     if "robot_avoid_stiffness" in values or "robot_avoid_f_max" in values:
         k = _num(values, "robot_avoid_stiffness", -900.0, field_prefix)
@@ -147,7 +148,7 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz"):
-            v = check_finite(name, getattr(self, name))
+            v = check_finite(f"run.{name}", getattr(self, name))
             if v <= 0:
                 raise ConfigError(f"run.{name}", v, "must be > 0")
         if check_finite("run.wall_clock_limit_s", self.wall_clock_limit_s) < 0:
