@@ -117,7 +117,9 @@ def test_goal_force_is_the_filtered_spring_damper(ur5: UR5Model) -> None:
     t = 1.0 + 0.4 * mg.duration  # goal moving; robot at rest, so ẋ_EE = 0
     x_g, v_g = mg.state(t)
     F, groups = ctrl.mechanism(kin, _obs(ctrl), t)
-    expected = p.goal_spring.force(x_g - kin.tool) + p.goal_damping * v_g
+    f_damp = p.goal_damping * v_g
+    f_damp *= min(1.0, p.goal_spring.f_max / np.linalg.norm(f_damp))  # damper saturates at f_max
+    expected = p.goal_spring.force(x_g - kin.tool) + f_damp
     np.testing.assert_allclose(groups["goal"], expected, rtol=1e-12)
     # nothing else acts on the tool here but the table barrier, which only pushes up
     np.testing.assert_allclose(F[TOOL_INDEX, :2], expected[:2], rtol=1e-12)
@@ -134,7 +136,17 @@ def test_goal_damping_opposes_tool_velocity(ur5: UR5Model) -> None:
     kin = ctrl.virtual.kinematics()
     v_tool = ur5.tool_jacobian(kin) @ ctrl.virtual.v
     _, groups = ctrl.mechanism(kin, _obs(ctrl), 0.0)
-    np.testing.assert_allclose(groups["goal"], -ctrl.params.goal_damping * v_tool, rtol=1e-10)
+    f = -ctrl.params.goal_damping * v_tool
+    f_max = ctrl.params.goal_spring.f_max
+    # the damper opposes the tool velocity and saturates at the goal spring's f_max
+    np.testing.assert_allclose(groups["goal"], f * min(1.0, f_max / np.linalg.norm(f)),
+                               rtol=1e-10)
+    slow = VMController(ur5, Q_HOME)
+    slow.virtual.v = 1e-3 * ctrl.virtual.v
+    kin_s = slow.virtual.kinematics()
+    _, g_s = slow.mechanism(kin_s, _obs(slow), 0.0)
+    np.testing.assert_allclose(g_s["goal"], -slow.params.goal_damping
+                               * (ur5.tool_jacobian(kin_s) @ slow.virtual.v), rtol=1e-10)
 
 
 # --------------------------------------------------------------------------- avoidance
@@ -254,7 +266,8 @@ def _scene(ctrl: VMController) -> dict:
 )
 def test_priority_modes_switch_components(ur5: UR5Model, goal_active: bool,
                                           robot_avoidance_active: bool) -> None:
-    ctrl = VMController(ur5, Q_HOME)
+    strict = ControllerParams(priority_safety=None)  # the paper's rule: no robot avoidance at all
+    ctrl = VMController(ur5, Q_HOME, strict)
     kin = ctrl.virtual.kinematics()
     ctrl.set_target(kin.tool + np.array([0.1, 0.1, -0.1]), 0.0)
     scene = _scene(ctrl)
@@ -266,7 +279,7 @@ def test_priority_modes_switch_components(ur5: UR5Model, goal_active: bool,
     # human avoidance has no switch: present in every mode
     assert np.linalg.norm(out.forces["human_avoidance"]) > 1.0
     # the point forces are exactly the sum of the active groups' point forces
-    ref = VMController(ur5, Q_HOME)
+    ref = VMController(ur5, Q_HOME, strict)
     ref.set_target(kin.tool + np.array([0.1, 0.1, -0.1]), 0.0)
     F_none, _ = ref.mechanism(kin, _obs(ref, goal_active=False, robot_avoidance_active=False,
                                         hands=scene["hands"]), 0.1)
@@ -281,7 +294,7 @@ def test_priority_modes_switch_components(ur5: UR5Model, goal_active: bool,
 
 
 def test_robot_avoidance_off_ignores_foreign_points(ur5: UR5Model) -> None:
-    ctrl = VMController(ur5, Q_HOME)
+    ctrl = VMController(ur5, Q_HOME, ControllerParams(priority_safety=None))
     kin = ctrl.virtual.kinematics()
     near = kin.points + 0.03  # every body point has a foreign point 5 cm away
     F_off, g_off = ctrl.mechanism(kin, _obs(ctrl, robot_points=near,
@@ -294,6 +307,25 @@ def test_robot_avoidance_off_ignores_foreign_points(ur5: UR5Model) -> None:
     F_agg, g_agg = aggressive.mechanism(kin, _obs(aggressive, robot_points=near), 0.0)
     np.testing.assert_array_equal(F_agg, F_none)
     assert "robot_avoidance" not in g_agg
+
+
+def test_priority_safety_spring_is_short_range(ur5: UR5Model) -> None:
+    """By default a prioritised robot keeps a short-range safety spring instead of the full one."""
+    ctrl = VMController(ur5, Q_HOME)
+    kin = ctrl.virtual.kinematics()
+    full = ctrl.params.robot_avoidance
+    safe = ctrl.params.priority_safety
+    assert safe.sigma < full.sigma and abs(safe.f_max) < abs(full.f_max)
+    for offset, expect_force in ((0.03, True), (0.25, False)):
+        foreign = kin.points[TOOL_INDEX][None, :] + np.array([[offset, 0.0, 0.0]])
+        F, g = ctrl.mechanism(kin, _obs(ctrl, robot_points=foreign,
+                                        robot_avoidance_active=False), 0.0)
+        assert "robot_avoidance" not in g
+        f_tool = g["priority_safety"]
+        expected = safe.force(foreign[0] - kin.points)  # every body point vs the one foreign point
+        np.testing.assert_allclose(f_tool, expected.sum(axis=0), rtol=1e-9, atol=1e-12)
+        assert (np.linalg.norm(f_tool) > 1.0) == expect_force
+        assert f_tool[0] <= 0.0  # pushes the robot away from the foreign point (at +x)
 
 
 def test_yielding_robot_only_avoids(ur5: UR5Model) -> None:

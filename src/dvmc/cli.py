@@ -79,7 +79,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _scenario_from_args(args)
     out = Path(args.out)
     world = World(sc)
-    bar, update = _progress_bar(sc.run.max_time_s, f"{sc.n_robots} robot(s), scenario {sc.scenario}")
+    desc = f"{sc.n_robots} robot(s), scenario {sc.scenario}"
+    bar, update = _progress_bar(sc.run.max_time_s, desc)
     try:
         res = world.run(progress=update)
     finally:
@@ -100,8 +101,7 @@ def _figures(run_dir: Path) -> list[Path]:
         from dvmc import plots
     except ImportError:  # pragma: no cover
         return []
-    made = [plots.plot_top_view(run_dir), plots.plot_timeline(run_dir), plots.plot_stall(run_dir)]
-    return made
+    return list(plots.make_run_figures(run_dir))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

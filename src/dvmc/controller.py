@@ -18,7 +18,8 @@ simulates the virtual UR5 under those forces for ``Δt`` and returns the joint t
 
 Priority modes (Section III-B) switch components off: a prioritised robot drops its robot
 avoidance; a robot yielding to another suspends its goal spring. Human avoidance is never switched
-off: there is no flag for it.
+off: there is no flag for it. While the goal spring is suspended the tool's damper stays, acting
+against the tool's absolute velocity (a brake, not a goal).
 
 The controller holds no reference to any other agent or to the world; it only sees an
 :class:`Observation`.
@@ -26,6 +27,7 @@ The controller holds no reference to any other agent or to the world; it only se
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +55,10 @@ class ControllerParams:
     the moving goal, ``goal_speed`` [m/s] of the goal filter (0.4), ``time_law``;
     ``robot_avoidance`` Gaussian (-900 N/m, -40 N → σ ≈ 0.073 m) or None (an aggressive robot that
     does not avoid); ``human_avoidance`` Gaussian (σ 0.18 m, -60 N); ``human_damper`` optional
-    unilateral damper (paper: c0 150 N s/m, R 0.5 m, f_max 50 N); ``table`` barrier and the body's
+    unilateral damper (paper: c0 150 N s/m, R 0.5 m, f_max 50 N); ``priority_safety`` a short-range
+    Gaussian spring (σ 0.04 m, -30 N) that replaces robot avoidance while the robot is prioritised,
+    so a prioritised robot passes close to a yielding one but does not touch it (None: the paper's
+    strict rule, no robot avoidance at all while prioritised); ``table`` barrier and the body's
     clearance above the table ``table_clearance`` [m]; ``table_z`` table top height.
     """
 
@@ -68,7 +73,10 @@ class ControllerParams:
         default_factory=lambda: GaussianSpring(sigma=0.18, f_max=-60.0)
     )
     human_damper: UnilateralSaturatingDamper | None = None
-    table: PlaneBarrier = field(default_factory=lambda: PlaneBarrier(f_max=60.0, sigma=0.01))
+    priority_safety: GaussianSpring | None = field(
+        default_factory=lambda: GaussianSpring(sigma=0.04, f_max=-30.0)
+    )
+    table: PlaneBarrier = field(default_factory=lambda: PlaneBarrier(f_max=150.0, sigma=0.005))
     table_clearance: float = 0.05
     table_z: float = 0.0
     virtual: VirtualRobotParams = field(default_factory=VirtualRobotParams)
@@ -80,9 +88,9 @@ class ControllerParams:
         check_positive("goal_speed", self.goal_speed)
         if self.time_law not in ("linear", "minimum_jerk"):
             raise ConfigError("time_law", self.time_law, "must be 'linear' or 'minimum_jerk'")
-        for name in ("robot_avoidance", "human_avoidance"):
+        for name in ("robot_avoidance", "human_avoidance", "priority_safety"):
             s = getattr(self, name)
-            if s is None and name == "robot_avoidance":
+            if s is None and name != "human_avoidance":
                 continue
             if not isinstance(s, GaussianSpring):
                 raise ConfigError(name, s, "must be a GaussianSpring")
@@ -142,7 +150,7 @@ class VMController:
                                 self.params.time_law)
         self._target = kin.tool.copy()
         self._body_lift = np.full(N_POINTS, self.params.table_clearance)
-        self._body_lift[TOOL_INDEX] = -0.01
+        self._body_lift[TOOL_INDEX] = 0.0
         self.last: ControlOutput | None = None
 
     # ------------------------------------------------------------------ goal management
@@ -185,22 +193,30 @@ class VMController:
         if obs.goal_active:
             v_tool = self._tool_velocity(kin)
             x_g, v_g = self._goal.state(t)
-            f_goal = p.goal_spring.force_unchecked(x_g - P[TOOL_INDEX]) + p.goal_damping * (
-                v_g - v_tool
-            )
+            f_damp = p.goal_damping * (v_g - v_tool)
+            n2 = float(f_damp @ f_damp)
+            f_lim = p.goal_spring.f_max
+            if n2 > f_lim * f_lim:  # the damper saturates at the spring's f_max too
+                f_damp *= f_lim / math.sqrt(n2)
+            f_goal = p.goal_spring.force_unchecked(x_g - P[TOOL_INDEX]) + f_damp
             F[TOOL_INDEX] += f_goal
             groups["goal"] = f_goal
+        elif p.goal_damping > 0:
+            # yielding: goal-directed motion is suspended, but the tool keeps its damper (to the
+            # world, F = -c ẋ_tool) so avoidance pushes it aside instead of flinging it
+            F[TOOL_INDEX] -= p.goal_damping * self._tool_velocity(kin)
 
         # robot-robot Gaussian springs between all pairs of points (eq. 3)
         Q = obs.robot_points
-        if obs.robot_avoidance_active and p.robot_avoidance is not None and len(Q):
+        s = p.robot_avoidance if obs.robot_avoidance_active else p.priority_safety
+        if p.robot_avoidance is not None and s is not None and len(Q):
             # f_i = k Σ_j w_ij (q_j - p_i),  w_ij = exp(-‖q_j - p_i‖²/2σ²)  (eq. 3, all pairs)
-            s = p.robot_avoidance
             r2 = (P * P).sum(axis=1)[:, None] + (Q * Q).sum(axis=1)[None, :] - 2.0 * (P @ Q.T)
             w = np.exp(r2 * (-0.5 / s.sigma**2))
             f = s.stiffness * (w @ Q - w.sum(axis=1)[:, None] * P)
             F += f
-            groups["robot_avoidance"] = f.sum(axis=0)
+            groups["robot_avoidance" if obs.robot_avoidance_active else "priority_safety"] = \
+                f.sum(axis=0)
 
         # human hands: nearest keypoint per hand and body point
         H = obs.hands

@@ -67,7 +67,7 @@ class NegotiationParams:
     max_priority_s: float = 8.0       # a priority period never lasts longer
     lease_s: float = 1.0              # silent prioritised robot: period ended by the others
     local_radius_m: float | None = None  # only robots this close take part / yield (None: all)
-    reach_tolerance_m: float = 0.02   # the winner "reached its goal"
+    reach_tolerance_m: float = 0.002  # the winner "reached its goal" (or its target changed)
 
     def __post_init__(self) -> None:
         for name in ("rho_threshold", "proximity_m", "near_target_m", "alpha", "window_s",

@@ -24,12 +24,15 @@ A scenario file (TOML) — every key optional, unknown keys refused::
 
     [layout]
     grid_center = [0.0, 0.0, 0.0]
+    jitter_m = 0.0            # randomised trials: blocks moved by up to ±jitter_m (seeded)
     blocks = [[x, y, z], ...] # 16 block centres; default: Layout.paper_default()
 
     [[robot]]                 # one table per robot (ids 1..n); defaults: the paper's Fig. 4
     id = 1
     base = [-0.5, 0.0, 0.0]
     yaw_deg = 0.0
+    blocks = [0]              # optional explicit task: these blocks into these cells, in order
+    cells = [15]
     goal_stiffness = 2000.0   # any preset key may be overridden per robot
     avoids_robots = true
 
@@ -131,6 +134,8 @@ class RobotSpec:
     base: tuple[float, float, float]
     yaw: float
     params: ControllerParams = field(default_factory=ControllerParams)
+    blocks: tuple[int, ...] | None = None   # explicit task: these blocks, in this order ...
+    cells: tuple[int, ...] | None = None    # ... into these cells (overrides the scenario split)
 
     @property
     def agent_id(self) -> str:
@@ -229,12 +234,21 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     task = TaskParams(**task_d)
 
     lay_d = data.get("layout", {})
-    check_keys("layout", lay_d, ("grid_center", "blocks"))
+    check_keys("layout", lay_d, ("grid_center", "blocks", "jitter_m"))
     center = as_points("layout.grid_center", lay_d.get("grid_center", (0.0, 0.0, 0.0))).reshape(3)
     if "blocks" in lay_d:
         layout = Layout(Grid(center=tuple(center)), as_points("layout.blocks", lay_d["blocks"]))
     else:
         layout = Layout.paper_default(center=tuple(center))
+    jitter = check_finite("layout.jitter_m", lay_d.get("jitter_m", 0.0))
+    if not 0.0 <= jitter <= 0.02:
+        raise ConfigError("layout.jitter_m", jitter, "must be in [0, 0.02] m")
+    if jitter > 0:
+        # randomised trials: every block moved in xy by up to ±jitter_m, seeded by the run seed
+        rng = np.random.default_rng([seed, 7919])
+        blocks = layout.blocks.copy()
+        blocks[:, :2] += rng.uniform(-jitter, jitter, size=(len(blocks), 2))
+        layout = Layout(layout.grid, blocks, layout.block_size)
 
     robot_tables = data.get("robot")
     if robot_tables is None:
@@ -252,7 +266,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         pre = f"robot[{k}]."
         if not isinstance(rt, dict):
             raise ConfigError(f"robot[{k}]", rt, "must be a table")
-        check_keys(f"robot[{k}]", rt, ("id", "base", "yaw_deg") + PRESET_KEYS)
+        check_keys(f"robot[{k}]", rt, ("id", "base", "yaw_deg", "blocks", "cells") + PRESET_KEYS)
         rid = check_int(pre + "id", rt.get("id", k + 1), minimum=1)
         if "base" in rt:
             base = tuple(as_points(pre + "base", rt["base"]).reshape(3).tolist())
@@ -264,7 +278,22 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                else _facing_yaw(base, center))
         overrides = {k2: v for k2, v in rt.items() if k2 in PRESET_KEYS}
         params = controller_params({**preset, **overrides}, pre)
-        specs.append(RobotSpec(rid, base, yaw, params))
+        explicit = {}
+        for key, n_items in (("blocks", layout.n_blocks), ("cells", layout.n_cells)):
+            if key in rt:
+                items = rt[key]
+                if not isinstance(items, list) or not items:
+                    raise ConfigError(pre + key, items, "must be a non-empty list of ids")
+                for v in items:
+                    if check_int(pre + key, v, minimum=0) >= n_items:
+                        raise ConfigError(pre + key, v, f"must be < {n_items}")
+                explicit[key] = tuple(items)
+        if len(explicit) == 1:
+            missing = "cells" if "blocks" in explicit else "blocks"
+            raise ConfigError(pre + missing, None, "must be given together with "
+                              + ("blocks" if missing == "cells" else "cells"))
+        specs.append(RobotSpec(rid, base, yaw, params, explicit.get("blocks"),
+                               explicit.get("cells")))
     ids = [s.id for s in specs]
     if len(set(ids)) != len(ids):
         raise ConfigError("robot.id", ids, "must be unique")

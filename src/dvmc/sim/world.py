@@ -34,7 +34,7 @@ from dvmc.messages import RobotState
 from dvmc.negotiation import Negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
-from dvmc.task import assign, placement_order
+from dvmc.task import Assignment, assign, placement_order
 from dvmc.transport import InProcessBus
 
 log = logging.getLogger(__name__)
@@ -131,13 +131,16 @@ class World:
         anchors = {s.agent_id: np.asarray(s.base) for s in scenario.robots}
         assignment = assign(lay, anchors, scenario.scenario)
         for s in scenario.robots:
+            if s.blocks is not None:
+                assignment[s.agent_id] = Assignment(s.agent_id, tuple(sorted(s.cells)), s.blocks)
             model = robot_model(s)
             rest = rest_position(s, lay)
             q0 = model.inverse_kinematics(rest, home_configuration(model))
             self.models[s.id] = model
             self.arms[s.id] = PositionServoArm(model, q0)
             rng = np.random.default_rng([scenario.seed, s.id])
-            order = placement_order(lay.grid, assignment[s.agent_id].cells, rng)
+            order = (list(s.cells) if s.cells is not None
+                     else placement_order(lay.grid, assignment[s.agent_id].cells, rng))
             cfg = AgentConfig(robot_id=s.id, controller=s.params, task=scenario.task, dt=self.dt)
             negotiator = self._make_negotiator(s) if scenario.negotiation else None
             self.agents[s.id] = RobotAgent(
@@ -328,7 +331,8 @@ class World:
 class _Recorder:
     """Time series sampled at the log rate (see :mod:`dvmc.sim.output` for the format)."""
 
-    GROUPS = ("goal", "robot_avoidance", "human_avoidance", "human_damper", "table")
+    GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
+              "table")
 
     def __init__(self, world: World) -> None:
         self.w = world

@@ -1,0 +1,54 @@
+"""Simulated seconds per wall-clock second of the workcell (issue: workcell, section 6).
+
+Runs the two-robot task (Scenario A, the paper's "Medium" parameters, 500 Hz control, every
+robot an agent on the in-process bus) for a fixed simulated horizon, several times, and prints
+the median and p99 of the real-time factor and of the wall time per 2 ms cycle.
+
+    .venv/bin/python benchmarks/bench_workcell.py [--robots 2] [--horizon 20] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from dvmc.sim import World, default_scenario
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--robots", type=int, default=2)
+    ap.add_argument("--horizon", type=float, default=20.0, help="simulated seconds per repeat")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    factors, cycle_us = [], []
+    for k in range(args.repeats):
+        sc = default_scenario(robots=args.robots, seed=k, max_time_s=args.horizon)
+        world = World(sc)
+        per: list[int] = []
+        step = world.step
+
+        def timed_step(step=step, per=per) -> None:
+            c0 = time.perf_counter_ns()
+            step()
+            per.append(time.perf_counter_ns() - c0)
+
+        world.step = timed_step
+        t0 = time.perf_counter()
+        res = world.run()
+        wall = time.perf_counter() - t0
+        factors.append(res.t_end / wall)
+        cycle_us.extend(np.asarray(per) / 1e3)
+    f = np.asarray(factors)
+    c = np.asarray(cycle_us)
+    print(f"workcell, {args.robots} robots, scenario A, 500 Hz, {args.repeats} x "
+          f"{args.horizon:g} simulated s")
+    print(f"  real-time factor: median {np.median(f):.2f}x  (min {f.min():.2f}x)")
+    print(f"  wall time per 2 ms cycle, all agents' control steps: median {np.median(c):.0f} us  "
+          f"p99 {np.percentile(c, 99):.0f} us")
+
+
+if __name__ == "__main__":
+    main()

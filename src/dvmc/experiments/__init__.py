@@ -1,0 +1,53 @@
+"""The paper's experiments: ``dvmc experiment NAME``.
+
+Each experiment writes into its output folder a CSV of per-trial results, a Markdown table (with
+the paper's figures beside ours where the paper gives them) and PNG figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+from dvmc.experiments.common import Options
+
+EXPERIMENTS: dict[str, str] = {
+    "conflict": "dvmc.experiments.conflict",
+    "deadlocks": "dvmc.experiments.deadlocks",
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", choices=[*EXPERIMENTS, "all"], help="which experiment")
+    p.add_argument("--out", default=None, help="output folder (default results/<name>)")
+    p.add_argument("--trials", type=int, default=5, help="trials per setting (default 5)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=0, help="parallel processes (0: all cores)")
+    p.add_argument("--horizon", type=float, default=None,
+                   help="cap on simulated seconds per trial (smoke runs)")
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+
+
+def run_one(name: str, opts: Options) -> dict:
+    mod = importlib.import_module(EXPERIMENTS[name])
+    return mod.run(opts)
+
+
+def main(args: argparse.Namespace) -> int:
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    for name in names:
+        out = Path(args.out or "results") / name if (args.name == "all" or not args.out) \
+            else Path(args.out)
+        opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
+                       horizon_s=args.horizon, progress=args.progress)
+        print(f"experiment {name} -> {out}/", file=sys.stderr)
+        summary = run_one(name, opts)
+        (out / "experiment.json").write_text(json.dumps(
+            {"experiment": name, "trials": opts.trials, "seed": opts.seed, "summary": summary},
+            indent=2, default=str) + "\n")
+        for md in sorted(out.glob("*.md")):
+            print(md.read_text())
+    return 0

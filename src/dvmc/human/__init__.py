@@ -1,0 +1,65 @@
+"""Human hand agents (simulated and replayed) and the hand perception model.
+
+* :mod:`dvmc.human.hand` — the 21 MediaPipe keypoints of a hand grasping down at a point
+  (:func:`hand_keypoints`, :data:`KEYPOINT_NAMES`).
+* :mod:`dvmc.human.motion` — minimum-jerk point-to-point motions, ``T = 1.875·D / v_peak``.
+* :mod:`dvmc.human.participant` — :class:`HumanStyle` (presets :data:`CAUTIOUS`, :data:`BRISK`),
+  :class:`SimulatedHuman` (does the block task, claims like a robot, waits for robots near its
+  target, rests), :class:`ReachingHuman` (reaches in toward a point and withdraws, Exp. 1 and
+  the spring-profile experiments).
+* :mod:`dvmc.human.perception` — :class:`HandPerception`, camera + MediaPipe at 10 Hz with
+  latency and noise; :func:`validate_hand_frame`.
+* :mod:`dvmc.human.replay` — :class:`RecordedHand`, replay of NPZ/CSV recordings with gap
+  handling; :func:`save_npz`, :func:`save_csv`.
+
+Every hand source offers ``step(t, dt)`` (afterwards describing time ``t + dt``) and the
+properties ``keypoints`` (21, 3), ``grasp_point``, ``velocity``, ``visible``, ``holding``,
+``finished``, ``events``. This layer imports only :mod:`dvmc.task`, :mod:`dvmc.messages`,
+:mod:`dvmc.errors`, numpy and the standard library: humans are seen, never controlled.
+"""
+
+from dvmc.human.hand import (
+    FINGER_CHAINS,
+    KEYPOINT_NAMES,
+    hand_keypoints,
+    hand_shape,
+    place_hand,
+)
+from dvmc.human.motion import MinJerkMotion, min_jerk, min_jerk_duration, min_jerk_rate
+from dvmc.human.participant import (
+    BRISK,
+    CAUTIOUS,
+    SSM_HUMAN_SPEED_MPS,
+    HumanStyle,
+    Phase,
+    ReachingHuman,
+    ReachPhase,
+    SimulatedHuman,
+)
+from dvmc.human.perception import HandPerception, validate_hand_frame
+from dvmc.human.replay import RecordedHand, save_csv, save_npz
+
+__all__ = [
+    "BRISK",
+    "CAUTIOUS",
+    "FINGER_CHAINS",
+    "KEYPOINT_NAMES",
+    "SSM_HUMAN_SPEED_MPS",
+    "HandPerception",
+    "HumanStyle",
+    "MinJerkMotion",
+    "Phase",
+    "ReachPhase",
+    "ReachingHuman",
+    "RecordedHand",
+    "SimulatedHuman",
+    "hand_keypoints",
+    "hand_shape",
+    "min_jerk",
+    "min_jerk_duration",
+    "min_jerk_rate",
+    "place_hand",
+    "save_csv",
+    "save_npz",
+    "validate_hand_frame",
+]
