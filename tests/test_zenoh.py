@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
+import zenoh
 
 from dvmc import messages as m
 from dvmc.errors import ConfigError, MessageError
@@ -30,8 +31,6 @@ from dvmc.transport.zenoh_transport import (
     ZenohSubscription,
     ZenohTransport,
 )
-
-zenoh = pytest.importorskip("zenoh")
 
 DEADLINE_S = 5.0
 LOG = "dvmc.transport.zenoh_transport"
@@ -248,6 +247,8 @@ def test_config_router_and_client_mode() -> None:
         ({"key_prefix": "dv*"}, "key_prefix"),
         ({"run_id": "a/b"}, "run_id"),
         ({"run_id": "**"}, "run_id"),
+        ({"run_id": "@admin"}, "run_id"),
+        ({"key_prefix": "lab/@dvmc"}, "key_prefix"),
         ({"queue_maxlen": 0}, "queue_maxlen"),
         ({"lossless_prefixes": "claim"}, "lossless_prefixes"),
         ({"lossless_prefixes": ("claim/",)}, "lossless_prefixes"),
@@ -276,6 +277,12 @@ def test_keys_are_prefix_run_topic() -> None:
         c.key("state//robot")
     with pytest.raises(MessageError):
         c.subscription_key("state/*")
+    # Zenoh verbatim chunks ('@...') are not matched by '**': refused, 'a@b' is fine
+    with pytest.raises(MessageError, match="verbatim"):
+        c.key("state/@robot")
+    with pytest.raises(MessageError, match="verbatim"):
+        c.subscription_key("@state")
+    assert c.key("state/a@b") == "lab/dvmc/r1/state/a@b"
 
 
 def test_with_free_ports_resolves_only_loopback_port_zero() -> None:

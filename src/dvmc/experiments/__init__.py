@@ -17,6 +17,9 @@ from dvmc.experiments.common import Options
 EXPERIMENTS: dict[str, str] = {
     "conflict": "dvmc.experiments.conflict",
     "deadlocks": "dvmc.experiments.deadlocks",
+    "speed": "dvmc.experiments.speed",
+    "scalability": "dvmc.experiments.scalability",
+    "intersections": "dvmc.experiments.intersections",
 }
 
 

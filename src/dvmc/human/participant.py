@@ -456,6 +456,8 @@ class SimulatedHuman:
 
     @property
     def aperture(self) -> float:
+        """Thumb-index distance [m] (open, closing during the grasp, block + pads while
+        holding, opening during the release), in steps of ``APERTURE_QUANTUM_M`` (0.1 mm)."""
         return self._hand.aperture
 
     @property

@@ -35,7 +35,39 @@ from typing import Any
 
 import numpy as np
 
+from dvmc.metrics import Transfer, crossing_times, mean_separation, min_pairwise_distance_series
 from dvmc.sim.world import RunResult
+
+
+def transfers(res: RunResult) -> list[Transfer]:
+    """Block transfers (grasp → placement) of every agent, with their ideal straight segments
+    from the block's start position to its cell centre (paper V-C, T_cross / T_nm)."""
+    grasp: dict[int, tuple[float, str]] = {}
+    out = []
+    centers = res.scenario.layout.cell_centers()
+    for t, src, kind, info in res.events:
+        if kind == "grasped":
+            grasp[info["block"]] = (t, src)
+        elif kind == "placed" and info["block"] in grasp:
+            t0, who = grasp.pop(info["block"])
+            out.append(Transfer(who, t0, t, res.scenario.layout.blocks[info["block"]],
+                                centers[info["cell"]]))
+    return out
+
+
+def interaction_metrics(res: RunResult) -> dict[str, float | None]:
+    """Mean robot-robot separation, T_cross and T_nm of a run."""
+    s = res.series
+    out: dict[str, float | None] = {"mean_sep_rr_m": None, "t_cross_s": 0.0, "t_nm_s": 0.0}
+    tools = s.get("tool")
+    if tools is not None and tools.ndim == 3 and tools.shape[1] >= 2 and len(s["t"]) > 1:
+        d = min_pairwise_distance_series(tools)
+        out["mean_sep_rr_m"] = _r(mean_separation(s["t"], d))
+    tr = transfers(res)
+    if len(tr) >= 2:
+        ct = crossing_times(tr)
+        out["t_cross_s"], out["t_nm_s"] = _r(ct.t_cross), _r(ct.t_nm)
+    return out
 
 
 def summary_dict(res: RunResult) -> dict[str, Any]:
@@ -53,6 +85,7 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "deadlock_reason": res.deadlock_reason,
         "collisions": len(res.collisions),
         "d_min_rr_m": _r(res.d_min_rr_m),
+        **interaction_metrics(res),
         "double_takes": res.double_takes,
         "seed": sc.seed,
         "robots": sc.n_robots,

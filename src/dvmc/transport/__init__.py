@@ -25,6 +25,12 @@ from dvmc.transport.inprocess import (
     InProcessEndpoint,
     InProcessSubscription,
 )
+from dvmc.transport.zenoh_transport import (
+    ZenohConfig,
+    ZenohStats,
+    ZenohSubscription,
+    ZenohTransport,
+)
 
 __all__ = [
     "BusStats",
@@ -39,4 +45,8 @@ __all__ = [
     "topic_matches",
     "validate_prefix",
     "validate_topic",
+    "ZenohConfig",
+    "ZenohStats",
+    "ZenohSubscription",
+    "ZenohTransport",
 ]

@@ -52,6 +52,9 @@ def validate_topic(topic: object) -> str:
             raise MessageError(f"topic {topic!r:.60}: empty segment (leading, trailing or '//')")
         if any(c in _FORBIDDEN_CHARS or c.isspace() for c in segment):
             raise MessageError(f"topic {topic!r:.60}: whitespace or one of '*?#$'")
+        if segment.startswith("@"):
+            # Zenoh treats '@' chunks as verbatim: a '**' subscription would never match them
+            raise MessageError(f"topic {topic!r:.60}: a segment may not start with '@'")
     return topic
 
 

@@ -80,6 +80,16 @@ _MAX_WARN_KEYS = 4096
 _PUT = zenoh.SampleKind.PUT
 
 
+def _check_no_verbatim(topic: str) -> str:
+    """``topic`` unless a chunk starts with ``@`` (Zenoh verbatim chunks escape ``**``)."""
+    if topic.startswith("@") or "/@" in topic:
+        raise MessageError(
+            f"topic {topic!r:.60}: a chunk starting with '@' is a Zenoh verbatim chunk, "
+            "which prefix subscriptions would not receive"
+        )
+    return topic
+
+
 def _check_endpoint(field: str, value: object) -> str:
     """Return ``value`` if it looks like a Zenoh endpoint ``<proto>/<address>``, else raise."""
     if not isinstance(value, str):
@@ -215,13 +225,13 @@ class ZenohConfig:
             raise ConfigError("connect", self.connect,
                               "must not be empty in client mode (or set router)")
         try:
-            validate_topic(self.key_prefix)
+            _check_no_verbatim(validate_topic(self.key_prefix))
         except MessageError:
             raise ConfigError(
                 "key_prefix", self.key_prefix, "must be a valid topic like 'dvmc' or 'lab/dvmc'"
             ) from None
         try:
-            validate_topic(self.run_id)
+            _check_no_verbatim(validate_topic(self.run_id))
         except MessageError:
             raise ConfigError("run_id", self.run_id, "must be one key chunk like 'run-3'") from None
         if "/" in self.run_id:
@@ -268,12 +278,16 @@ class ZenohConfig:
         return tuple(eps)
 
     def key(self, topic: str) -> str:
-        """The Zenoh key of ``topic``: ``<key_prefix>/<run_id>/<topic>``."""
-        return f"{self.namespace}/{validate_topic(topic)}"
+        """The Zenoh key of ``topic``: ``<key_prefix>/<run_id>/<topic>``.
+
+        Raises :class:`~dvmc.errors.MessageError` for an invalid topic, including one with a
+        chunk starting with ``@`` (a Zenoh *verbatim* chunk, which ``**`` does not match).
+        """
+        return f"{self.namespace}/{_check_no_verbatim(validate_topic(topic))}"
 
     def subscription_key(self, prefix: str) -> str:
         """The Zenoh key expression a subscription to ``prefix`` declares (``.../<prefix>/**``)."""
-        prefix = validate_prefix(prefix)
+        prefix = _check_no_verbatim(validate_prefix(prefix))
         return f"{self.namespace}/{prefix}/**" if prefix else f"{self.namespace}/**"
 
     def with_free_ports(self) -> ZenohConfig:
