@@ -54,7 +54,8 @@ def validate_topic(topic: object) -> str:
             raise MessageError(f"topic {topic!r:.60}: whitespace or one of '*?#$'")
         if segment.startswith("@"):
             # Zenoh treats '@' chunks as verbatim: a '**' subscription would never match them
-            raise MessageError(f"topic {topic!r:.60}: a segment may not start with '@'")
+            raise MessageError(f"topic {topic!r:.60}: a segment may not start with '@' "
+                               "(verbatim chunk)")
     return topic
 
 
