@@ -45,6 +45,8 @@ from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequenc
 
 log = logging.getLogger(__name__)
 
+MAX_STALE_SHIFT_M = 0.15
+
 
 class _Transport(Protocol):  # structural: dvmc.transport.Transport satisfies it
     def publish(self, topic: str, msg: Any) -> None: ...
@@ -80,7 +82,9 @@ class AgentConfig:
     neighbour_timeout_s: float = 0.5
     lease_s: float = 2.0
     hand_timeout_s: float = 0.5
-    hand_stale_growth: float = 0.5
+    hand_stale_growth: float = 0.8
+    hand_forget_s: float = 2.0
+    workspace_radius_m: float = 0.3
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot_id, int) or self.robot_id < 1:
@@ -88,7 +92,8 @@ class AgentConfig:
         check_positive("dt", self.dt)
         if not isinstance(self.state_period, int) or self.state_period < 1:
             raise ConfigError("state_period", self.state_period, "must be an integer >= 1")
-        for name in ("neighbour_timeout_s", "lease_s", "hand_timeout_s"):
+        for name in ("neighbour_timeout_s", "lease_s", "hand_timeout_s", "hand_forget_s",
+                     "workspace_radius_m"):
             check_positive(name, getattr(self, name))
         check_positive("hand_stale_growth", self.hand_stale_growth, allow_zero=True)
 
@@ -188,6 +193,13 @@ class RobotAgent:
         for msg in self._subs["hand"].drain():
             if not isinstance(msg, HandObservation):
                 self.dropped_messages += 1
+                log.warning("robot %d dropped a malformed hand observation: %r", self.id,
+                            type(msg).__name__)
+                continue
+            if msg.t_capture > t + 1.0:
+                self.dropped_messages += 1
+                log.warning("robot %d dropped a hand observation from the future (t_capture="
+                            "%.3f s at t=%.3f s)", self.id, msg.t_capture, t)
                 continue
             old = self.hands.get(msg.human_id)
             if old is not None and msg.t_capture <= old.obs.t_capture:
@@ -313,11 +325,43 @@ class RobotAgent:
         return self._foreign
 
     def hand_arrays(self, t: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """Perceived hands (H, 21, 3) and velocities; stale hands are held (never forgotten)."""
+        """Perceived hands (H, 21, 3) and velocities (H, 21, 3) for the controller.
+
+        A stale hand is not simply forgotten. While a hand's last observation is younger than
+        ``hand_timeout_s`` it is used as perceived. Beyond that the robot assumes the worst: the
+        hand may have come closer at ``hand_stale_growth`` m/s, so its keypoints are moved toward
+        the tool by ``hand_stale_growth · (age - hand_timeout_s)`` (at most
+        ``MAX_STALE_SHIFT_M``, and never closer than 5 cm to the tool), which makes the robot back
+        off further the longer the camera is silent. A fresh observation restores it.
+
+        A hand last seen *outside* the workspace (its wrist farther than ``workspace_radius_m``
+        from the grid centre in xy: the person withdrew out of the camera's view) is forgotten
+        after ``hand_forget_s``; a hand that vanished inside the workspace is kept, because there
+        the silence is a perception failure, not a person leaving.
+        """
+        cfg = self.config
+        for hid, h in list(self.hands.items()):
+            if t - h.obs.t_capture > cfg.hand_forget_s:
+                wrist = h.obs.keypoints[0, :2] - self.layout.grid.center_array[:2]
+                if float(np.hypot(*wrist)) > cfg.workspace_radius_m:
+                    del self.hands[hid]
+                    self.events.append((t, "hand_forgotten", {"human": hid}))
         if not self.hands:
             return np.zeros((0, N_HAND_KEYPOINTS, 3)), None
         kps = np.stack([h.obs.keypoints for h in self.hands.values()])
         vel = np.stack([h.velocity for h in self.hands.values()])
+        ages = np.array([t - h.obs.t_capture for h in self.hands.values()])
+        stale = ages > self.config.hand_timeout_s
+        if stale.any() and self.last is not None:
+            tool = self.last.tool
+            for k in np.flatnonzero(stale):
+                shift = min(self.config.hand_stale_growth
+                            * (ages[k] - self.config.hand_timeout_s), MAX_STALE_SHIFT_M)
+                d = tool - kps[k]
+                dist = np.linalg.norm(d, axis=1, keepdims=True)
+                step = np.minimum(shift, np.maximum(dist - 0.05, 0.0))
+                kps[k] = kps[k] + step * d / np.maximum(dist, 1e-9)
+                vel[k] = 0.0
         return kps, vel
 
     def step(self, t: float, q_measured: np.ndarray) -> np.ndarray:

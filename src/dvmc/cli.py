@@ -37,7 +37,7 @@ def _progress_bar(total_s: float, desc: str):
 
 
 def _scenario_from_args(args: argparse.Namespace):
-    from dvmc.sim import default_scenario, load_scenario, scenario_from_dict
+    from dvmc.sim import load_scenario, scenario_from_dict
 
     if args.scenario_file:
         sc = load_scenario(args.scenario_file)
@@ -46,6 +46,8 @@ def _scenario_from_args(args: argparse.Namespace):
             overrides["seed"] = args.seed
         if args.no_negotiation:
             overrides["negotiation"] = False
+        if args.humans:
+            raise DvmcError("--humans applies without a scenario file; give [[human]] tables")
         if overrides:
             from dataclasses import replace
             sc = replace(sc, **overrides)
@@ -61,7 +63,7 @@ def _scenario_from_args(args: argparse.Namespace):
         data["run"] = run
     if getattr(args, "humans", 0):
         data["humans"] = args.humans
-    return scenario_from_dict(data) if data else default_scenario()
+    return scenario_from_dict(data)
 
 
 def summary_table(summary: dict[str, Any]) -> str:

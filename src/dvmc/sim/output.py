@@ -19,6 +19,8 @@ key                shape        meaning
 ``yielding``       (T, R)       robot suspends its goal for another's priority
 ``forces``         (T, R, G, 3) net force per component group [N], names in ``force_groups``
 ``block_pos``      (T, 16, 3)   block centres [m]
+``hands``          (T, H, 21, 3) true hand keypoints, NaN when not visible [m]
+``human_ids``      (H,)         human ids (only with humans)
 =================  ===========  ==================================================
 
 ``events.csv``: ``t,source,kind,details`` with ``details`` a JSON object (placed, grasped,
@@ -86,6 +88,12 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "collisions": len(res.collisions),
         "d_min_rr_m": _r(res.d_min_rr_m),
         **interaction_metrics(res),
+        "humans": len(sc.humans),
+        "d_min_rh_m": _r(res.d_min_rh_m),
+        "t_below_sp_s": _r(res.t_below_sp_s) if sc.humans else None,
+        "s_p_m": _r(res.s_p_m),
+        "blocks_placed_by_humans": sum(1 for e in res.events
+                                       if e[2] == "placed" and e[1].startswith("human/")),
         "double_takes": res.double_takes,
         "seed": sc.seed,
         "robots": sc.n_robots,

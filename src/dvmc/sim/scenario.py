@@ -142,6 +142,49 @@ class RobotSpec:
         return f"robot/{self.id}"
 
 
+#: default places for humans: the table sides robots 1-2 leave free (paper Fig. 1)
+DEFAULT_HUMAN_ANCHORS = ((0.0, -0.6, 0.0), (0.0, 0.6, 0.0))
+
+
+@dataclass(frozen=True)
+class HumanSpec:
+    """One human: where they stand, how they move, and what they do.
+
+    ``kind``: ``"task"`` (a simulated participant placing blocks, claiming like a robot),
+    ``"reaching"`` (reaches in toward ``target`` and withdraws, Sec. V-A/V-B) or ``"recorded"``
+    (replays the keypoint file ``recording``, see :mod:`dvmc.human.replay`).
+    """
+
+    id: int
+    anchor: tuple[float, float, float]
+    style: str = "brisk"
+    kind: str = "task"
+    peak_speed_mps: float | None = None
+    recording: str | None = None
+    target: tuple[float, float, float] | None = None
+    reach_distance_m: float = 0.0
+
+    @property
+    def agent_id(self) -> str:
+        return f"human/{self.id}"
+
+
+@dataclass(frozen=True)
+class PerceptionSettings:
+    """The hand tracker (paper: RealSense D405 + MediaPipe at 10 Hz)."""
+
+    rate_hz: float = 10.0
+    latency_s: float = 0.05
+    noise_std_m: float = 0.005
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "latency_s", "noise_std_m"):
+            v = check_finite(f"perception.{name}", getattr(self, name))
+            if v < 0 or (name == "rate_hz" and v == 0):
+                raise ConfigError(f"perception.{name}", v, "must be > 0" if name == "rate_hz"
+                                  else "must be >= 0")
+
+
 @dataclass(frozen=True)
 class RunSettings:
     dt: float = 0.002
@@ -177,6 +220,9 @@ class Scenario:
     task: TaskParams = field(default_factory=TaskParams)
     source: str = "defaults"
     negotiation_params: NegotiationParams = field(default_factory=NegotiationParams)
+    humans: tuple[HumanSpec, ...] = ()
+    perception: PerceptionSettings = field(default_factory=PerceptionSettings)
+    ssm: dict[str, float] = field(default_factory=lambda: dict(paper_tables()["ssm"]))
 
     @property
     def n_robots(self) -> int:
@@ -184,7 +230,9 @@ class Scenario:
 
 
 _TOP_KEYS = ("seed", "scenario", "preset", "robots", "robot", "negotiation", "run", "task",
-             "layout")
+             "layout", "humans", "human", "perception", "ssm")
+_HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
+               "reach_distance_m")
 
 
 def default_scenario(
@@ -306,10 +354,71 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                     f"overlaps robot {specs[i].id} (bases {d:.3f} m apart, "
                     f"minimum {MIN_BASE_SEPARATION} m)",
                 )
+    humans = _humans(data)
+    if sc == "checkerboard" and not any(h.kind == "task" for h in humans):
+        raise ConfigError("scenario", sc, "needs at least one human of kind 'task'")
+    per_d = data.get("perception", {})
+    check_keys("perception", per_d, PerceptionSettings.__dataclass_fields__)
+    perception = PerceptionSettings(**per_d)
+    ssm = dict(paper_tables()["ssm"])
+    ssm_d = data.get("ssm", {})
+    check_keys("ssm", ssm_d, ssm)
+    for k, v in ssm_d.items():
+        if check_finite(f"ssm.{k}", v) < 0:
+            raise ConfigError(f"ssm.{k}", v, "must be >= 0")
+        ssm[k] = float(v)
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
-                    negotiation, run, task, source)
+                    negotiation, run, task, source, humans=humans, perception=perception,
+                    ssm=ssm)
     check_reach(scen)
     return scen
+
+
+def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
+    tables = data.get("human")
+    if tables is None:
+        n = check_int("humans", data.get("humans", 0), minimum=0)
+        if n > len(DEFAULT_HUMAN_ANCHORS):
+            raise ConfigError("humans", n, f"must be 0-{len(DEFAULT_HUMAN_ANCHORS)} without "
+                              "[[human]] tables")
+        tables = [{"id": i + 1} for i in range(n)]
+    elif "humans" in data and data["humans"] != len(tables):
+        raise ConfigError("humans", data["humans"],
+                          f"disagrees with the {len(tables)} [[human]] tables")
+    out = []
+    for k, ht in enumerate(tables):
+        pre = f"human[{k}]."
+        if not isinstance(ht, dict):
+            raise ConfigError(f"human[{k}]", ht, "must be a table")
+        check_keys(f"human[{k}]", ht, _HUMAN_KEYS)
+        hid = check_int(pre + "id", ht.get("id", k + 1), minimum=1)
+        if "anchor" in ht:
+            anchor = tuple(as_points(pre + "anchor", ht["anchor"]).reshape(3).tolist())
+        elif hid <= len(DEFAULT_HUMAN_ANCHORS):
+            anchor = DEFAULT_HUMAN_ANCHORS[hid - 1]
+        else:
+            raise ConfigError(pre + "anchor", None, "is required for human ids above 2")
+        style = ht.get("style", "brisk")
+        if style not in ("brisk", "cautious"):
+            raise ConfigError(pre + "style", style, "must be 'brisk' or 'cautious'")
+        kind = ht.get("kind", "task")
+        if kind not in ("task", "reaching", "recorded"):
+            raise ConfigError(pre + "kind", kind, "must be 'task', 'reaching' or 'recorded'")
+        speed = ht.get("peak_speed_mps")
+        if speed is not None and not 0 < check_finite(pre + "peak_speed_mps", speed) <= 2.0:
+            raise ConfigError(pre + "peak_speed_mps", speed, "must be in (0, 2] m/s")
+        rec = ht.get("recording")
+        if kind == "recorded" and not isinstance(rec, str):
+            raise ConfigError(pre + "recording", rec, "must name a .npz or .csv file")
+        target = ht.get("target")
+        if target is not None:
+            target = tuple(as_points(pre + "target", target).reshape(3).tolist())
+        reach = check_finite(pre + "reach_distance_m", ht.get("reach_distance_m", 0.0))
+        out.append(HumanSpec(hid, anchor, style, kind, speed, rec, target, reach))
+    ids = [h.id for h in out]
+    if len(set(ids)) != len(ids):
+        raise ConfigError("human.id", ids, "must be unique")
+    return tuple(out)
 
 
 def _facing_yaw(base: tuple[float, float, float], center: np.ndarray) -> float:

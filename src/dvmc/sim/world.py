@@ -16,23 +16,31 @@ Each cycle of ``dt`` the world
 Link capsules (segments between consecutive body points of :mod:`dvmc.robot`, radius in m):
 shoulder 0–1 (0.06), upper arm 1–4 (0.055), forearm 4–8 (0.045), wrist 8–9 and 9–10 (0.045),
 tool 10–11 (0.03). The tool capsule may touch the table (grasping happens there); every other
-capsule must stay above the table surface. A held block is a sphere of the block's half
-diagonal around its centre for robot-robot checks.
+capsule must stay above the table surface. Hand keypoints are 1 cm spheres; a capsule touching
+one is a robot-human contact. d_min^RH is the smallest tool-to-closest-visible-keypoint distance
+and T_<Sp the time (at the check rate) during which some tool was closer than S_p to some
+visible hand.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from dvmc.agent import AgentConfig, RobotAgent
-from dvmc.messages import RobotState
+from dvmc.errors import ConfigError
+from dvmc.human import HandPerception
+from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
+from dvmc.metrics import protective_separation_distance
 from dvmc.negotiation import Negotiator
 from dvmc.robot import PositionServoArm, UR5Model
+from dvmc.sim.humans import make_human
 from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
 from dvmc.task import Assignment, assign, placement_order
 from dvmc.transport import InProcessBus
@@ -43,6 +51,7 @@ CAPSULES = np.array([[0, 1], [1, 4], [4, 8], [8, 9], [9, 10], [10, 11]])
 CAPSULE_RADII = np.array([0.06, 0.055, 0.045, 0.045, 0.045, 0.03])
 CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool")
 GRASP_TOLERANCE_M = 0.025
+HAND_KEYPOINT_RADIUS = 0.01  # a hand keypoint is a 1 cm sphere for contact checks
 
 
 def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
@@ -98,65 +107,217 @@ class RunResult:
     placements: dict[int, int]
     double_takes: int
     agents_info: dict[str, dict] = field(default_factory=dict)
+    d_min_rh_m: float = float("inf")
+    t_below_sp_s: float = 0.0
+    s_p_m: float = float("nan")
 
     @property
     def realtime_factor(self) -> float:
         return self.t_end / self.wall_time_s if self.wall_time_s > 0 else float("inf")
 
 
-class World:
-    """The in-process workcell of a :class:`Scenario` (robots as independent agents)."""
+def build_assignment(scenario: Scenario) -> dict[str, Assignment]:
+    """Every agent's share of the task (robots and humans), as each agent computes it itself."""
+    anchors = {s.agent_id: np.asarray(s.base) for s in scenario.robots}
+    anchors.update({h.agent_id: np.asarray(h.anchor) for h in scenario.humans
+                    if h.kind == "task"})
+    assignment = assign(scenario.layout, anchors, scenario.scenario)
+    for s in scenario.robots:
+        if s.blocks is not None:
+            assignment[s.agent_id] = Assignment(s.agent_id, tuple(sorted(s.cells)), s.blocks)
+    return assignment
 
-    def __init__(self, scenario: Scenario, *, bus: InProcessBus | None = None) -> None:
+
+def initial_configuration(scenario: Scenario, robot_id: int) -> tuple[UR5Model, np.ndarray]:
+    spec = next(s for s in scenario.robots if s.id == robot_id)
+    model = robot_model(spec)
+    q0 = model.inverse_kinematics(rest_position(spec, scenario.layout), home_configuration(model))
+    return model, q0
+
+
+def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
+    """The agent of robot ``robot_id`` exactly as every runtime builds it (same code in-process
+    and in the multi-process runtime; only ``transport`` differs)."""
+    spec = next((s for s in scenario.robots if s.id == robot_id), None)
+    if spec is None:
+        raise ConfigError("robot", robot_id, f"is not in the scenario (robots: "
+                          f"{[s.id for s in scenario.robots]})")
+    lay = scenario.layout
+    assignment = build_assignment(scenario)
+    model, q0 = initial_configuration(scenario, robot_id)
+    rng = np.random.default_rng([scenario.seed, robot_id])
+    order = (list(spec.cells) if spec.cells is not None
+             else placement_order(lay.grid, assignment[spec.agent_id].cells, rng))
+    cfg = AgentConfig(robot_id=robot_id, controller=spec.params, task=scenario.task,
+                      dt=scenario.run.dt)
+    negotiator = (Negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
+                  if scenario.negotiation else None)
+    return RobotAgent(cfg, model, q0, lay, assignment[spec.agent_id], order, transport,
+                      rest_position=rest_position(spec, lay), negotiator=negotiator)
+
+
+class InProcessDriver:
+    """Drives an arm from an agent running in this process (the agent's hardware interface)."""
+
+    remote = False
+
+    def __init__(self, agent: RobotAgent) -> None:
+        self.agent = agent
+
+    def command(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
+        return self.agent.step(t, q)
+
+    def view(self) -> dict:
+        a = self.agent
+        out = a.last
+        neg = a.negotiator
+        return {
+            "goal": None if out is None else out.goal,
+            "target": a.ctrl.target,
+            "q_d": None if out is None else out.q_d,
+            "rho": 0.0 if out is None else out.rho,
+            "forces": {} if out is None else out.forces,
+            "status": a.status.value,
+            "prioritised": bool(neg is not None and neg.prioritised),
+            "yielding": bool(neg is not None and neg.yielding),
+        }
+
+    def info(self) -> dict:
+        a = self.agent
+        info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
+        if a.negotiator is not None:
+            info.update(a.negotiator.summary())
+        return info
+
+    def agent_events(self) -> list[tuple[float, str, dict]]:
+        return self.agent.events
+
+
+class RemoteDriver:
+    """Drives an arm from an agent in another process: publishes the measured joints
+    (``arm/state/<id>``) and follows the latest joint target (``arm/target/<id>``).
+
+    A controller not heard from for ``hold_after_s`` is treated as gone: the arm holds its last
+    target (or, with none, its current position) until a target arrives again.
+    """
+
+    remote = True
+
+    def __init__(self, robot_id: int, transport, hold_after_s: float = 0.2) -> None:
+        self.id = robot_id
+        self.transport = transport
+        self.hold_after_s = hold_after_s
+        self._sub = transport.subscribe(f"{JointTarget.TOPIC}/{robot_id}")
+        self.target: JointTarget | None = None
+        self.t_heard = -math.inf
+        self.state: RobotState | None = None
+        self.silent = False
+        self.events: list[tuple[float, str, dict]] = []
+
+    def command(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
+        self.transport.publish(f"{JointState.TOPIC}/{self.id}", JointState(self.id, t, q, dq))
+        for m in self._sub.drain():
+            if isinstance(m, JointTarget) and m.robot_id == self.id and (
+                    self.target is None or m.t >= self.target.t):
+                self.target = m
+                self.t_heard = t
+        if self.target is None:
+            return None
+        if t - self.t_heard > self.hold_after_s:
+            if not self.silent:
+                self.silent = True
+                self.events.append((t, "controller_silent", {"robot": self.id}))
+            return self.target.q_d  # hold the last target
+        if self.silent:
+            self.silent = False
+            self.events.append((t, "controller_back", {"robot": self.id}))
+        return self.target.q_d
+
+    def view(self) -> dict:
+        st = self.state
+        return {
+            "goal": None, "target": None if st is None else st.tool,
+            "q_d": None if self.target is None else self.target.q_d,
+            "rho": math.nan, "forces": {},
+            "status": "idle" if st is None else st.status.value,
+            "prioritised": bool(st is not None and st.prioritised), "yielding": False,
+        }
+
+    def info(self) -> dict:
+        return {"remote": True, "silent_at_end": self.silent}
+
+    def agent_events(self) -> list[tuple[float, str, dict]]:
+        return self.events
+
+
+class World:
+    """The workcell of a :class:`Scenario`: physical arms, blocks, humans, perception, safety.
+
+    By default every robot's agent runs in this process on the deterministic in-process bus
+    (``dvmc run``); with ``remote_agents=True`` the world only publishes joint states and
+    follows joint targets from agents elsewhere (``dvmc world`` over Zenoh).
+    """
+
+    def __init__(self, scenario: Scenario, *, bus=None, remote_agents: bool = False) -> None:
         self.scenario = scenario
         self.dt = scenario.run.dt
-        self.bus = bus or InProcessBus(latency_s=self.dt / 2)
+        self.bus = bus if bus is not None else InProcessBus(latency_s=self.dt / 2)
         self.t = 0.0
         lay = scenario.layout
         self.layout = lay
         self.block_pos = lay.blocks.copy()
-        self.block_held_by = np.full(lay.n_blocks, -1)
+        self.block_held_by = np.full(lay.n_blocks, -1)     # robot id, or -(human id) - 1000
         self.block_cell = np.full(lay.n_blocks, -1)
         self.cell_filled_by = np.full(lay.n_cells, -1)
         self.models: dict[int, UR5Model] = {}
         self.arms: dict[int, PositionServoArm] = {}
-        self.agents: dict[int, RobotAgent] = {}
+        self.drivers: dict[int, InProcessDriver | RemoteDriver] = {}
         self.events: list[tuple[float, str, str, dict]] = []
         self.collisions: list[CollisionEvent] = []
         self._in_contact: set[tuple[str, str]] = set()
         self.double_takes = 0
-        self._last_holding: dict[int, int] = {}
-        self._held_offset: dict[int, np.ndarray] = {}
+        self._last_holding: dict[str, int] = {}
 
-        anchors = {s.agent_id: np.asarray(s.base) for s in scenario.robots}
-        assignment = assign(lay, anchors, scenario.scenario)
         for s in scenario.robots:
-            if s.blocks is not None:
-                assignment[s.agent_id] = Assignment(s.agent_id, tuple(sorted(s.cells)), s.blocks)
-            model = robot_model(s)
-            rest = rest_position(s, lay)
-            q0 = model.inverse_kinematics(rest, home_configuration(model))
+            model, q0 = initial_configuration(scenario, s.id)
             self.models[s.id] = model
             self.arms[s.id] = PositionServoArm(model, q0)
-            rng = np.random.default_rng([scenario.seed, s.id])
-            order = (list(s.cells) if s.cells is not None
-                     else placement_order(lay.grid, assignment[s.agent_id].cells, rng))
-            cfg = AgentConfig(robot_id=s.id, controller=s.params, task=scenario.task, dt=self.dt)
-            negotiator = self._make_negotiator(s) if scenario.negotiation else None
-            self.agents[s.id] = RobotAgent(
-                cfg, model, q0, lay, assignment[s.agent_id], order,
-                self.bus.endpoint(s.agent_id), rest_position=rest, negotiator=negotiator,
-            )
-            self._last_holding[s.id] = -1
+            self._last_holding[s.agent_id] = -1
         self._world_ep = self.bus.endpoint("world")
+        for s in scenario.robots:
+            if remote_agents:
+                self.drivers[s.id] = RemoteDriver(s.id, self._world_ep)
+            else:
+                self.drivers[s.id] = InProcessDriver(
+                    build_agent(scenario, s.id, self.bus.endpoint(s.agent_id)))
         self._states = self._world_ep.subscribe(RobotState.TOPIC)
+
+        # humans (never controlled: the world only moves them and lets the camera see them)
+        self.humans: dict[int, Any] = {}
+        self.perception: dict[int, HandPerception] = {}
+        assignment = build_assignment(scenario) if scenario.humans else {}
+        for h in scenario.humans:
+            rng = np.random.default_rng([scenario.seed, 1000 + h.id])
+            self.humans[h.id] = make_human(h, scenario, assignment, rng,
+                                           self.bus.endpoint(h.agent_id))
+            p = scenario.perception
+            self.perception[h.id] = HandPerception(p.rate_hz, p.latency_s, p.noise_std_m,
+                                                   np.random.default_rng([scenario.seed,
+                                                                          2000 + h.id]))
+            self._last_holding[h.agent_id] = -1
+        self.s_p = protective_separation_distance(**scenario.ssm).total
+        self.d_min_rh = float("inf")
+        self.t_below_sp = 0.0
+
         self._data = {i: m.create_data() for i, m in self.models.items()}
         self._phys_points: dict[int, np.ndarray] = {}
         self._update_physical_points()
         self.d_min_rr = float("inf")
 
-    def _make_negotiator(self, spec) -> Negotiator:
-        return Negotiator(spec.id, self.scenario.negotiation_params, seed=self.scenario.seed)
+    @property
+    def agents(self) -> dict[int, RobotAgent]:
+        """The in-process agents (empty with remote agents)."""
+        return {i: d.agent for i, d in self.drivers.items() if isinstance(d, InProcessDriver)}
 
     # ------------------------------------------------------------------ physics
     def _update_physical_points(self) -> None:
@@ -164,38 +325,57 @@ class World:
             self._phys_points[i] = m.kinematics(self._data[i], self.arms[i].q).points
 
     def _blocks(self) -> None:
-        """Attach / release blocks according to the robots' published holding state."""
+        """Attach / release blocks according to the agents' holding state (robots: their
+        published state; humans: the world's own simulated people)."""
         latest: dict[int, RobotState] = {}
         for msg in self._states.drain():
-            latest[msg.robot_id] = msg
+            if isinstance(msg, RobotState) and msg.robot_id in self.drivers:
+                latest[msg.robot_id] = msg
         for rid, msg in latest.items():
-            prev = self._last_holding[rid]
-            now = msg.holding
-            if now == prev:
-                continue
-            tool = self._phys_points[rid][11]
-            if prev >= 0:
-                self._release(rid, prev, tool)
-            if now >= 0:
-                self._grasp(rid, now, tool)
-            self._last_holding[rid] = now
+            drv = self.drivers[rid]
+            if isinstance(drv, RemoteDriver):
+                drv.state = msg
+            self._holding_change(f"robot/{rid}", msg.holding, self._phys_points[rid][11])
+        for hid, h in self.humans.items():
+            self._holding_change(f"human/{hid}", h.holding, h.grasp_point)
 
-    def _grasp(self, rid: int, b: int, tool: np.ndarray) -> None:
-        if self.block_held_by[b] >= 0 or self.block_cell[b] >= 0:
+    def _holding_change(self, who: str, now: int, tool: np.ndarray) -> None:
+        prev = self._last_holding[who]
+        if now == prev:
+            return
+        if prev >= 0:
+            self._release(who, prev, tool)
+        if now >= 0:
+            self._grasp(who, now, tool)
+        self._last_holding[who] = now
+
+    def _holder_code(self, who: str) -> int:
+        kind, num = who.split("/")
+        return int(num) if kind == "robot" else -1000 - int(num)
+
+    def _holder_point(self, code: int) -> np.ndarray:
+        if code >= 0:
+            return self._phys_points[code][11]
+        return self.humans[-1000 - code].grasp_point
+
+    def _grasp(self, who: str, b: int, tool: np.ndarray) -> None:
+        if not 0 <= b < self.layout.n_blocks:
+            self.events.append((self.t, who, "grasp_unknown_block", {"block": int(b)}))
+            return
+        if self.block_held_by[b] != -1 or self.block_cell[b] >= 0:
             self.double_takes += 1
-            self.events.append((self.t, f"robot/{rid}", "double_take", {"block": int(b)}))
+            self.events.append((self.t, who, "double_take", {"block": int(b)}))
             return
         off = self.block_pos[b] - tool
         if np.linalg.norm(off) > GRASP_TOLERANCE_M:
-            self.events.append((self.t, f"robot/{rid}", "grasp_missed",
+            self.events.append((self.t, who, "grasp_missed",
                                 {"block": int(b), "miss_m": float(np.linalg.norm(off))}))
             return
-        self.block_held_by[b] = rid
-        self._held_offset[b] = np.zeros(3)
-        self.events.append((self.t, f"robot/{rid}", "grasped", {"block": int(b)}))
+        self.block_held_by[b] = self._holder_code(who)
+        self.events.append((self.t, who, "grasped", {"block": int(b)}))
 
-    def _release(self, rid: int, b: int, tool: np.ndarray) -> None:
-        if self.block_held_by[b] != rid:
+    def _release(self, who: str, b: int, tool: np.ndarray) -> None:
+        if not 0 <= b < self.layout.n_blocks or self.block_held_by[b] != self._holder_code(who):
             return
         self.block_held_by[b] = -1
         half = self.layout.block_size / 2
@@ -206,15 +386,15 @@ class World:
         if cell >= 0:
             if self.cell_filled_by[cell] >= 0:
                 self.double_takes += 1
-                self.events.append((self.t, f"robot/{rid}", "cell_taken_twice", info))
+                self.events.append((self.t, who, "cell_taken_twice", info))
             else:
                 self.cell_filled_by[cell] = b
                 self.block_cell[b] = cell
-                self.events.append((self.t, f"robot/{rid}", "placed", info))
+                self.events.append((self.t, who, "placed", info))
                 return
-        self.events.append((self.t, f"robot/{rid}", "dropped", info))
+        self.events.append((self.t, who, "dropped", info))
 
-    def _safety(self) -> None:
+    def _safety(self, dt_check: float) -> None:
         ids = list(self.models)
         caps = {i: (self._phys_points[i][CAPSULES[:, 0]], self._phys_points[i][CAPSULES[:, 1]])
                 for i in ids}
@@ -240,6 +420,24 @@ class World:
                 for ka, kb in zip(*np.nonzero(gap < 0.0), strict=True):
                     self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}",
                                   f"robot/{j}/{CAPSULE_NAMES[kb]}", gap[ka, kb], contacts)
+        # robot-human: separation of the tool to the closest tracked keypoint, S_p, contacts
+        below = False
+        for hid, h in self.humans.items():
+            if not h.visible:
+                continue
+            kp = np.asarray(h.keypoints)
+            for i in ids:
+                d_tool = float(np.sqrt(((kp - self._phys_points[i][11]) ** 2).sum(axis=1)).min())
+                self.d_min_rh = min(self.d_min_rh, d_tool)
+                below = below or d_tool < self.s_p
+                a0, a1 = caps[i]
+                dist = segment_distances(a0[:, None], a1[:, None], kp[None], kp[None])
+                gap = dist - CAPSULE_RADII[:, None] - HAND_KEYPOINT_RADIUS
+                for ka in np.flatnonzero((gap < 0.0).any(axis=1)):
+                    self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}", f"human/{hid}/hand",
+                                  float(gap[ka].min()), contacts)
+        if below:
+            self.t_below_sp += dt_check
         self._in_contact = contacts
 
     def _contact(self, a: str, b: str, gap: float, contacts: set[tuple[str, str]]) -> None:
@@ -252,35 +450,49 @@ class World:
 
     # ------------------------------------------------------------------ loop
     def step(self) -> None:
+        """One control cycle: every arm follows its agent's ``q_d``; humans move and are seen."""
         self.bus.advance_to(self.t)
-        for rid, agent in self.agents.items():
-            q_d = agent.step(self.t, self.arms[rid].q)
-            self.arms[rid].step(q_d, self.dt)
+        for rid, drv in self.drivers.items():
+            arm = self.arms[rid]
+            q_d = drv.command(self.t, arm.q, arm.dq)
+            arm.step(arm.q if q_d is None else q_d, self.dt)
+        for hid, h in self.humans.items():
+            h.step(self.t, self.dt)
+            vis = bool(h.visible)
+            for obs in self.perception[hid].update(self.t + self.dt, hid,
+                                                   h.keypoints if vis else None, vis):
+                self._world_ep.publish(f"{HandObservation.TOPIC}/{hid}", obs)
         self.t += self.dt
 
-    def run(self, progress: Callable[[float], None] | None = None) -> RunResult:
+    def _blocks_total(self) -> int:
+        return self.layout.n_blocks
+
+    def run(self, progress: Callable[[float], None] | None = None,
+            stop: Callable[[], bool] | None = None) -> RunResult:
         sc = self.scenario
         run = sc.run
         n_max = int(round(run.max_time_s / self.dt))
         log_every = max(1, int(round(1.0 / (run.log_rate_hz * self.dt))))
+        check = run.collision_check_period
         rec = _Recorder(self)
         wall0 = time.perf_counter()
         last_progress_t = 0.0
         reason = ""
         completion = None
-        n_blocks = self.layout.n_blocks
+        n_blocks = self._blocks_total()
         end_at = None
         n_placed = 0
         for k in range(n_max):
             self.step()
-            holding_any = any(v >= 0 for v in self._last_holding.values())
-            if k % run.collision_check_period == 0 or holding_any:
+            if k % check == 0:
                 self._update_physical_points()
             self._blocks()
-            for b in np.flatnonzero(self.block_held_by >= 0):
-                self.block_pos[b] = self._phys_points[int(self.block_held_by[b])][11]
-            if k % run.collision_check_period == 0:
-                self._safety()
+            held = np.flatnonzero(self.block_held_by != -1)
+            if len(held) and k % check == 0:
+                for b in held:
+                    self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
+            if k % check == 0:
+                self._safety(check * self.dt)
             if k % log_every == 0:
                 rec.sample()
             placed = int((self.block_cell >= 0).sum())
@@ -300,14 +512,20 @@ class World:
             if run.wall_clock_limit_s and time.perf_counter() - wall0 > run.wall_clock_limit_s:
                 reason = f"wall-clock limit of {run.wall_clock_limit_s:g} s reached"
                 break
+            if stop is not None and k % 50 == 0 and stop():
+                reason = "stopped"
+                break
         else:
             if completion is None:
                 reason = f"simulated-time cap of {run.max_time_s:g} s reached"
         wall = time.perf_counter() - wall0
         rec.sample()
-        for a in self.agents.values():
-            for t, kind, info in a.events:
-                self.events.append((t, a.agent_id, f"agent_{kind}", info))
+        for rid, drv in self.drivers.items():
+            for t, kind, info in drv.agent_events():
+                self.events.append((t, f"robot/{rid}", f"agent_{kind}", info))
+        for hid, h in self.humans.items():
+            for t, kind, info in h.events:
+                self.events.append((t, f"human/{hid}", f"human_{kind}", info))
         self.events.sort(key=lambda e: e[0])
         placed = int((self.block_cell >= 0).sum())
         return RunResult(
@@ -317,15 +535,9 @@ class World:
             series=rec.arrays(), wall_time_s=wall,
             placements={int(b): int(c) for b, c in enumerate(self.block_cell) if c >= 0},
             double_takes=self.double_takes,
-            agents_info={a.agent_id: self._agent_info(a) for a in self.agents.values()},
+            agents_info={f"robot/{i}": d.info() for i, d in self.drivers.items()},
+            d_min_rh_m=self.d_min_rh, t_below_sp_s=self.t_below_sp, s_p_m=self.s_p,
         )
-
-    @staticmethod
-    def _agent_info(a: RobotAgent) -> dict:
-        info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
-        if a.negotiator is not None:
-            info.update(a.negotiator.summary())
-        return info
 
 
 class _Recorder:
@@ -345,26 +557,20 @@ class _Recorder:
         r = self.rows
         r["t"].append(w.t)
         tools, goals, targets, qs, qds, st, rho, pri, yld, forces, pts = ([] for _ in range(11))
-        for rid, a in w.agents.items():
-            out = a.last
+        nan3 = np.full(3, np.nan)
+        for rid, drv in w.drivers.items():
+            v = drv.view()
             tools.append(w._phys_points[rid][11])
             pts.append(w._phys_points[rid])
             qs.append(w.arms[rid].q.copy())
-            if out is None:
-                goals.append(np.full(3, np.nan))
-                qds.append(w.arms[rid].q.copy())
-                rho.append(0.0)
-                forces.append(np.zeros((len(self.GROUPS), 3)))
-            else:
-                goals.append(out.goal)
-                qds.append(out.q_d)
-                rho.append(out.rho)
-                forces.append(np.array([out.forces.get(g, np.zeros(3)) for g in self.GROUPS]))
-            targets.append(a.ctrl.target)
-            st.append(_STATUS_CODES[a.status.value])
-            neg = a.negotiator
-            pri.append(bool(neg is not None and neg.prioritised))
-            yld.append(bool(neg is not None and neg.yielding))
+            goals.append(nan3 if v["goal"] is None else v["goal"])
+            targets.append(nan3 if v["target"] is None else v["target"])
+            qds.append(w.arms[rid].q.copy() if v["q_d"] is None else v["q_d"])
+            rho.append(v["rho"])
+            forces.append(np.array([v["forces"].get(g, np.zeros(3)) for g in self.GROUPS]))
+            st.append(_STATUS_CODES[v["status"]])
+            pri.append(v["prioritised"])
+            yld.append(v["yielding"])
         r["tool"].append(tools)
         r["points"].append(pts)
         r["tool_goal"].append(goals)
@@ -377,10 +583,16 @@ class _Recorder:
         r["yielding"].append(yld)
         r["forces"].append(forces)
         r["block_pos"].append(w.block_pos.copy())
+        if w.humans:
+            r.setdefault("hands", []).append([
+                np.asarray(h.keypoints) if h.visible else np.full((21, 3), np.nan)
+                for h in w.humans.values()])
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.rows.items()}
-        out["robot_ids"] = np.array(list(self.w.agents))
+        out["robot_ids"] = np.array(list(self.w.drivers))
+        if self.w.humans:
+            out["human_ids"] = np.array(list(self.w.humans))
         out["force_groups"] = np.array(self.GROUPS)
         out["status_names"] = np.array(list(_STATUS_CODES))
         return out

@@ -1,0 +1,37 @@
+"""Building the world's humans from their scenario description."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from dvmc.human import BRISK, CAUTIOUS, ReachingHuman, RecordedHand, SimulatedHuman
+from dvmc.sim.scenario import HumanSpec, Scenario
+from dvmc.task import placement_order
+
+STYLES = {"brisk": BRISK, "cautious": CAUTIOUS}
+
+
+def human_style(spec: HumanSpec):
+    style = STYLES[spec.style]
+    if spec.peak_speed_mps is not None:
+        style = replace(style, peak_speed_mps=spec.peak_speed_mps)
+    return style
+
+
+def make_human(spec: HumanSpec, scenario: Scenario, assignment: dict, rng: np.random.Generator,
+               transport) -> Any:
+    """A hand source with ``step(t, dt)``, ``keypoints``, ``visible``, ``holding``, ..."""
+    if spec.kind == "recorded":
+        return RecordedHand.load(spec.recording, human_id=spec.id)
+    if spec.kind == "reaching":
+        target = (np.asarray(spec.target) if spec.target is not None
+                  else scenario.layout.grid.center_array + np.array([0.0, 0.0, 0.2]))
+        return ReachingHuman(spec.id, target, np.asarray(spec.anchor), human_style(spec), rng,
+                             reach_distance_m=spec.reach_distance_m, jitter_m=0.03)
+    a = assignment[spec.agent_id]
+    order = placement_order(scenario.layout.grid, a.cells, rng)
+    return SimulatedHuman(spec.id, np.asarray(spec.anchor), scenario.layout, a, order,
+                          transport, human_style(spec), rng)
