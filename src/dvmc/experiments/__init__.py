@@ -20,6 +20,9 @@ EXPERIMENTS: dict[str, str] = {
     "speed": "dvmc.experiments.speed",
     "scalability": "dvmc.experiments.scalability",
     "intersections": "dvmc.experiments.intersections",
+    "agent-agnostic": "dvmc.experiments.humans:run_agent_agnostic",
+    "spring-profiles": "dvmc.experiments.humans:run_spring_profiles",
+    "mixed": "dvmc.experiments.humans:run_mixed",
 }
 
 
@@ -35,8 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_one(name: str, opts: Options) -> dict:
-    mod = importlib.import_module(EXPERIMENTS[name])
-    return mod.run(opts)
+    mod_name, _, fn = EXPERIMENTS[name].partition(":")
+    mod = importlib.import_module(mod_name)
+    return getattr(mod, fn or "run")(opts)
 
 
 def main(args: argparse.Namespace) -> int:

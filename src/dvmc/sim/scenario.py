@@ -33,6 +33,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     yaw_deg = 0.0
     blocks = [0]              # optional explicit task: these blocks into these cells, in order
     cells = [15]
+    # hold = [0.0, 0.0, 0.15] # or no task at all: hold the tool at this point (Sec. V-A)
     goal_stiffness = 2000.0   # any preset key may be overridden per robot
     avoids_robots = true
 
@@ -136,6 +137,7 @@ class RobotSpec:
     params: ControllerParams = field(default_factory=ControllerParams)
     blocks: tuple[int, ...] | None = None   # explicit task: these blocks, in this order ...
     cells: tuple[int, ...] | None = None    # ... into these cells (overrides the scenario split)
+    hold: tuple[float, float, float] | None = None  # no task: hold the tool here (Sec. V-A)
 
     @property
     def agent_id(self) -> str:
@@ -314,7 +316,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         pre = f"robot[{k}]."
         if not isinstance(rt, dict):
             raise ConfigError(f"robot[{k}]", rt, "must be a table")
-        check_keys(f"robot[{k}]", rt, ("id", "base", "yaw_deg", "blocks", "cells") + PRESET_KEYS)
+        check_keys(f"robot[{k}]", rt,
+                   ("id", "base", "yaw_deg", "blocks", "cells", "hold") + PRESET_KEYS)
         rid = check_int(pre + "id", rt.get("id", k + 1), minimum=1)
         if "base" in rt:
             base = tuple(as_points(pre + "base", rt["base"]).reshape(3).tolist())
@@ -340,8 +343,14 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
             missing = "cells" if "blocks" in explicit else "blocks"
             raise ConfigError(pre + missing, None, "must be given together with "
                               + ("blocks" if missing == "cells" else "cells"))
+        hold = None
+        if "hold" in rt:
+            if explicit:
+                raise ConfigError(pre + "hold", rt["hold"], "excludes blocks/cells")
+            hold = tuple(as_points(pre + "hold", rt["hold"]).reshape(3).tolist())
+            explicit = {"blocks": (), "cells": ()}
         specs.append(RobotSpec(rid, base, yaw, params, explicit.get("blocks"),
-                               explicit.get("cells")))
+                               explicit.get("cells"), hold))
     ids = [s.id for s in specs]
     if len(set(ids)) != len(ids):
         raise ConfigError("robot.id", ids, "must be unique")
@@ -460,7 +469,10 @@ def home_configuration(model: UR5Model) -> np.ndarray:
 
 
 def rest_position(spec: RobotSpec, layout: Layout) -> np.ndarray:
-    """Where a robot waits with nothing to do: 0.22 m in front of its base, 0.3 m up."""
+    """Where a robot waits with nothing to do: its ``hold`` point if given, else 0.22 m in front
+    of its base, 0.3 m up."""
+    if spec.hold is not None:
+        return np.asarray(spec.hold, dtype=float)
     c = layout.grid.center_array
     b = np.asarray(spec.base)
     u = (c - b)[:2]

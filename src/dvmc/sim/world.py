@@ -131,7 +131,12 @@ def build_assignment(scenario: Scenario) -> dict[str, Assignment]:
 def initial_configuration(scenario: Scenario, robot_id: int) -> tuple[UR5Model, np.ndarray]:
     spec = next(s for s in scenario.robots if s.id == robot_id)
     model = robot_model(spec)
-    q0 = model.inverse_kinematics(rest_position(spec, scenario.layout), home_configuration(model))
+    rest = rest_position(spec, scenario.layout)
+    try:
+        q0 = model.inverse_kinematics(rest, home_configuration(model))
+    except ConfigError as exc:
+        raise ConfigError(f"robot[{robot_id}].hold", rest.round(3).tolist(),
+                          "is out of the robot's reach") from exc
     return model, q0
 
 
