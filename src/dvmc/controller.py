@@ -52,18 +52,19 @@ class ControllerParams:
     """The parameters of one robot's virtual mechanism. Defaults: the paper's "Medium" set.
 
     ``goal_spring`` TanhSpring (2000 N/m, 20 N), ``goal_damping`` [N s/m] on the tool relative to
-    the moving goal, ``goal_speed`` [m/s] of the goal filter (0.4), ``time_law``;
+    the moving goal (default ``2·0.7·sqrt(k·2 kg)``: damping ratio 0.7 for a 2 kg tool, 89 N s/m
+    at 2000 N/m; the paper gives no value), ``goal_speed`` [m/s] of the goal filter (0.4), ``time_law``;
     ``robot_avoidance`` Gaussian (-900 N/m, -40 N → σ ≈ 0.073 m) or None (an aggressive robot that
     does not avoid); ``human_avoidance`` Gaussian (σ 0.18 m, -60 N); ``human_damper`` optional
     unilateral damper (paper: c0 150 N s/m, R 0.5 m, f_max 50 N); ``priority_safety`` a short-range
-    Gaussian spring (σ 0.04 m, -30 N) that replaces robot avoidance while the robot is prioritised,
+    Gaussian spring (σ 0.05 m, -40 N) that replaces robot avoidance while the robot is prioritised,
     so a prioritised robot passes close to a yielding one but does not touch it (None: the paper's
     strict rule, no robot avoidance at all while prioritised); ``table`` barrier and the body's
     clearance above the table ``table_clearance`` [m]; ``table_z`` table top height.
     """
 
     goal_spring: TanhSpring = field(default_factory=lambda: TanhSpring(2000.0, 20.0))
-    goal_damping: float = 150.0
+    goal_damping: float | None = None
     goal_speed: float = 0.4
     time_law: str = "minimum_jerk"
     robot_avoidance: GaussianSpring | None = field(
@@ -74,7 +75,7 @@ class ControllerParams:
     )
     human_damper: UnilateralSaturatingDamper | None = None
     priority_safety: GaussianSpring | None = field(
-        default_factory=lambda: GaussianSpring(sigma=0.04, f_max=-30.0)
+        default_factory=lambda: GaussianSpring(sigma=0.05, f_max=-40.0)
     )
     table: PlaneBarrier = field(default_factory=lambda: PlaneBarrier(f_max=150.0, sigma=0.005))
     table_clearance: float = 0.05
@@ -84,6 +85,10 @@ class ControllerParams:
     def __post_init__(self) -> None:
         if not isinstance(self.goal_spring, TanhSpring):
             raise ConfigError("goal_spring", self.goal_spring, "must be a TanhSpring")
+        if self.goal_damping is None:
+            # c = 2 ζ sqrt(k m) with ζ = 0.7 and a reference tool mass of 2 kg
+            k = self.goal_spring.stiffness
+            object.__setattr__(self, "goal_damping", 2.0 * 0.7 * math.sqrt(k * 2.0))
         check_positive("goal_damping", self.goal_damping, allow_zero=True)
         check_positive("goal_speed", self.goal_speed)
         if self.time_law not in ("linear", "minimum_jerk"):

@@ -30,7 +30,8 @@ def make_human(spec: HumanSpec, scenario: Scenario, assignment: dict, rng: np.ra
         target = (np.asarray(spec.target) if spec.target is not None
                   else scenario.layout.grid.center_array + np.array([0.0, 0.0, 0.2]))
         return ReachingHuman(spec.id, target, np.asarray(spec.anchor), human_style(spec), rng,
-                             reach_distance_m=spec.reach_distance_m, jitter_m=0.03)
+                             reach_distance_m=spec.reach_distance_m, jitter_m=0.03,
+                             n_reaches=spec.reaches)
     a = assignment[spec.agent_id]
     order = placement_order(scenario.layout.grid, a.cells, rng)
     return SimulatedHuman(spec.id, np.asarray(spec.anchor), scenario.layout, a, order,

@@ -119,7 +119,8 @@ def controller_params(values: dict[str, Any], field_prefix: str = "") -> Control
     return replace(
         base, goal_spring=g, robot_avoidance=avoid, human_avoidance=human, human_damper=damper,
         goal_speed=_num(values, "goal_speed", base.goal_speed, field_prefix),
-        goal_damping=_num(values, "goal_damping", base.goal_damping, field_prefix),
+        goal_damping=(_num(values, "goal_damping", 0.0, field_prefix)
+                      if "goal_damping" in values else None),
     )
 
 
@@ -165,6 +166,7 @@ class HumanSpec:
     recording: str | None = None
     target: tuple[float, float, float] | None = None
     reach_distance_m: float = 0.0
+    reaches: int | None = None     # reaching hand: stop (withdrawn) after this many reaches
 
     @property
     def agent_id(self) -> str:
@@ -234,7 +236,7 @@ class Scenario:
 _TOP_KEYS = ("seed", "scenario", "preset", "robots", "robot", "negotiation", "run", "task",
              "layout", "humans", "human", "perception", "ssm")
 _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
-               "reach_distance_m")
+               "reach_distance_m", "reaches")
 
 
 def default_scenario(
@@ -423,7 +425,10 @@ def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
         if target is not None:
             target = tuple(as_points(pre + "target", target).reshape(3).tolist())
         reach = check_finite(pre + "reach_distance_m", ht.get("reach_distance_m", 0.0))
-        out.append(HumanSpec(hid, anchor, style, kind, speed, rec, target, reach))
+        reaches = ht.get("reaches")
+        if reaches is not None:
+            reaches = check_int(pre + "reaches", reaches, minimum=1)
+        out.append(HumanSpec(hid, anchor, style, kind, speed, rec, target, reach, reaches))
     ids = [h.id for h in out]
     if len(set(ids)) != len(ids):
         raise ConfigError("human.id", ids, "must be unique")

@@ -1,0 +1,308 @@
+"""What the world and agent processes share: control topics, participant codes, options, the
+start-up handshake and per-cycle timing statistics.
+
+Control topics (all under the run's Zenoh namespace, payloads are ordinary
+:class:`~dvmc.messages.ClockTick` frames so that the codec, its versioning and its refusal of
+malformed payloads apply to them as to every other message):
+
+======================  ==========================  ================================================
+topic                   ``ClockTick(t, step)``      meaning
+======================  ==========================  ================================================
+``clock``               ``(t_k, k)``                lockstep: cycle ``k`` starts, the joint states of
+                                                    cycle ``k`` are already on ``arm/state/<id>``
+``runtime/hello/<who>`` ``(t, code(who))``          a participant is up (before and during the run)
+``runtime/ready/<id>``  ``(0, id)``                 robot ``id`` has heard every participant
+``runtime/roster``      ``(t, mask)``               the world's live robots (bit ``id``), for joiners
+``runtime/join/<id>``   ``(0, id)``                 robot ``id`` joins mid-task: replay the claims
+``runtime/replayed/<id>`` ``(t, n)``                the world replayed ``n`` claims to it
+``runtime/stop``        ``(t_end, k)``              the run is over: write your report and exit
+======================  ==========================  ================================================
+
+Participant codes (the ``step`` of a hello): the world ``0``, robot ``r`` → ``r``, the world-side
+session of human ``h`` → ``HUMAN_CODE_BASE + h``.
+
+Handshake (why it is enough): in peer mode every session links directly to every other one
+(gossip), and a session sends its subscription declarations over a new link before any data.
+So once ``A`` has *received* a hello from ``B``, ``A`` knows every subscription ``B`` declared
+before its hello subscription, and ``B`` knew ``A``'s hello subscription (else it would not have
+routed the hello to ``A``) and therefore every subscription ``A`` declared before it. Every
+process declares its hello subscription last, so "heard a hello from everyone" means every route
+of the run exists in both directions: no claim of the first cycles is lost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvmc.errors import ConfigError, check_positive
+from dvmc.messages import ClockTick
+from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
+
+CLOCK = ClockTick.TOPIC
+HELLO = "runtime/hello"
+READY = "runtime/ready"
+ROSTER = "runtime/roster"
+JOIN = "runtime/join"
+REPLAYED = "runtime/replayed"
+STOP = "runtime/stop"
+#: topics the runtime publishes lossless (CongestionControl.BLOCK), besides the protocol's own
+LOSSLESS_PREFIXES = ("claim", "negotiation", "runtime")
+LOCKSTEP_LOSSLESS = (CLOCK, "arm")
+#: every topic root the project uses (what the garbage test publishes on)
+PROJECT_TOPIC_ROOTS = ("state/robot", "claim", "negotiation/bid", "negotiation/release",
+                       "perception/hand", "arm/state", "arm/target", CLOCK, HELLO, READY,
+                       ROSTER, JOIN, REPLAYED, STOP)
+HUMAN_CODE_BASE = 10_000
+MODES = ("lockstep", "realtime")
+
+
+def participant_code(name: str) -> int:
+    """``world`` → 0, ``robot/<r>`` → r, ``human/<h>`` → ``HUMAN_CODE_BASE + h``."""
+    if name == "world":
+        return 0
+    kind, _, num = name.partition("/")
+    if kind == "robot" and num.isdigit():
+        return int(num)
+    if kind == "human" and num.isdigit():
+        return HUMAN_CODE_BASE + int(num)
+    raise ConfigError("participant", name, "must be 'world', 'robot/<id>' or 'human/<id>'")
+
+
+def participant_name(code: int) -> str:
+    if code == 0:
+        return "world"
+    if code >= HUMAN_CODE_BASE:
+        return f"human/{code - HUMAN_CODE_BASE}"
+    return f"robot/{code}"
+
+
+def robot_mask(ids: Iterable[int]) -> int:
+    m = 0
+    for i in ids:
+        if 0 < i < 63:
+            m |= 1 << i
+    return m
+
+
+def mask_robots(mask: int) -> list[int]:
+    return [i for i in range(1, 63) if mask >> i & 1]
+
+
+@dataclass(frozen=True)
+class RuntimeOptions:
+    """How the processes of one run behave (shared by ``dvmc world``, ``agent``, ``launch``).
+
+    mode:
+        ``"lockstep"`` (the world waits for every live agent's target each cycle; faster or
+        slower than real time) or ``"realtime"`` (everyone runs on the wall clock at 1/dt).
+    cycle_timeout_s:
+        Lockstep: how long the world waits for a live agent's target of one cycle before it
+        holds that arm for the cycle and goes on (wall clock).
+    warmup_timeout_s:
+        Lockstep: the same for the first ``warmup_cycles`` cycles (first calls are slow).
+    miss_limit:
+        Lockstep: an agent that missed this many cycles in a row is no longer waited for (its
+        arm holds its last target) until a target arrives from it again.
+    startup_timeout_s:
+        Bound of the start-up handshake (wall clock).
+    world_timeout_s:
+        An agent that hears nothing from the world for this long (wall clock) after the start
+        exits (writing its report).
+    report_timeout_s:
+        At the end the world waits at most this long for the agents' reports.
+    hello_period_s:
+        Period of the hellos / ready messages during the handshake (wall clock).
+    """
+
+    mode: str = "lockstep"
+    cycle_timeout_s: float = 0.05
+    warmup_timeout_s: float = 2.0
+    warmup_cycles: int = 25
+    miss_limit: int = 3
+    startup_timeout_s: float = 60.0
+    world_timeout_s: float = 5.0
+    report_timeout_s: float = 10.0
+    hello_period_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError("mode", self.mode, f"must be one of {', '.join(MODES)}")
+        for name in ("cycle_timeout_s", "warmup_timeout_s", "startup_timeout_s",
+                     "world_timeout_s", "report_timeout_s", "hello_period_s"):
+            check_positive(name, getattr(self, name))
+        for name in ("warmup_cycles", "miss_limit"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ConfigError(name, v, "must be an integer >= 1")
+
+
+def zenoh_config(
+    *, run_id: str, listen: Sequence[str] | None = None, connect: Sequence[str] = (),
+    router: str | None = None, mode: str = "peer", key_prefix: str = "dvmc",
+    lockstep: bool = True,
+) -> ZenohConfig:
+    """The runtime's Zenoh configuration: peer on loopback, multicast scouting off, explicit
+    endpoints, the runtime's control topics lossless.
+
+    In lockstep the clock and the arm streams are lossless too (a lost tick or target would
+    cost a cycle timeout; the world waits for them anyway); in real time they use ``DROP``
+    (the next sample supersedes a lost one, and a publisher never blocks).
+    """
+    kw: dict[str, Any] = {}
+    if listen is not None:
+        kw["listen"] = tuple(listen)
+    if mode == "client":
+        kw["listen"] = ()
+    return ZenohConfig(mode=mode, connect=tuple(connect), router=router, key_prefix=key_prefix,
+                       run_id=run_id, multicast_scouting=False,
+                       lossless_prefixes=LOSSLESS_PREFIXES + (LOCKSTEP_LOSSLESS if lockstep
+                                                              else ()), **kw)
+
+
+class Greeter:
+    """Hellos of one session and the set of participants it has heard.
+
+    ``open()`` declares the hello subscription: call it after every other subscription of the
+    session (see the module docstring for why).
+    """
+
+    def __init__(self, transport: ZenohTransport, name: str) -> None:
+        self.transport = transport
+        self.name = name
+        self.code = participant_code(name)
+        self.heard: dict[str, float] = {}   # participant -> wall time of its last hello
+        self._sub: Any = None
+        self._last_hello = -math.inf
+
+    def open(self) -> Greeter:
+        if self._sub is None:
+            self._sub = self.transport.subscribe(HELLO)
+        return self
+
+    def hello(self, t: float = 0.0, *, period_s: float = 0.0) -> None:
+        now = time.monotonic()
+        if now - self._last_hello >= period_s:
+            self._last_hello = now
+            self.transport.publish(f"{HELLO}/{self.name}", ClockTick(max(t, 0.0), self.code))
+
+    def poll(self) -> dict[str, float]:
+        if self._sub is not None:
+            now = time.monotonic()
+            for m in self._sub.drain():
+                if isinstance(m, ClockTick) and m.step != self.code:
+                    self.heard[participant_name(m.step)] = now
+        return self.heard
+
+    def has_heard(self, names: Iterable[str]) -> bool:
+        self.poll()
+        return all(n in self.heard for n in names)
+
+
+class CycleStats:
+    """Per-cycle compute times of a loop, overruns (cycles longer than ``dt``), CPU time."""
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+        self._times: list[float] = []
+        self.overruns = 0
+        self.missed_deadlines = 0
+        self._cpu0 = time.process_time()
+        self._wall0 = time.monotonic()
+        self._cpu1: float | None = None
+        self._wall1: float | None = None
+
+    def start(self) -> None:
+        """Start the CPU / wall accounting (the loop begins now)."""
+        self._cpu0 = time.process_time()
+        self._wall0 = time.monotonic()
+
+    def add(self, seconds: float) -> None:
+        self._times.append(seconds)
+        if seconds > self.dt:
+            self.overruns += 1
+
+    def stop(self) -> None:
+        self._cpu1 = time.process_time()
+        self._wall1 = time.monotonic()
+
+    @property
+    def cycles(self) -> int:
+        return len(self._times)
+
+    def summary(self) -> dict[str, Any]:
+        cpu1 = time.process_time() if self._cpu1 is None else self._cpu1
+        wall1 = time.monotonic() if self._wall1 is None else self._wall1
+        cpu, wall = cpu1 - self._cpu0, wall1 - self._wall0
+        out: dict[str, Any] = {"cycles": self.cycles, "overruns": self.overruns,
+                               "missed_deadlines": self.missed_deadlines,
+                               "cpu_s": round(cpu, 4), "wall_s": round(wall, 4),
+                               "cpu_percent": round(100.0 * cpu / wall, 2) if wall > 0 else None}
+        if self._times:
+            ms = np.asarray(self._times) * 1e3
+            p50, p99 = np.percentile(ms, [50, 99])
+            out.update(cycle_ms_p50=round(float(p50), 4), cycle_ms_p99=round(float(p99), 4),
+                       cycle_ms_max=round(float(ms.max()), 4))
+        return out
+
+
+def poll_pause(idle_polls: int) -> None:
+    """Pause between two empty polls: yield for the first ones, then sleep 50 µs.
+
+    Yielding keeps the reaction time of a waiting loop in the tens of µs; the short sleeps
+    afterwards leave the CPU to the other processes (the world and the agents share the cores).
+    """
+    if idle_polls < 20:
+        os.sched_yield()
+    else:
+        time.sleep(5e-5)
+
+
+def json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if dataclasses.is_dataclass(o) and not isinstance(o, type):
+        return dataclasses.asdict(o)
+    return str(o)
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` via a temporary file and a rename (readers never see
+    a partial file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=json_default) + "\n")
+    os.replace(tmp, path)
+
+
+def agent_report_path(out_dir: Path, robot_id: int) -> Path:
+    return Path(out_dir) / "runtime" / f"robot_{robot_id}.json"
+
+
+@dataclass
+class ParentWatch:
+    """Exit when the process that started us is gone (``--exit-with-parent``)."""
+
+    enabled: bool = False
+    ppid: int = field(default_factory=os.getppid)
+    _next: float = 0.0
+
+    def parent_gone(self) -> bool:
+        if not self.enabled:
+            return False
+        now = time.monotonic()
+        if now < self._next:
+            return False
+        self._next = now + 0.5
+        return os.getppid() != self.ppid
