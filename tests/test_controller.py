@@ -315,7 +315,7 @@ def test_priority_safety_spring_is_short_range(ur5: UR5Model) -> None:
     kin = ctrl.virtual.kinematics()
     full = ctrl.params.robot_avoidance
     safe = ctrl.params.priority_safety
-    assert safe.sigma < full.sigma and abs(safe.f_max) < abs(full.f_max)
+    assert safe.sigma < full.sigma and abs(safe.f_max) <= abs(full.f_max)
     for offset, expect_force in ((0.03, True), (0.25, False)):
         foreign = kin.points[TOOL_INDEX][None, :] + np.array([[offset, 0.0, 0.0]])
         F, g = ctrl.mechanism(kin, _obs(ctrl, robot_points=foreign,

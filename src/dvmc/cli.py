@@ -175,6 +175,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("dir")
     rep.set_defaults(func=cmd_report)
 
+    from dvmc.runtime.cli import add_runtime_commands
+
+    add_runtime_commands(sub)  # dvmc agent / world / launch (multi-process runtime, Zenoh)
+
     try:
         from dvmc import experiments
     except ImportError:  # pragma: no cover

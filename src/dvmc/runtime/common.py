@@ -5,18 +5,18 @@ Control topics (all under the run's Zenoh namespace, payloads are ordinary
 :class:`~dvmc.messages.ClockTick` frames so that the codec, its versioning and its refusal of
 malformed payloads apply to them as to every other message):
 
-======================  ==========================  ================================================
-topic                   ``ClockTick(t, step)``      meaning
-======================  ==========================  ================================================
-``clock``               ``(t_k, k)``                lockstep: cycle ``k`` starts, the joint states of
-                                                    cycle ``k`` are already on ``arm/state/<id>``
-``runtime/hello/<who>`` ``(t, code(who))``          a participant is up (before and during the run)
-``runtime/ready/<id>``  ``(0, id)``                 robot ``id`` has heard every participant
-``runtime/roster``      ``(t, mask)``               the world's live robots (bit ``id``), for joiners
-``runtime/join/<id>``   ``(0, id)``                 robot ``id`` joins mid-task: replay the claims
-``runtime/replayed/<id>`` ``(t, n)``                the world replayed ``n`` claims to it
-``runtime/stop``        ``(t_end, k)``              the run is over: write your report and exit
-======================  ==========================  ================================================
+=========================  ===============  =============================================
+topic                      ClockTick        meaning
+=========================  ===============  =============================================
+``clock``                  ``(t_k, k)``     lockstep: cycle ``k`` starts; the joint states
+                                            of cycle ``k`` are already on ``arm/state``
+``runtime/hello/<who>``    ``(t, code)``    a participant is up (before and during the run)
+``runtime/ready/<id>``     ``(0, id)``      robot ``id`` has heard every participant
+``runtime/roster``         ``(t, mask)``    the world's live robots (bit ``id``), for joiners
+``runtime/join/<id>``      ``(0, id)``      robot ``id`` joins mid-task: replay the claims
+``runtime/replayed/<id>``  ``(t, n)``       the world replayed ``n`` claims to it
+``runtime/stop``           ``(t_end, k)``   the run is over: write your report and exit
+=========================  ===============  =============================================
 
 Participant codes (the ``step`` of a hello): the world ``0``, robot ``r`` → ``r``, the world-side
 session of human ``h`` → ``HUMAN_CODE_BASE + h``.
@@ -36,6 +36,8 @@ import dataclasses
 import json
 import math
 import os
+import re
+import socket
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -169,6 +171,20 @@ def zenoh_config(
                                                               else ()), **kw)
 
 
+def resolve_listen_endpoint(endpoint: str) -> str:
+    """``endpoint`` with a ``tcp/127.0.0.1:0`` (loopback, port 0) replaced by a port free now,
+    so that it can be handed to other processes before the listener opens; else unchanged."""
+    ZenohConfig(listen=(endpoint,))  # validates the endpoint
+    m = re.fullmatch(r"(tcp|udp)/(127\.\d+\.\d+\.\d+|localhost):0", endpoint)
+    if m is None:
+        return endpoint
+    kind = socket.SOCK_DGRAM if m[1] == "udp" else socket.SOCK_STREAM
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1" if m[2] == "localhost" else m[2], 0))
+        port = s.getsockname()[1]
+    return f"{m[1]}/{m[2]}:{port}"
+
+
 class Greeter:
     """Hellos of one session and the set of participants it has heard.
 
@@ -261,10 +277,14 @@ def poll_pause(idle_polls: int) -> None:
     Yielding keeps the reaction time of a waiting loop in the tens of µs; the short sleeps
     afterwards leave the CPU to the other processes (the world and the agents share the cores).
     """
-    if idle_polls < 20:
+    if idle_polls < _SPIN:
         os.sched_yield()
     else:
-        time.sleep(5e-5)
+        time.sleep(_SLEEP)
+
+
+_SPIN = int(os.environ.get("DVMC_SPIN", "20"))
+_SLEEP = float(os.environ.get("DVMC_SLEEP", "5e-5"))
 
 
 def json_default(o: Any) -> Any:

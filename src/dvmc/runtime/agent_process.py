@@ -1,0 +1,400 @@
+"""``dvmc agent --robot ID``: one robot's controller as its own process, over Zenoh.
+
+The controller is :class:`dvmc.agent.RobotAgent`, built by :func:`dvmc.sim.world.build_agent`
+exactly as the in-process world builds it; only its transport is a Zenoh session (wrapped by
+:class:`~dvmc.runtime.faults.FaultyTransport` when faults are injected). The process feeds it
+its arm's measured joints (``arm/state/<id>``) and sends back its joint target
+(``arm/target/<id>``):
+
+Lockstep (default)
+    On each ``ClockTick(t_k, k)`` the agent drains, steps once with the joint state of cycle
+    ``k`` (already received: the world publishes it before the tick on the same link) and
+    publishes ``JointTarget(t_k)``. If several ticks are pending (the agent fell behind) only
+    the newest is answered; the skipped ones are counted.
+Real time (``--mode realtime``)
+    The agent runs its own loop at 1/dt on the wall clock with the latest joint state, its
+    time being the state's time plus the wall time since it arrived. Cycles whose compute took
+    longer than ``dt`` are counted as overruns, deadlines missed by more than a cycle as
+    ``missed_deadlines`` (the loop then resynchronises instead of bursting).
+
+The agent exits on ``runtime/stop`` (normal end), when it has heard nothing from the world for
+``world_timeout_s`` (wall clock), on SIGTERM/SIGINT, or (``--exit-with-parent``) when its parent
+is gone; in every case it writes its report ``<out>/runtime/robot_<id>.json`` (cycle statistics,
+CPU time, dropped messages, its events) for the world to merge.
+
+Joining mid-task: an agent that starts while the run is going on (it sees clock ticks before it
+was ready) greets the live participants (from the world's roster), asks the world to replay the
+claim history (``runtime/join/<id>``) and feeds it to its claim book before its first cycle, so
+it never claims a block already placed. If it is a restart of a robot that held claims, it
+releases them first (it does not know what its previous life was doing). Its cycle counter
+starts at the world's step, so its state sequence numbers continue those of a previous life.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvmc.messages import Claim, ClaimAction, ClockTick, JointState, JointTarget
+from dvmc.runtime.common import (
+    CLOCK,
+    JOIN,
+    READY,
+    REPLAYED,
+    ROSTER,
+    STOP,
+    CycleStats,
+    Greeter,
+    ParentWatch,
+    RuntimeOptions,
+    agent_report_path,
+    mask_robots,
+    poll_pause,
+    write_json_atomic,
+)
+from dvmc.runtime.faults import FaultConfig, FaultyTransport
+from dvmc.sim import Scenario
+from dvmc.sim.world import build_agent
+from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
+
+log = logging.getLogger(__name__)
+
+HELLO_EVERY = 25        # cycles between two hellos during the run (for joiners)
+IDLE_CHECK_EVERY = 64   # empty polls between two checks of stop / silence / signals
+
+
+class _Exit(Exception):
+    def __init__(self, reason: str, code: int = 0) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.code = code
+
+
+class AgentProcess:
+    """One robot agent over Zenoh (see the module docstring). ``run()`` returns an exit code."""
+
+    def __init__(
+        self, scenario: Scenario, robot_id: int, zenoh_cfg: ZenohConfig, *,
+        options: RuntimeOptions | None = None, faults: FaultConfig | None = None,
+        out_dir: str | Path = "results/world", exit_with_parent: bool = False,
+    ) -> None:
+        self.scenario = scenario
+        self.id = robot_id
+        self.name = f"robot/{robot_id}"
+        self.zcfg = zenoh_cfg
+        self.opts = options or RuntimeOptions()
+        self.faults = faults or FaultConfig(seed=scenario.seed)
+        self.out = Path(out_dir)
+        self.watch = ParentWatch(exit_with_parent)
+        self.dt = scenario.run.dt
+        self.stats = CycleStats(self.dt)
+        self._signal: str | None = None
+        self.transport: ZenohTransport | None = None
+        self.ft: Any = None
+        self.agent: Any = None
+        self.joined = False
+        self.skipped_ticks = 0
+        self.stale_states = 0
+        self.rejected = 0
+        self.replayed = 0
+        self.released_on_join = 0
+        self.first_t: float | None = None
+        self.last_t: float | None = None
+        self._last_heard = time.monotonic()
+        self._tick: ClockTick | None = None   # newest tick seen
+        self._js: JointState | None = None
+        self._js_wall = 0.0
+
+    # ------------------------------------------------------------------ helpers
+    def _check_exit(self) -> None:
+        if self._signal is not None:
+            raise _Exit(f"signal {self._signal}")
+        if self.watch.parent_gone():
+            raise _Exit("the launching process is gone", 1)
+        for m in self._stop.drain():
+            if isinstance(m, ClockTick):
+                raise _Exit("stop")
+
+    def _drain_ticks(self) -> ClockTick | None:
+        newest = None
+        for m in self._clock.drain():
+            if not isinstance(m, ClockTick):
+                self.rejected += 1
+                continue
+            if newest is None or m.step > newest.step:
+                newest = m
+        if newest is not None:
+            self._last_heard = time.monotonic()
+            if self._tick is None or newest.step > self._tick.step:
+                self._tick = newest
+        return newest
+
+    def _drain_states(self, now: float) -> None:
+        for m in self._states.drain():
+            if not isinstance(m, JointState) or m.robot_id != self.id:
+                self.rejected += 1
+                continue
+            if self._js is None or m.t > self._js.t:
+                self._js, self._js_wall = m, now
+                self._last_heard = now
+
+    def _others(self) -> set[str]:
+        names = {"world"} | {h.agent_id for h in self.scenario.humans if h.kind == "task"}
+        return names | {s.agent_id for s in self.scenario.robots if s.id != self.id}
+
+    # ------------------------------------------------------------------ start-up
+    def _handshake(self) -> None:
+        """Greet until the world starts; join mid-task if it started without us."""
+        g = self._greeter
+        others = self._others()
+        ready = False
+        deadline = time.monotonic() + self.opts.startup_timeout_s
+        while True:
+            self._check_exit()
+            g.hello(period_s=self.opts.hello_period_s)
+            tick = self._drain_ticks()  # the world ticks in both modes
+            if tick is not None:
+                if ready or tick.step == 0:
+                    return
+                self._join(tick)
+                return
+            if not ready and g.has_heard(others):
+                ready = True
+                log.info("%s: heard every participant; ready", self.name)
+            if ready:
+                self.transport.publish(f"{READY}/{self.id}", ClockTick(0.0, self.id))
+            if time.monotonic() >= deadline:
+                raise _Exit(f"start-up handshake timed out after {self.opts.startup_timeout_s} s"
+                            f" (heard {sorted(g.heard)} of {sorted(others)})", 1)
+            time.sleep(self.opts.hello_period_s / 4)
+
+    def _join(self, tick: ClockTick) -> None:
+        """The run is going on: greet the live participants, get the claim history."""
+        self.joined = True
+        tr, g = self.transport, self._greeter
+        log.info("%s: the run is already at t=%.3f s: joining", self.name, tick.t)
+        deadline = time.monotonic() + self.opts.startup_timeout_s
+        live: set[str] | None = None
+        while True:
+            self._check_exit()
+            g.hello(period_s=self.opts.hello_period_s)
+            for m in self._roster.drain():
+                if isinstance(m, ClockTick):
+                    live = {f"robot/{i}" for i in mask_robots(m.step) if i != self.id}
+            self._drain_ticks()
+            if live is not None:
+                need = live | {"world"} | {h.agent_id for h in self.scenario.humans
+                                           if h.kind == "task"}
+                if g.has_heard(need):
+                    break
+            if time.monotonic() >= deadline:
+                raise _Exit("joining: the live participants never answered", 1)
+            time.sleep(0.002)
+        claims_sub = self._join_claims
+        tr.publish(f"{JOIN}/{self.id}", ClockTick(0.0, self.id))
+        book = self.agent.book
+        done = False
+        while not done:
+            self._check_exit()
+            for m in self._replayed.drain():
+                if isinstance(m, ClockTick):
+                    done = True
+            for m in claims_sub.drain():  # after the marker: the replay is all here
+                if isinstance(m, Claim):
+                    book.ingest(m)
+                    self.replayed += 1
+            self._drain_ticks()
+            if time.monotonic() >= deadline:
+                raise _Exit("joining: the world never replayed the claims", 1)
+            if not done:
+                time.sleep(0.002)
+        claims_sub.close()
+        # a restart: release whatever a previous life of this robot still holds
+        t_rel = self._tick.t if self._tick is not None else tick.t
+        for kind, item in book.held_by(self.name):
+            rel = Claim(self.name, t_rel, kind, item, ClaimAction.RELEASE)
+            book.ingest(rel)
+            tr.publish(Claim.TOPIC, rel)
+            self.released_on_join += 1
+        log.info("%s: joined: %d claims replayed, %d of a previous life released", self.name,
+                 self.replayed, self.released_on_join)
+
+    # ------------------------------------------------------------------ loops
+    def _step(self, t: float, q: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        if self.first_t is None:
+            self.first_t = t
+        if isinstance(self.ft, FaultyTransport):
+            self.ft.advance(t)
+        q_d = self.agent.step(t, q)
+        self.transport.publish(f"{JointTarget.TOPIC}/{self.id}", JointTarget(self.id, t, q_d))
+        self.stats.add(time.perf_counter() - t0)
+        self.last_t = t
+
+    def _service(self, t: float) -> None:
+        self._greeter.hello(t)
+        self._greeter.poll()
+        self._roster.drain()
+
+    def _lockstep(self) -> None:
+        last = -1
+        if self.joined and self._tick is not None:
+            last = self._tick.step  # the release was stamped at this tick: start after it
+        idle = 0
+        while True:
+            self._drain_ticks()
+            tick = self._tick
+            if tick is not None and tick.step > last:
+                now = time.monotonic()
+                self._drain_states(now)
+                js = self._js
+                if js is None:
+                    last = tick.step
+                    continue
+                if js.t < tick.t - 1e-9:
+                    self.stale_states += 1
+                if last >= 0:
+                    self.skipped_ticks += tick.step - last - 1
+                self.agent.cycle = tick.step
+                self._step(tick.t, js.q)
+                last = tick.step
+                idle = 0
+                if tick.step % HELLO_EVERY == 0:
+                    self._service(tick.t)
+                    self._check_exit()
+                continue
+            if self._signal is not None:
+                self._check_exit()
+            if idle % IDLE_CHECK_EVERY == 0:
+                self._check_exit()
+                if time.monotonic() - self._last_heard > self.opts.world_timeout_s:
+                    raise _Exit(f"no tick from the world for {self.opts.world_timeout_s:g} s", 1)
+            poll_pause(idle)
+            idle += 1
+
+    def _realtime(self) -> None:
+        dt = self.dt
+        next_t = time.monotonic()
+        last_t = -np.inf
+        n = loops = 0
+        while True:
+            loops += 1
+            now = time.monotonic()
+            if now < next_t:
+                time.sleep(next_t - now)
+                now = time.monotonic()
+            if now - next_t > dt:
+                self.stats.missed_deadlines += int((now - next_t) / dt)
+                next_t = now
+            next_t += dt
+            self._drain_states(now)
+            self._drain_ticks()
+            js = self._js
+            if js is not None:
+                t = js.t + (now - self._js_wall)
+                if t <= last_t:
+                    t = last_t + 1e-6
+                if n == 0:
+                    self.agent.cycle = int(round(t / dt))
+                self._step(t, js.q)
+                last_t = t
+                n += 1
+            if loops % HELLO_EVERY == 0:
+                self._service(max(last_t, 0.0))
+                self._check_exit()
+                if time.monotonic() - self._last_heard > self.opts.world_timeout_s:
+                    raise _Exit(f"no state from the world for {self.opts.world_timeout_s:g} s",
+                                1)
+            elif self._signal is not None:
+                self._check_exit()
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> int:
+        old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+
+        def _on_signal(signum: int, _frame: Any) -> None:
+            self._signal = signal.Signals(signum).name
+
+        for s in old:
+            signal.signal(s, _on_signal)
+        reason, code = "", 0
+        try:
+            self._open()
+            self._handshake()
+            if not self._join_claims.closed:
+                self._join_claims.close()
+            self.stats.start()
+            self._last_heard = time.monotonic()
+            if self.opts.mode == "lockstep":
+                self._lockstep()
+            else:
+                self._realtime()
+        except _Exit as exc:
+            reason, code = exc.reason, exc.code
+        finally:
+            self.stats.stop()
+            for s, h in old.items():
+                signal.signal(s, h)
+        level = logging.INFO if code == 0 else logging.WARNING
+        log.log(level, "%s: exiting: %s", self.name, reason)
+        try:
+            self._report(reason)
+        finally:
+            if self.transport is not None:
+                with contextlib.suppress(Exception):
+                    self.transport.close()
+        return code
+
+    def _open(self) -> None:
+        tr = ZenohTransport(self.name, self.zcfg)
+        self.transport = tr
+        self.ft = tr
+        if self.faults.active:
+            self.ft = FaultyTransport(tr, self.faults,
+                                      np.random.default_rng([self.faults.seed, self.id, 4000]))
+        self.agent = build_agent(self.scenario, self.id, self.ft)
+        self._states = tr.subscribe(f"{JointState.TOPIC}/{self.id}")
+        self._clock = tr.subscribe(CLOCK)
+        self._stop = tr.subscribe(STOP)
+        self._roster = tr.subscribe(ROSTER, queue_maxlen=4)
+        self._replayed = tr.subscribe(f"{REPLAYED}/{self.id}")
+        self._join_claims = tr.subscribe(Claim.TOPIC)  # closed after the start (joiners: after
+        self._greeter = Greeter(tr, self.name).open()  # the replay); hello subscribed last
+
+    def _report(self, reason: str) -> None:
+        a = self.agent
+        info: dict[str, Any] = {}
+        events: list = []
+        if a is not None:
+            info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
+            if a.negotiator is not None:
+                info.update(a.negotiator.summary())
+            events = [list(e) for e in a.events]
+        stats = self.stats.summary()
+        tr = self.transport
+        if tr is not None:
+            s = tr.stats
+            stats.update(published=s.published, received=s.received,
+                         dropped_malformed=s.dropped_malformed)
+        if isinstance(self.ft, FaultyTransport):
+            stats.update(self.ft.stats())
+        stats.update(mode=self.opts.mode, exit_reason=reason, joined_mid_task=self.joined,
+                     skipped_ticks=self.skipped_ticks, stale_joint_states=self.stale_states,
+                     rejected_messages=self.rejected, claims_replayed=self.replayed,
+                     claims_released_on_join=self.released_on_join,
+                     first_t=self.first_t, last_t=self.last_t)
+        write_json_atomic(agent_report_path(self.out, self.id), {
+            "run_id": self.zcfg.run_id, "robot_id": self.id, "info": info, "stats": stats,
+            "events": events,
+        })
+
+
+def run_agent(scenario: Scenario, robot_id: int, zenoh_cfg: ZenohConfig, **kw: Any) -> int:
+    """Run robot ``robot_id``'s agent process to the end; returns its exit code."""
+    return AgentProcess(scenario, robot_id, zenoh_cfg, **kw).run()

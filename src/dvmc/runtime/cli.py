@@ -1,0 +1,245 @@
+"""The ``dvmc agent``, ``dvmc world`` and ``dvmc launch`` subcommands.
+
+    dvmc agent --robot ID [SCENARIO.toml | --robots N --scenario A|B ...] --connect EP ...
+    dvmc world [SCENARIO.toml | --robots N ...] [--listen EP] [--mode lockstep|realtime] ...
+    dvmc launch [SCENARIO.toml | --robots N --scenario A|B --seed S] [--out DIR]
+                [--mode lockstep|realtime] [--kill-agent ID --kill-at T] [--join-agent ID
+                --join-at T] [--delay-ms D] [--loss P] [--timeout S]
+
+``dvmc.cli`` registers them with :func:`add_runtime_commands`. Heavy imports (Zenoh, the
+simulator) happen only when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+from dvmc.errors import ConfigError, DvmcError
+
+log = logging.getLogger(__name__)
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario_file", nargs="?", help="scenario TOML (see dvmc.sim.scenario)")
+    p.add_argument("--robots", type=int, default=2, help="number of UR5s, 1-4 (default 2)")
+    p.add_argument("--scenario", default="A", choices=("A", "B", "checkerboard"))
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--preset", default="medium", help="slow | medium | fast | scalability")
+    p.add_argument("--humans", type=int, default=0, help="number of simulated humans")
+    p.add_argument("--no-negotiation", action="store_true", help="turn stall negotiation off")
+    p.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
+
+
+def _zenoh_args(p: argparse.ArgumentParser, *, world: bool) -> None:
+    g = p.add_argument_group("zenoh")
+    if world:
+        g.add_argument("--listen", action="append", default=None, metavar="EP",
+                       help="endpoint to listen on (default tcp/127.0.0.1:0, a free port)")
+    g.add_argument("--connect", action="append", default=[], metavar="EP",
+                   help="endpoint to connect to (agents: the world's listen endpoint)")
+    g.add_argument("--router", default=None, metavar="EP", help="a zenohd router endpoint")
+    g.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
+    g.add_argument("--run-id", default="default", help="key chunk isolating this run")
+    g.add_argument("--key-prefix", default="dvmc")
+
+
+def _runtime_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("runtime")
+    g.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
+                   help="lockstep: driven by the world's clock ticks (default); realtime: "
+                        "wall clock at 1/dt")
+    g.add_argument("--delay-ms", type=float, default=0.0,
+                   help="inject this delay on state/perception/claim/negotiation messages")
+    g.add_argument("--loss", type=float, default=0.0,
+                   help="drop this fraction of state/perception messages (seeded)")
+    g.add_argument("--out", default="results/world", help="output folder")
+    g.add_argument("--startup-timeout", type=float, default=60.0, help="[s] wall clock")
+    g.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
+
+
+def add_runtime_commands(sub: Any) -> None:
+    """Add ``agent``, ``world`` and ``launch`` to the ``dvmc`` subparsers ``sub``."""
+    a = sub.add_parser("agent", help="run one robot's controller as its own process (Zenoh)")
+    a.add_argument("--robot", type=int, required=True, help="robot id")
+    _scenario_args(a)
+    _zenoh_args(a, world=False)
+    _runtime_args(a)
+    a.add_argument("--world-timeout", type=float, default=5.0,
+                   help="exit after hearing nothing from the world this long [s]")
+    a.set_defaults(func=cmd_agent)
+
+    w = sub.add_parser("world", help="run the simulated workcell as its own process (Zenoh)")
+    _scenario_args(w)
+    _zenoh_args(w, world=True)
+    _runtime_args(w)
+    w.add_argument("--cycle-timeout-ms", type=float, default=50.0,
+                   help="lockstep: wait at most this long for a cycle's targets [ms]")
+    w.add_argument("--late", type=int, action="append", default=[], metavar="ID",
+                   help="robot that joins later: do not wait for it at the start")
+    w.set_defaults(func=cmd_world)
+
+    ln = sub.add_parser("launch", help="the world and one process per agent, to the end")
+    _scenario_args(ln)
+    ln.add_argument("--out", default="results/launch", help="output folder")
+    ln.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"))
+    ln.add_argument("--kill-agent", type=int, action="append", default=[], metavar="ID",
+                    help="SIGKILL this agent's process at --kill-at (repeatable)")
+    ln.add_argument("--kill-at", type=float, action="append", default=[], metavar="T",
+                    help="simulated time of the kill [s]")
+    ln.add_argument("--join-agent", type=int, action="append", default=[], metavar="ID",
+                    help="start this agent only at --join-at (after a kill: a restart)")
+    ln.add_argument("--join-at", type=float, action="append", default=[], metavar="T")
+    ln.add_argument("--delay-ms", type=float, default=0.0,
+                    help="injected delay on state/perception/claim/negotiation [ms]")
+    ln.add_argument("--loss", type=float, default=0.0,
+                    help="injected loss of state/perception messages (0-1)")
+    ln.add_argument("--cycle-timeout-ms", type=float, default=None,
+                    help="lockstep: the world's per-cycle wait bound [ms] (default 50)")
+    ln.add_argument("--timeout", type=float, default=1800.0,
+                    help="wall-clock bound of the whole run [s]")
+    ln.add_argument("--listen", default="tcp/127.0.0.1:0",
+                    help="the world's listen endpoint (default: a free loopback port)")
+    ln.add_argument("--router", default=None, help="a zenohd router endpoint")
+    ln.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
+    ln.add_argument("--run-id", default=None, help="default: a fresh unique id")
+    ln.set_defaults(func=cmd_launch)
+
+
+# ---------------------------------------------------------------------------- helpers
+
+
+def scenario_from_args(args: argparse.Namespace):
+    """The scenario of the scenario arguments (the same rules as ``dvmc run``)."""
+    from dataclasses import replace
+
+    from dvmc.sim import load_scenario, scenario_from_dict
+
+    if args.scenario_file:
+        sc = load_scenario(args.scenario_file)
+        overrides: dict[str, Any] = {}
+        if args.seed is not None:
+            overrides["seed"] = args.seed
+        if args.no_negotiation:
+            overrides["negotiation"] = False
+        if args.humans:
+            raise DvmcError("--humans applies without a scenario file; give [[human]] tables")
+        if args.max_time is not None:
+            overrides["run"] = replace(sc.run, max_time_s=args.max_time)
+        return replace(sc, **overrides) if overrides else sc
+    data: dict[str, Any] = {
+        "robots": args.robots, "scenario": args.scenario, "seed": args.seed or 0,
+        "preset": args.preset, "negotiation": not args.no_negotiation,
+    }
+    if args.max_time is not None:
+        data["run"] = {"max_time_s": args.max_time}
+    if args.humans:
+        data["humans"] = args.humans
+    return scenario_from_dict(data)
+
+
+def _zcfg(args: argparse.Namespace, *, world: bool):
+    from dvmc.runtime.common import zenoh_config
+
+    listen = (args.listen or None) if world else None
+    return zenoh_config(run_id=args.run_id, listen=listen, connect=args.connect,
+                        router=args.router, mode=args.zenoh_mode, key_prefix=args.key_prefix,
+                        lockstep=args.mode == "lockstep")
+
+
+def _faults(args: argparse.Namespace, seed: int):
+    from dvmc.runtime.faults import FaultConfig
+
+    return FaultConfig(delay_s=args.delay_ms / 1e3, loss=args.loss, seed=seed)
+
+
+SUMMARY_KEYS = ("completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason",
+                "collisions", "double_takes", "d_min_rr_m", "d_min_rh_m", "t_below_sp_s",
+                "priority_counts", "negotiations", "sim_time_s", "wall_time_s",
+                "realtime_factor")
+
+
+def runtime_table(summary: dict[str, Any]) -> str:
+    """The ``dvmc run`` table plus one line per process of the runtime."""
+    rows = [(k, summary[k]) for k in SUMMARY_KEYS if k in summary]
+    rt = summary.get("runtime", {})
+    rows.append(("mode", rt.get("mode")))
+    for k in rt.get("killed", []):
+        rows.append(("killed", f"{k['robot']} at t={k['t']:.2f} s"))
+    for k in rt.get("joined", []):
+        rows.append(("joined", f"{k['robot']} at t={k['t']:.2f} s"))
+    for name, a in sorted(rt.get("agents", {}).items()):
+        if "cycles" in a:
+            rows.append((name, f"{a['cycles']} cycles, {a['overruns']} overruns, cycle p50 "
+                               f"{a.get('cycle_ms_p50', float('nan')):.3f} ms / p99 "
+                               f"{a.get('cycle_ms_p99', float('nan')):.3f} ms, CPU "
+                               f"{a.get('cpu_percent')} %, exit: {a.get('exit_reason')}"))
+        else:
+            rows.append((name, f"report {a.get('report')}"))
+    w = max(len(str(k)) for k, _ in rows)
+    return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
+
+
+# ---------------------------------------------------------------------------- commands
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from dvmc.runtime.agent_process import run_agent
+    from dvmc.runtime.common import RuntimeOptions
+
+    sc = scenario_from_args(args)
+    if args.robot not in {s.id for s in sc.robots}:
+        raise ConfigError("--robot", args.robot, f"is not in the scenario "
+                          f"({[s.id for s in sc.robots]})")
+    if args.zenoh_mode == "peer" and not args.connect and not args.router:
+        raise ConfigError("--connect", args.connect, "is required (the world's endpoint)")
+    opts = RuntimeOptions(mode=args.mode, startup_timeout_s=args.startup_timeout,
+                          world_timeout_s=args.world_timeout)
+    return run_agent(sc, args.robot, _zcfg(args, world=False), options=opts,
+                     faults=_faults(args, sc.seed), out_dir=Path(args.out),
+                     exit_with_parent=args.exit_with_parent)
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from dvmc.runtime.common import RuntimeOptions
+    from dvmc.runtime.world_process import run_world
+
+    sc = scenario_from_args(args)
+    opts = RuntimeOptions(mode=args.mode, startup_timeout_s=args.startup_timeout,
+                          cycle_timeout_s=args.cycle_timeout_ms / 1e3)
+    summary = run_world(sc, _zcfg(args, world=True), options=opts,
+                        faults=_faults(args, sc.seed), out_dir=Path(args.out), late=args.late,
+                        exit_with_parent=args.exit_with_parent)
+    print(f"world finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed")
+    print(runtime_table(summary))
+    return 0
+
+
+def _pairs(ids: list[int], times: list[float], what: str) -> list[tuple[int, float]]:
+    if len(ids) != len(times):
+        raise ConfigError(f"--{what}-at", times, f"needs one value per --{what}-agent ({ids})")
+    return list(zip(ids, times, strict=True))
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from dvmc.runtime.launch import LaunchOptions, launch, scenario_argv
+
+    sc = scenario_from_args(args)
+    opts = LaunchOptions(
+        mode=args.mode, delay_ms=args.delay_ms, loss=args.loss,
+        kill=_pairs(args.kill_agent, args.kill_at, "kill"),
+        join=_pairs(args.join_agent, args.join_at, "join"), timeout_s=args.timeout,
+        listen=args.listen, router=args.router, zenoh_mode=args.zenoh_mode, run_id=args.run_id,
+        cycle_timeout_ms=args.cycle_timeout_ms,
+    )
+    out = Path(args.out)
+    print(f"dvmc launch: world + {sc.n_robots - len(opts.join)} agent process(es), scenario "
+          f"{sc.scenario}, {args.mode}")
+    summary = launch(sc, scenario_argv(args), out, opts)
+    print(f"run finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed"
+          f"{' (DEADLOCKED: ' + summary['deadlock_reason'] + ')' if summary['deadlocked'] else ''}")
+    print(runtime_table(summary))
+    print(f"outputs written to {out}/")
+    return 0

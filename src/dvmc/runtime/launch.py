@@ -1,0 +1,334 @@
+"""``dvmc launch``: the world and one process per robot agent on this machine, to the end.
+
+:func:`launch` starts ``python -m dvmc.cli world ...`` (listening on a free loopback port, or
+``listen``) and one ``python -m dvmc.cli agent --robot ID ...`` per robot (connecting to the
+world; gossip links the agents to each other), all with the same scenario arguments and a fresh
+run id, so concurrent runs never hear each other. It watches the run through its own Zenoh
+session (the ``clock`` topic gives the simulated time), injects the requested process faults —
+``kill`` (SIGKILL an agent when the simulated time reaches ``T``) and ``join`` (start an agent
+only at ``T``) — and waits for the world to finish. The world writes the outputs; then the agents
+still running get a grace period to exit on the world's stop, then SIGTERM, then SIGKILL.
+Every process it started is stopped whatever happens (errors, timeouts, Ctrl-C).
+
+The world's ``summary.json`` has the keys of ``dvmc run`` plus ``runtime``; launch adds
+``runtime.processes`` (role, pid, exit code, how it ended), ``runtime.killed`` and
+``runtime.joined``, and the timing of the launch itself. Process logs are in ``<out>/logs/``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dvmc.errors import ConfigError, DvmcError
+from dvmc.messages import ClockTick
+from dvmc.runtime.common import (
+    CLOCK,
+    STOP,
+    RuntimeOptions,
+    resolve_listen_endpoint,
+    write_json_atomic,
+    zenoh_config,
+)
+from dvmc.runtime.faults import SAFE_DELAY_S, FaultConfig
+from dvmc.sim import Scenario
+from dvmc.transport.zenoh_transport import ZenohTransport
+
+log = logging.getLogger(__name__)
+
+AGENT_EXIT_GRACE_S = 10.0   # after the world ended: agents exit on its stop within this
+TERM_GRACE_S = 3.0          # SIGTERM -> SIGKILL
+
+
+@dataclass
+class LaunchOptions:
+    """What ``dvmc launch`` does besides the scenario (see :func:`launch`)."""
+
+    mode: str = "lockstep"
+    delay_ms: float = 0.0
+    loss: float = 0.0
+    kill: list[tuple[int, float]] = field(default_factory=list)   # (robot id, sim time)
+    join: list[tuple[int, float]] = field(default_factory=list)   # (robot id, sim time)
+    timeout_s: float = 1800.0
+    listen: str = "tcp/127.0.0.1:0"
+    router: str | None = None
+    zenoh_mode: str = "peer"
+    run_id: str | None = None
+    cycle_timeout_ms: float | None = None
+    verbose_children: bool = True
+    echo: bool = True          # print progress lines
+
+
+@dataclass
+class _Proc:
+    role: str                  # "world" | "robot/<id>"
+    popen: subprocess.Popen
+    log_path: Path
+    started_wall: float
+    robot: int | None = None
+    killed_at_t: float | None = None
+    terminated: str = ""       # "" | "SIGTERM" | "SIGKILL"
+    started_at_t: float | None = None
+
+    def record(self) -> dict[str, Any]:
+        rc = self.popen.returncode
+        how = ("killed by fault injection" if self.killed_at_t is not None
+               else f"stopped by launch ({self.terminated})" if self.terminated
+               else "exited" if rc is not None else "running")
+        d: dict[str, Any] = {"role": self.role, "pid": self.popen.pid, "returncode": rc,
+                             "end": how, "log": str(self.log_path)}
+        if self.killed_at_t is not None:
+            d["killed_at_t"] = round(self.killed_at_t, 6)
+        if self.started_at_t is not None:
+            d["started_at_t"] = round(self.started_at_t, 6)
+        return d
+
+
+def scenario_argv(args: Any) -> list[str]:
+    """The scenario arguments of a parsed ``dvmc run``-like command line, for the children."""
+    out: list[str] = []
+    if getattr(args, "scenario_file", None):
+        out.append(str(Path(args.scenario_file).resolve()))
+        if args.seed is not None:
+            out += ["--seed", str(args.seed)]
+        if args.no_negotiation:
+            out.append("--no-negotiation")
+        if args.max_time is not None:
+            out += ["--max-time", repr(float(args.max_time))]
+        return out
+    out += ["--robots", str(args.robots), "--scenario", args.scenario, "--preset", args.preset]
+    if args.seed is not None:
+        out += ["--seed", str(args.seed)]
+    if getattr(args, "humans", 0):
+        out += ["--humans", str(args.humans)]
+    if args.no_negotiation:
+        out.append("--no-negotiation")
+    if args.max_time is not None:
+        out += ["--max-time", repr(float(args.max_time))]
+    return out
+
+
+def _check(scenario: Scenario, opts: LaunchOptions) -> None:
+    ids = {s.id for s in scenario.robots}
+    for what, pairs in (("kill", opts.kill), ("join", opts.join)):
+        for rid, t in pairs:
+            if rid not in ids:
+                raise ConfigError(f"--{what}-agent", rid, f"is not a robot of the scenario "
+                                  f"({sorted(ids)})")
+            if not t >= 0:
+                raise ConfigError(f"--{what}-at", t, "must be >= 0")
+    if opts.timeout_s <= 0:
+        raise ConfigError("--timeout", opts.timeout_s, "must be > 0")
+    FaultConfig(delay_s=opts.delay_ms / 1e3, loss=opts.loss)  # validates
+    if opts.delay_ms / 1e3 >= SAFE_DELAY_S:
+        log.warning("an injected delay of %g ms is not below the negotiation settle time "
+                    "(%g ms): rounds may be decided on different bid sets", opts.delay_ms,
+                    SAFE_DELAY_S * 1e3)
+
+
+def _spawn(role: str, argv: list[str], logs: Path, robot: int | None = None) -> _Proc:
+    logs.mkdir(parents=True, exist_ok=True)
+    log_path = logs / f"{role.replace('/', '_')}.log"
+    fh = open(log_path, "ab")  # noqa: SIM115 - handed to the child, closed below
+    try:
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                             env=env)
+    finally:
+        fh.close()
+    log.info("launch: started %s (pid %d)", role, p.pid)
+    return _Proc(role, p, log_path, time.monotonic(), robot)
+
+
+def _stop_all(procs: Sequence[_Proc], grace_s: float) -> None:
+    """Wait up to ``grace_s`` for the processes to exit by themselves, then SIGTERM, then
+    SIGKILL (each bounded)."""
+    deadline = time.monotonic() + grace_s
+    while any(p.popen.poll() is None for p in procs) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    for sig, name in ((signal.SIGTERM, "SIGTERM"), (signal.SIGKILL, "SIGKILL")):
+        alive = [p for p in procs if p.popen.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            with contextlib.suppress(ProcessLookupError):
+                p.popen.send_signal(sig)
+            p.terminated = name
+        end = time.monotonic() + TERM_GRACE_S
+        while any(p.popen.poll() is None for p in alive) and time.monotonic() < end:
+            time.sleep(0.02)
+    for p in procs:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.popen.wait(timeout=1.0)
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+def launch(
+    scenario: Scenario, scen_argv: Sequence[str], out_dir: str | Path,
+    opts: LaunchOptions | None = None,
+) -> dict[str, Any]:
+    """Run ``scenario`` as one world process and one process per agent; returns the summary
+    (also in ``out_dir/summary.json``). Raises :class:`~dvmc.errors.DvmcError` if the world
+    fails or the run exceeds ``opts.timeout_s`` (after stopping every process)."""
+    opts = opts or LaunchOptions()
+    _check(scenario, opts)
+    RuntimeOptions(mode=opts.mode)  # validates the mode
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    run_id = opts.run_id or f"run-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    listen = resolve_listen_endpoint(opts.listen)
+    lockstep = opts.mode == "lockstep"
+    py = [sys.executable, "-m", "dvmc.cli"] + (["-v"] if opts.verbose_children else [])
+    common = ["--run-id", run_id, "--out", str(out), "--mode", opts.mode,
+              "--delay-ms", repr(float(opts.delay_ms)), "--loss", repr(float(opts.loss)),
+              "--zenoh-mode", opts.zenoh_mode, "--exit-with-parent"]
+    if opts.router:
+        common += ["--router", opts.router]
+    late = sorted({rid for rid, _ in opts.join})
+    world_argv = [*py, "world", *scen_argv, *common]
+    if opts.zenoh_mode == "peer":
+        world_argv += ["--listen", listen]
+    if opts.cycle_timeout_ms is not None:
+        world_argv += ["--cycle-timeout-ms", repr(float(opts.cycle_timeout_ms))]
+    for rid in late:
+        world_argv += ["--late", str(rid)]
+    connect = [listen] if opts.zenoh_mode == "peer" else []
+
+    def agent_argv(rid: int) -> list[str]:
+        a = [*py, "agent", "--robot", str(rid), *scen_argv, *common]
+        for ep in connect:
+            a += ["--connect", ep]
+        return a
+
+    procs: list[_Proc] = []
+    killed: list[dict[str, Any]] = []
+    joined: list[dict[str, Any]] = []
+    kills = sorted(opts.kill, key=lambda p: p[1])
+    joins = sorted(opts.join, key=lambda p: p[1])
+    obs: ZenohTransport | None = None
+    wall0 = time.monotonic()
+    timed_out = False
+    t_sim = 0.0
+    write_json_atomic(out / "runtime" / "launch.json", {
+        "run_id": run_id, "world_listen": listen, "mode": opts.mode, "pid": os.getpid()})
+    try:
+        world = _spawn("world", world_argv, logs)
+        procs.append(world)
+        agents: dict[int, _Proc] = {}
+        for s in scenario.robots:
+            if s.id not in late:
+                agents[s.id] = _spawn(s.agent_id, agent_argv(s.id), logs, s.id)
+                procs.append(agents[s.id])
+        ocfg = zenoh_config(run_id=run_id, connect=connect, router=opts.router,
+                            mode=opts.zenoh_mode, lockstep=lockstep)
+        obs = ZenohTransport("launch", ocfg)
+        clock = obs.subscribe(CLOCK, queue_maxlen=8)
+        stop = obs.subscribe(STOP)
+        deadline = wall0 + opts.timeout_s
+        next_echo = time.monotonic() + 10.0
+        started = None
+        while True:
+            for m in clock.drain():
+                if isinstance(m, ClockTick):
+                    t_sim = max(t_sim, m.t)
+                    if started is None:
+                        started = time.monotonic()
+            stop.drain()
+            while kills and t_sim >= kills[0][1]:
+                rid, _ = kills.pop(0)
+                p = agents.get(rid)
+                if p is not None and p.popen.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        p.popen.send_signal(signal.SIGKILL)
+                    p.killed_at_t = t_sim
+                    killed.append({"robot": f"robot/{rid}", "t": round(t_sim, 6),
+                                   "pid": p.popen.pid})
+                    log.warning("launch: killed robot %d (pid %d) at t=%.3f s", rid,
+                                p.popen.pid, t_sim)
+            while joins and t_sim >= joins[0][1]:
+                rid, _ = joins.pop(0)
+                old = agents.get(rid)
+                if old is not None and old.popen.poll() is None:
+                    log.warning("launch: robot %d is still running; not starting it again", rid)
+                    continue
+                p = _spawn(f"robot/{rid}" + ("" if old is None else "-restart"),
+                           agent_argv(rid), logs, rid)
+                p.started_at_t = t_sim
+                agents[rid] = p
+                procs.append(p)
+                joined.append({"robot": f"robot/{rid}", "t": round(t_sim, 6),
+                               "pid": p.popen.pid, "restart": old is not None})
+            if world.popen.poll() is not None:
+                break
+            now = time.monotonic()
+            if now >= deadline:
+                timed_out = True
+                log.error("launch: wall-clock timeout of %g s: stopping the world",
+                          opts.timeout_s)
+                with contextlib.suppress(ProcessLookupError):
+                    world.popen.send_signal(signal.SIGTERM)
+                end = now + 30.0
+                while world.popen.poll() is None and time.monotonic() < end:
+                    time.sleep(0.05)
+                break
+            if opts.echo and now >= next_echo:
+                next_echo = now + 10.0
+                rtf = (t_sim / (now - started)) if started and now > started else 0.0
+                print(f"  t = {t_sim:7.1f} sim s   wall {now - wall0:6.1f} s   "
+                      f"x{rtf:.2f} real time", flush=True)
+            time.sleep(0.01)
+    finally:
+        if obs is not None:
+            with contextlib.suppress(Exception):
+                obs.close()
+        world_procs = [p for p in procs if p.role == "world"]
+        others = [p for p in procs if p.role != "world"]
+        _stop_all(world_procs, 0.0 if timed_out else 30.0)
+        _stop_all(others, AGENT_EXIT_GRACE_S)
+    wall = time.monotonic() - wall0
+    summary_path = out / "summary.json"
+    rc = world.popen.returncode
+    try:
+        summary = json.loads(summary_path.read_text())
+        if summary.get("runtime", {}).get("run_id") != run_id:
+            raise ValueError("stale summary")
+    except (OSError, ValueError) as exc:
+        raise DvmcError(f"the world process (exit {rc}) wrote no summary ({exc}); its log "
+                        f"{world.log_path} ends with:\n{_tail(world.log_path)}") from exc
+    rt = summary.setdefault("runtime", {})
+    rt["processes"] = [p.record() for p in procs]
+    rt["killed"] = killed
+    rt["joined"] = joined
+    rt["launch_wall_s"] = round(wall, 3)
+    rt["timed_out"] = timed_out
+    for k in killed:
+        a = rt.get("agents", {}).get(k["robot"])
+        if a is not None and a.get("report") == "missing":
+            a["report"] = "missing (killed)"
+    write_json_atomic(summary_path, summary)
+    if timed_out:
+        raise DvmcError(f"the run exceeded the wall-clock timeout of {opts.timeout_s:g} s "
+                        f"(outputs of the stopped run in {out})")
+    if rc != 0:
+        raise DvmcError(f"the world process exited with {rc}; see {world.log_path}")
+    return summary
