@@ -53,7 +53,8 @@ class ControllerParams:
 
     ``goal_spring`` TanhSpring (2000 N/m, 20 N), ``goal_damping`` [N s/m] on the tool relative to
     the moving goal (default ``2·0.7·sqrt(k·2 kg)``: damping ratio 0.7 for a 2 kg tool, 89 N s/m
-    at 2000 N/m; the paper gives no value), ``goal_speed`` [m/s] of the goal filter (0.4), ``time_law``;
+    at 2000 N/m; the paper gives no value), ``goal_speed`` [m/s] of the goal filter (0.4),
+    ``time_law`` (minimum jerk by default);
     ``robot_avoidance`` Gaussian (-900 N/m, -40 N → σ ≈ 0.073 m) or None (an aggressive robot that
     does not avoid); ``human_avoidance`` Gaussian (σ 0.18 m, -60 N); ``human_damper`` optional
     unilateral damper (paper: c0 150 N s/m, R 0.5 m, f_max 50 N); ``priority_safety`` a short-range

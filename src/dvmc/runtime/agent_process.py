@@ -65,6 +65,7 @@ from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 log = logging.getLogger(__name__)
 
+TR: dict = {}
 HELLO_EVERY = 25        # cycles between two hellos during the run (for joiners)
 IDLE_CHECK_EVERY = 64   # empty polls between two checks of stop / silence / signals
 
@@ -262,7 +263,9 @@ class AgentProcess:
                 if last >= 0:
                     self.skipped_ticks += tick.step - last - 1
                 self.agent.cycle = tick.step
+                TR.setdefault("recv", []).append((tick.step, now))
                 self._step(tick.t, js.q)
+                TR.setdefault("pub", []).append(time.monotonic())
                 last = tick.step
                 idle = 0
                 if tick.step % HELLO_EVERY == 0:
@@ -343,6 +346,8 @@ class AgentProcess:
                 signal.signal(s, h)
         level = logging.INFO if code == 0 else logging.WARNING
         log.log(level, "%s: exiting: %s", self.name, reason)
+        import json as _j
+        _j.dump(TR, open(f"/tmp/trace_{self.id}.json", "w"))
         try:
             self._report(reason)
         finally:

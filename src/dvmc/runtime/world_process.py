@@ -67,6 +67,7 @@ from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 log = logging.getLogger(__name__)
 
+TR: dict = {}
 SERVICE_PERIOD = 25   # cycles between two services (claim log, joins, hellos, roster)
 _EPS_T = 1e-9
 
@@ -242,6 +243,7 @@ class WorldProcess:
         for rid, arm in w.arms.items():
             main.publish(f"{JointState.TOPIC}/{rid}", JointState(rid, t, arm.q, arm.dq))
         main.publish(CLOCK, ClockTick(t, k))
+        TR.setdefault("pub", []).append(time.monotonic())
         drivers = list(w.drivers.values())
         waiting = [d for d in drivers if d.live]
         t0 = time.perf_counter()
@@ -251,11 +253,14 @@ class WorldProcess:
         idle = 0
         while waiting:
             waiting = [d for d in waiting if not d.poll(t)]
+            if len(waiting) == 1 and len(TR.setdefault("first", [])) < len(TR["pub"]):
+                TR["first"].append(time.monotonic())
             if not waiting or time.perf_counter() >= deadline:
                 break
             poll_pause(idle)
             idle += 1
         self._wait_s.append(time.perf_counter() - t0)
+        TR.setdefault("done", []).append(time.monotonic())
         for d in drivers:
             d.end_wait(t)
 
@@ -403,6 +408,8 @@ class WorldProcess:
         for _ in range(3):
             main.publish(STOP, ClockTick(res.t_end, self.k))
         reports = self._collect_reports()
+        import json as _j
+        _j.dump(TR, open("/tmp/trace_world.json", "w"))
         return self._write(res, reports, ready, handshake_s)
 
     def _collect_reports(self) -> dict[int, dict]:
