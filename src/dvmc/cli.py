@@ -23,14 +23,19 @@ from dvmc.errors import DvmcError
 log = logging.getLogger("dvmc")
 
 
-def _progress_bar(total_s: float, desc: str):
+def _progress_bar(total_s: float, desc: str, world=None):
+    """A bar in simulated time up to the run's cap, with the blocks placed so far."""
     from tqdm import tqdm
 
     bar = tqdm(total=round(total_s), desc=desc, unit="sim s", leave=False,
-               bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} sim s [{elapsed}<{remaining}]")
+               bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt} sim s (cap) "
+                          "[{elapsed}] {postfix}")
 
     def update(t: float) -> None:
         bar.n = min(round(t), bar.total)
+        if world is not None:
+            bar.set_postfix_str(f"{int((world.block_cell >= 0).sum())}/"
+                                f"{world.layout.n_blocks} blocks", refresh=False)
         bar.refresh()
 
     return bar, update
@@ -82,7 +87,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     world = World(sc)
     desc = f"{sc.n_robots} robot(s), scenario {sc.scenario}"
-    bar, update = _progress_bar(sc.run.max_time_s, desc)
+    bar, update = _progress_bar(sc.run.max_time_s, desc, world)
     try:
         res = world.run(progress=update)
     finally:
@@ -114,9 +119,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     print(f"dvmc demo: {sc.n_robots} UR5s place {sc.layout.n_blocks} blocks (scenario A, "
           f"'{sc.preset}' parameters of the paper's Table II, seed {sc.seed})")
-    bar, update = _progress_bar(sc.run.max_time_s, "simulating")
+    world = World(sc)
+    bar, update = _progress_bar(sc.run.max_time_s, "simulating", world)
     try:
-        res = World(sc).run(progress=update)
+        res = world.run(progress=update)
     finally:
         bar.close()
     write_outputs(res, out)

@@ -43,6 +43,8 @@ import numpy as np
 
 from dvmc.messages import Claim, ClaimAction, ClockTick, JointState, JointTarget
 from dvmc.runtime.common import (
+    AGENT_SLEEP,
+    AGENT_SPIN,
     CLOCK,
     JOIN,
     READY,
@@ -278,7 +280,7 @@ class AgentProcess:
                 self._check_exit()
                 if time.monotonic() - self._last_heard > self.opts.world_timeout_s:
                     raise _Exit(f"no tick from the world for {self.opts.world_timeout_s:g} s", 1)
-            poll_pause(idle)
+            poll_pause(idle, AGENT_SPIN, AGENT_SLEEP)
             idle += 1
 
     def _realtime(self) -> None:

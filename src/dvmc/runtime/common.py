@@ -271,20 +271,22 @@ class CycleStats:
         return out
 
 
-def poll_pause(idle_polls: int) -> None:
-    """Pause between two empty polls: yield for the first ones, then sleep 50 µs.
+def poll_pause(idle_polls: int, spin: int = 20, sleep_s: float = 5e-5) -> None:
+    """Pause between two empty polls: yield for the first ``spin`` ones, then sleep.
 
-    Yielding keeps the reaction time of a waiting loop in the tens of µs; the short sleeps
-    afterwards leave the CPU to the other processes (the world and the agents share the cores).
+    Yielding keeps the reaction time of a waiting loop in the tens of µs; the sleeps afterwards
+    leave the CPU to the other processes (the world and the agents share the cores).
     """
-    if idle_polls < _SPIN:
+    if idle_polls < spin:
         os.sched_yield()
     else:
-        time.sleep(_SLEEP)
+        time.sleep(sleep_s)
 
 
-_SPIN = int(os.environ.get("DVMC_SPIN", "20"))
-_SLEEP = float(os.environ.get("DVMC_SLEEP", "5e-5"))
+WORLD_SPIN = int(os.environ.get("DVMC_WSPIN", "20"))
+WORLD_SLEEP = float(os.environ.get("DVMC_WSLEEP", "5e-5"))
+AGENT_SPIN = int(os.environ.get("DVMC_ASPIN", "20"))
+AGENT_SLEEP = float(os.environ.get("DVMC_ASLEEP", "5e-5"))
 
 
 def json_default(o: Any) -> Any:

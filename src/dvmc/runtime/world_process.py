@@ -51,6 +51,8 @@ from dvmc.runtime.common import (
     REPLAYED,
     ROSTER,
     STOP,
+    WORLD_SLEEP,
+    WORLD_SPIN,
     CycleStats,
     Greeter,
     ParentWatch,
@@ -257,7 +259,7 @@ class WorldProcess:
                 TR["first"].append(time.monotonic())
             if not waiting or time.perf_counter() >= deadline:
                 break
-            poll_pause(idle)
+            poll_pause(idle, WORLD_SPIN, WORLD_SLEEP)
             idle += 1
         self._wait_s.append(time.perf_counter() - t0)
         TR.setdefault("done", []).append(time.monotonic())
