@@ -6,7 +6,9 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
     preset = "medium"         # controller parameter set of the paper's Table II/III
     robots = 2                # number of robots when no [[robot]] tables are given (1-4)
-    negotiation = true        # stall detection + priority negotiation (dvmc.negotiation)
+    negotiation = true        # stall detection + priority negotiation (dvmc.negotiation), or
+                              # a table: {enabled = true, rho_threshold = 4.0, stall_hold_s = 0.3,
+                              #  proximity_m = 0.25, alpha = 1.0, local_radius_m = 0.8, ...}
 
     [run]
     dt = 0.002                # control cycle [s] (500 Hz)
@@ -275,8 +277,21 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         raise ConfigError("preset", preset_name, f"must be one of {', '.join(presets)}")
     preset = dict(presets[preset_name])
     negotiation = data.get("negotiation", True)
+    neg_params = NegotiationParams()
+    if isinstance(negotiation, dict):
+        neg_d = dict(negotiation)
+        check_keys("negotiation", neg_d, ("enabled", *NegotiationParams.__dataclass_fields__))
+        negotiation = neg_d.pop("enabled", True)
+        for k, v in neg_d.items():
+            if k == "local_radius_m" and v is None:
+                continue
+            check_finite(f"negotiation.{k}", v)
+        try:
+            neg_params = NegotiationParams(**neg_d)
+        except ConfigError as exc:
+            raise ConfigError(f"negotiation.{exc.field}", exc.value, exc.reason) from exc
     if not isinstance(negotiation, bool):
-        raise ConfigError("negotiation", negotiation, "must be true or false")
+        raise ConfigError("negotiation", negotiation, "must be true, false or a table")
 
     run_d = data.get("run", {})
     check_keys("run", run_d, RunSettings.__dataclass_fields__)
@@ -379,8 +394,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
             raise ConfigError(f"ssm.{k}", v, "must be >= 0")
         ssm[k] = float(v)
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
-                    negotiation, run, task, source, humans=humans, perception=perception,
-                    ssm=ssm)
+                    negotiation, run, task, source, negotiation_params=neg_params,
+                    humans=humans, perception=perception, ssm=ssm)
     check_reach(scen)
     return scen
 
