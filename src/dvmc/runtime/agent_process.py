@@ -36,6 +36,7 @@ import contextlib
 import logging
 import signal
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +49,7 @@ from dvmc.runtime.common import (
     CLOCK,
     JOIN,
     READY,
-    REPLAYED,
+    REPLAY,
     ROSTER,
     STOP,
     CycleStats,
@@ -67,7 +68,6 @@ from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 log = logging.getLogger(__name__)
 
-TR: dict = {}
 HELLO_EVERY = 25        # cycles between two hellos during the run (for joiners)
 IDLE_CHECK_EVERY = 64   # empty polls between two checks of stop / silence / signals
 
@@ -86,8 +86,10 @@ class AgentProcess:
         self, scenario: Scenario, robot_id: int, zenoh_cfg: ZenohConfig, *,
         options: RuntimeOptions | None = None, faults: FaultConfig | None = None,
         out_dir: str | Path = "results/world", exit_with_parent: bool = False,
+        late: Iterable[int] = (),
     ) -> None:
         self.scenario = scenario
+        self.late = set(late)
         self.id = robot_id
         self.name = f"robot/{robot_id}"
         self.zcfg = zenoh_cfg
@@ -149,7 +151,8 @@ class AgentProcess:
 
     def _others(self) -> set[str]:
         names = {"world"} | {h.agent_id for h in self.scenario.humans if h.kind == "task"}
-        return names | {s.agent_id for s in self.scenario.robots if s.id != self.id}
+        return names | {s.agent_id for s in self.scenario.robots
+                        if s.id != self.id and s.id not in self.late}
 
     # ------------------------------------------------------------------ start-up
     def _handshake(self) -> None:
@@ -199,25 +202,24 @@ class AgentProcess:
             if time.monotonic() >= deadline:
                 raise _Exit("joining: the live participants never answered", 1)
             time.sleep(0.002)
-        claims_sub = self._join_claims
         tr.publish(f"{JOIN}/{self.id}", ClockTick(0.0, self.id))
         book = self.agent.book
         done = False
         while not done:
             self._check_exit()
-            for m in self._replayed.drain():
-                if isinstance(m, ClockTick):
-                    done = True
-            for m in claims_sub.drain():  # after the marker: the replay is all here
+            for m in self._replay.drain():
                 if isinstance(m, Claim):
-                    book.ingest(m)
+                    book.ingest(m)  # the agent's own claim subscription never sees these
                     self.replayed += 1
+                elif isinstance(m, ClockTick):
+                    done = True  # end marker: every replayed claim came before it
+                    break
             self._drain_ticks()
             if time.monotonic() >= deadline:
                 raise _Exit("joining: the world never replayed the claims", 1)
             if not done:
                 time.sleep(0.002)
-        claims_sub.close()
+        self._replay.close()
         # a restart: release whatever a previous life of this robot still holds
         t_rel = self._tick.t if self._tick is not None else tick.t
         for kind, item in book.held_by(self.name):
@@ -265,9 +267,7 @@ class AgentProcess:
                 if last >= 0:
                     self.skipped_ticks += tick.step - last - 1
                 self.agent.cycle = tick.step
-                TR.setdefault("recv", []).append((tick.step, now))
                 self._step(tick.t, js.q)
-                TR.setdefault("pub", []).append(time.monotonic())
                 last = tick.step
                 idle = 0
                 if tick.step % HELLO_EVERY == 0:
@@ -332,8 +332,8 @@ class AgentProcess:
         try:
             self._open()
             self._handshake()
-            if not self._join_claims.closed:
-                self._join_claims.close()
+            if not self._replay.closed:
+                self._replay.close()  # only a joiner needs it (closed after its replay)
             self.stats.start()
             self._last_heard = time.monotonic()
             if self.opts.mode == "lockstep":
@@ -348,8 +348,6 @@ class AgentProcess:
                 signal.signal(s, h)
         level = logging.INFO if code == 0 else logging.WARNING
         log.log(level, "%s: exiting: %s", self.name, reason)
-        import json as _j
-        _j.dump(TR, open(f"/tmp/trace_{self.id}.json", "w"))
         try:
             self._report(reason)
         finally:
@@ -370,9 +368,8 @@ class AgentProcess:
         self._clock = tr.subscribe(CLOCK)
         self._stop = tr.subscribe(STOP)
         self._roster = tr.subscribe(ROSTER, queue_maxlen=4)
-        self._replayed = tr.subscribe(f"{REPLAYED}/{self.id}")
-        self._join_claims = tr.subscribe(Claim.TOPIC)  # closed after the start (joiners: after
-        self._greeter = Greeter(tr, self.name).open()  # the replay); hello subscribed last
+        self._replay = tr.subscribe(f"{REPLAY}/{self.id}")
+        self._greeter = Greeter(tr, self.name).open()  # subscribed last (see common)
 
     def _report(self, reason: str) -> None:
         a = self.agent

@@ -69,6 +69,8 @@ def add_runtime_commands(sub: Any) -> None:
     _runtime_args(a)
     a.add_argument("--world-timeout", type=float, default=5.0,
                    help="exit after hearing nothing from the world this long [s]")
+    a.add_argument("--late", type=int, action="append", default=[], metavar="ID",
+                   help="robot that joins later: do not wait for it at the start")
     a.set_defaults(func=cmd_agent)
 
     w = sub.add_parser("world", help="run the simulated workcell as its own process (Zenoh)")
@@ -199,7 +201,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
                           world_timeout_s=args.world_timeout)
     return run_agent(sc, args.robot, _zcfg(args, world=False), options=opts,
                      faults=_faults(args, sc.seed), out_dir=Path(args.out),
-                     exit_with_parent=args.exit_with_parent)
+                     exit_with_parent=args.exit_with_parent, late=args.late)
 
 
 def cmd_world(args: argparse.Namespace) -> int:

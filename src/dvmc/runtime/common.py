@@ -14,7 +14,8 @@ topic                      ClockTick        meaning
 ``runtime/ready/<id>``     ``(0, id)``      robot ``id`` has heard every participant
 ``runtime/roster``         ``(t, mask)``    the world's live robots (bit ``id``), for joiners
 ``runtime/join/<id>``      ``(0, id)``      robot ``id`` joins mid-task: replay the claims
-``runtime/replayed/<id>``  ``(t, n)``       the world replayed ``n`` claims to it
+``runtime/replay/<id>``    ``(t, n)``       after the replayed :class:`Claim` s on the same
+                                            topic (only the joiner hears them): ``n`` sent
 ``runtime/stop``           ``(t_end, k)``   the run is over: write your report and exit
 =========================  ===============  =============================================
 
@@ -55,7 +56,7 @@ HELLO = "runtime/hello"
 READY = "runtime/ready"
 ROSTER = "runtime/roster"
 JOIN = "runtime/join"
-REPLAYED = "runtime/replayed"
+REPLAY = "runtime/replay"
 STOP = "runtime/stop"
 #: topics the runtime publishes lossless (CongestionControl.BLOCK), besides the protocol's own
 LOSSLESS_PREFIXES = ("claim", "negotiation", "runtime")
@@ -63,7 +64,7 @@ LOCKSTEP_LOSSLESS = (CLOCK, "arm")
 #: every topic root the project uses (what the garbage test publishes on)
 PROJECT_TOPIC_ROOTS = ("state/robot", "claim", "negotiation/bid", "negotiation/release",
                        "perception/hand", "arm/state", "arm/target", CLOCK, HELLO, READY,
-                       ROSTER, JOIN, REPLAYED, STOP)
+                       ROSTER, JOIN, REPLAY, STOP)
 HUMAN_CODE_BASE = 10_000
 MODES = ("lockstep", "realtime")
 
@@ -283,10 +284,11 @@ def poll_pause(idle_polls: int, spin: int = 20, sleep_s: float = 5e-5) -> None:
         time.sleep(sleep_s)
 
 
-WORLD_SPIN = int(os.environ.get("DVMC_WSPIN", "20"))
-WORLD_SLEEP = float(os.environ.get("DVMC_WSLEEP", "5e-5"))
-AGENT_SPIN = int(os.environ.get("DVMC_ASPIN", "20"))
-AGENT_SLEEP = float(os.environ.get("DVMC_ASLEEP", "5e-5"))
+#: the world's wait for targets: the answers take at least an agent's compute time, so it
+#: barely spins and sleeps in short steps (it leaves the cores to the agents)
+WORLD_SPIN, WORLD_SLEEP = 5, 1e-5
+#: an agent's wait for the next tick: it comes one world cycle after the target, so spin a while
+AGENT_SPIN, AGENT_SLEEP = 100, 1e-5
 
 
 def json_default(o: Any) -> Any:

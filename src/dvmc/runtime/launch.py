@@ -204,14 +204,17 @@ def launch(
               "--zenoh-mode", opts.zenoh_mode, "--exit-with-parent"]
     if opts.router:
         common += ["--router", opts.router]
-    late = sorted({rid for rid, _ in opts.join})
+    # a robot that joins without having been killed before is started late; a killed one that
+    # joins again is a restart (started at the beginning, killed, started again)
+    late = sorted({rid for rid, tj in opts.join
+                   if not any(rk == rid and tk < tj for rk, tk in opts.kill)})
+    for rid in late:
+        common += ["--late", str(rid)]
     world_argv = [*py, "world", *scen_argv, *common]
     if opts.zenoh_mode == "peer":
         world_argv += ["--listen", listen]
     if opts.cycle_timeout_ms is not None:
         world_argv += ["--cycle-timeout-ms", repr(float(opts.cycle_timeout_ms))]
-    for rid in late:
-        world_argv += ["--late", str(rid)]
     connect = [listen] if opts.zenoh_mode == "peer" else []
 
     def agent_argv(rid: int) -> list[str]:

@@ -24,9 +24,10 @@ blocks like robots) greets; the world starts when every expected robot reported 
 own sessions heard every robot (see :mod:`dvmc.runtime.common`), or after
 ``startup_timeout_s`` with those that did. During the run the world keeps a log of every claim
 it hears; an agent joining mid-task asks for it (``runtime/join/<id>``) and the world replays
-it. At the end the world publishes ``runtime/stop``, waits (bounded) for the reports of the
-agents still alive, merges their events and statistics and writes the outputs of ``dvmc run``
-(``summary.json`` with a ``runtime`` section, ``timeseries.npz``, ``events.csv``).
+it to that agent alone (``runtime/replay/<id>``). At the end the world publishes
+``runtime/stop``, waits (bounded) for the reports of the agents still alive, merges their
+events and statistics and writes the outputs of ``dvmc run`` (``summary.json`` with a
+``runtime`` section, ``timeseries.npz``, ``events.csv``).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ from dvmc.runtime.common import (
     CLOCK,
     JOIN,
     READY,
-    REPLAYED,
+    REPLAY,
     ROSTER,
     STOP,
     WORLD_SLEEP,
@@ -69,7 +70,6 @@ from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 log = logging.getLogger(__name__)
 
-TR: dict = {}
 SERVICE_PERIOD = 25   # cycles between two services (claim log, joins, hellos, roster)
 _EPS_T = 1e-9
 
@@ -245,7 +245,6 @@ class WorldProcess:
         for rid, arm in w.arms.items():
             main.publish(f"{JointState.TOPIC}/{rid}", JointState(rid, t, arm.q, arm.dq))
         main.publish(CLOCK, ClockTick(t, k))
-        TR.setdefault("pub", []).append(time.monotonic())
         drivers = list(w.drivers.values())
         waiting = [d for d in drivers if d.live]
         t0 = time.perf_counter()
@@ -255,14 +254,11 @@ class WorldProcess:
         idle = 0
         while waiting:
             waiting = [d for d in waiting if not d.poll(t)]
-            if len(waiting) == 1 and len(TR.setdefault("first", [])) < len(TR["pub"]):
-                TR["first"].append(time.monotonic())
             if not waiting or time.perf_counter() >= deadline:
                 break
             poll_pause(idle, WORLD_SPIN, WORLD_SLEEP)
             idle += 1
         self._wait_s.append(time.perf_counter() - t0)
-        TR.setdefault("done", []).append(time.monotonic())
         for d in drivers:
             d.end_wait(t)
 
@@ -314,9 +310,10 @@ class WorldProcess:
             if isinstance(m, Claim):
                 self._claims[(m.agent_id, m.t, m.kind, m.item, m.action)] = m
         claims = sorted(self._claims.values(), key=lambda c: (c.t, c.agent_id, c.item))
+        topic = f"{REPLAY}/{rid}"  # only the joiner hears the replay (not on "claim")
         for c in claims:
-            main.publish(Claim.TOPIC, c)
-        main.publish(f"{REPLAYED}/{rid}", ClockTick(t, len(claims)))
+            main.publish(topic, c)
+        main.publish(topic, ClockTick(t, len(claims)))  # end marker (same link: in order)
         self._joins.append({"robot": rid, "t": t, "claims_replayed": len(claims)})
         log.info("world: robot %d joins at t=%.3f s: replayed %d claims", rid, t, len(claims))
 
@@ -410,8 +407,6 @@ class WorldProcess:
         for _ in range(3):
             main.publish(STOP, ClockTick(res.t_end, self.k))
         reports = self._collect_reports()
-        import json as _j
-        _j.dump(TR, open("/tmp/trace_world.json", "w"))
         return self._write(res, reports, ready, handshake_s)
 
     def _collect_reports(self) -> dict[int, dict]:
