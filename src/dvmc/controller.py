@@ -61,7 +61,8 @@ class ControllerParams:
     Gaussian spring (σ 0.05 m, -40 N) that replaces robot avoidance while the robot is prioritised,
     so a prioritised robot passes close to a yielding one but does not touch it (None: the paper's
     strict rule, no robot avoidance at all while prioritised); ``table`` barrier and the body's
-    clearance above the table ``table_clearance`` [m]; ``table_z`` table top height.
+    clearance above the table ``table_clearance`` [m] (0.07: more than the thickest link
+    capsule, 0.06 m); ``table_z`` table top height.
     """
 
     goal_spring: TanhSpring = field(default_factory=lambda: TanhSpring(2000.0, 20.0))
@@ -79,7 +80,7 @@ class ControllerParams:
         default_factory=lambda: GaussianSpring(sigma=0.05, f_max=-40.0)
     )
     table: PlaneBarrier = field(default_factory=lambda: PlaneBarrier(f_max=150.0, sigma=0.005))
-    table_clearance: float = 0.05
+    table_clearance: float = 0.07
     table_z: float = 0.0
     virtual: VirtualRobotParams = field(default_factory=VirtualRobotParams)
 
