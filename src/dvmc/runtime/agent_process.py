@@ -19,21 +19,26 @@ Real time (``--mode realtime``)
 
 The agent exits on ``runtime/stop`` (normal end), when it has heard nothing from the world for
 ``world_timeout_s`` (wall clock), on SIGTERM/SIGINT, or (``--exit-with-parent``) when its parent
-is gone; in every case it writes its report ``<out>/runtime/robot_<id>.json`` (cycle statistics,
-CPU time, dropped messages, its events) for the world to merge.
+is gone; in every case it writes its report ``<out>/runtime/robot_<id>-<pid>.json`` (cycle
+statistics, CPU time, dropped messages, its events) for the world to merge. It also flushes
+that report every 2500 cycles, so that the world still has most of the events of an agent that
+is killed (``"final": false`` in the file, ``report: "partial"`` in the summary).
 
 Joining mid-task: an agent that starts while the run is going on (it sees clock ticks before it
 was ready) greets the live participants (from the world's roster), asks the world to replay the
 claim history (``runtime/join/<id>``) and feeds it to its claim book before its first cycle, so
 it never claims a block already placed. If it is a restart of a robot that held claims, it
-releases them first (it does not know what its previous life was doing). Its cycle counter
-starts at the world's step, so its state sequence numbers continue those of a previous life.
+releases them first (it does not know what its previous life was doing). Its virtual robot
+starts at the arm's measured joints (not at the home pose), and its cycle counter at the world's
+step, so its state sequence numbers continue those of a previous life (the other robots drop
+states whose sequence number is not newer than the last one they have).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import signal
 import time
 from collections.abc import Iterable
@@ -59,6 +64,7 @@ from dvmc.runtime.common import (
     agent_report_path,
     mask_robots,
     poll_pause,
+    wait_until_listening,
     write_json_atomic,
 )
 from dvmc.runtime.faults import FaultConfig, FaultyTransport
@@ -69,6 +75,7 @@ from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 log = logging.getLogger(__name__)
 
 HELLO_EVERY = 25        # cycles between two hellos during the run (for joiners)
+FLUSH_EVERY = 2500      # cycles between two flushes of the report (5 s at 500 Hz)
 IDLE_CHECK_EVERY = 64   # empty polls between two checks of stop / silence / signals
 
 
@@ -113,8 +120,11 @@ class AgentProcess:
         self.last_t: float | None = None
         self._last_heard = time.monotonic()
         self._tick: ClockTick | None = None   # newest tick seen
+        self._first_step: int | None = None   # step of the first tick seen
+        self._t_release = -np.inf             # a joiner's releases were stamped at this time
         self._js: JointState | None = None
         self._js_wall = 0.0
+        self._started = time.time()
 
     # ------------------------------------------------------------------ helpers
     def _check_exit(self) -> None:
@@ -132,6 +142,8 @@ class AgentProcess:
             if not isinstance(m, ClockTick):
                 self.rejected += 1
                 continue
+            if self._first_step is None:
+                self._first_step = m.step
             if newest is None or m.step > newest.step:
                 newest = m
         if newest is not None:
@@ -166,7 +178,9 @@ class AgentProcess:
             g.hello(period_s=self.opts.hello_period_s)
             tick = self._drain_ticks()  # the world ticks in both modes
             if tick is not None:
-                if ready or tick.step == 0:
+                # heard from the very first cycle: a normal start (the world waited for us, or
+                # we would have missed no claim); else the run went on without us: join
+                if self._first_step == 0:
                     return
                 self._join(tick)
                 return
@@ -222,6 +236,7 @@ class AgentProcess:
         self._replay.close()
         # a restart: release whatever a previous life of this robot still holds
         t_rel = self._tick.t if self._tick is not None else tick.t
+        self._t_release = t_rel  # the first cycle comes after it (new claims must be later)
         for kind, item in book.held_by(self.name):
             rel = Claim(self.name, t_rel, kind, item, ClaimAction.RELEASE)
             book.ingest(rel)
@@ -235,6 +250,12 @@ class AgentProcess:
         t0 = time.perf_counter()
         if self.first_t is None:
             self.first_t = t
+            if self.joined:
+                # the arm is wherever it was held (a restart: where the previous life left
+                # it): start the virtual robot there, at rest, heading for its rest target,
+                # instead of pulling the arm back to the home pose in one jump
+                self.agent.ctrl.virtual.reset(q)
+                self.agent.ctrl.restart_goal(t)
         if isinstance(self.ft, FaultyTransport):
             self.ft.advance(t)
         q_d = self.agent.step(t, q)
@@ -273,6 +294,8 @@ class AgentProcess:
                 if tick.step % HELLO_EVERY == 0:
                     self._service(tick.t)
                     self._check_exit()
+                if self.stats.cycles % FLUSH_EVERY == 0:
+                    self._report("running", final=False)
                 continue
             if self._signal is not None:
                 self._check_exit()
@@ -286,7 +309,7 @@ class AgentProcess:
     def _realtime(self) -> None:
         dt = self.dt
         next_t = time.monotonic()
-        last_t = -np.inf
+        last_t = self._t_release
         n = loops = 0
         while True:
             loops += 1
@@ -306,10 +329,12 @@ class AgentProcess:
                 if t <= last_t:
                     t = last_t + 1e-6
                 if n == 0:
-                    self.agent.cycle = int(round(t / dt))
+                    self.agent.cycle = int(round(t / dt))  # continue a previous life's seq
                 self._step(t, js.q)
                 last_t = t
                 n += 1
+                if n % FLUSH_EVERY == 0:
+                    self._report("running", final=False)
             if loops % HELLO_EVERY == 0:
                 self._service(max(last_t, 0.0))
                 self._check_exit()
@@ -342,6 +367,9 @@ class AgentProcess:
                 self._realtime()
         except _Exit as exc:
             reason, code = exc.reason, exc.code
+        except Exception as exc:  # a bug or a transport failure: still report, then exit 1
+            log.exception("%s: crashed", self.name)
+            reason, code = f"crashed: {type(exc).__name__}: {exc}", 1
         finally:
             self.stats.stop()
             for s, h in old.items():
@@ -357,6 +385,8 @@ class AgentProcess:
         return code
 
     def _open(self) -> None:
+        if not wait_until_listening(self.zcfg.connect_endpoints, self.opts.startup_timeout_s):
+            raise _Exit(f"nothing listens on {list(self.zcfg.connect_endpoints)}", 1)
         tr = ZenohTransport(self.name, self.zcfg)
         self.transport = tr
         self.ft = tr
@@ -371,7 +401,9 @@ class AgentProcess:
         self._replay = tr.subscribe(f"{REPLAY}/{self.id}")
         self._greeter = Greeter(tr, self.name).open()  # subscribed last (see common)
 
-    def _report(self, reason: str) -> None:
+    def _report(self, reason: str, *, final: bool = True) -> None:
+        """Write the report (``final=False``: a flush while running, so that the world still
+        has this agent's events and statistics if it is killed)."""
         a = self.agent
         info: dict[str, Any] = {}
         events: list = []
@@ -393,8 +425,9 @@ class AgentProcess:
                      rejected_messages=self.rejected, claims_replayed=self.replayed,
                      claims_released_on_join=self.released_on_join,
                      first_t=self.first_t, last_t=self.last_t)
-        write_json_atomic(agent_report_path(self.out, self.id), {
-            "run_id": self.zcfg.run_id, "robot_id": self.id, "info": info, "stats": stats,
+        write_json_atomic(agent_report_path(self.out, self.id, os.getpid()), {
+            "run_id": self.zcfg.run_id, "robot_id": self.id, "pid": os.getpid(),
+            "started": self._started, "final": final, "info": info, "stats": stats,
             "events": events,
         })
 

@@ -81,6 +81,7 @@ def add_runtime_commands(sub: Any) -> None:
                    help="lockstep: wait at most this long for a cycle's targets [ms]")
     w.add_argument("--late", type=int, action="append", default=[], metavar="ID",
                    help="robot that joins later: do not wait for it at the start")
+    w.add_argument("--await-launcher", action="store_true", help=argparse.SUPPRESS)
     w.set_defaults(func=cmd_world)
 
     ln = sub.add_parser("launch", help="the world and one process per agent, to the end")
@@ -213,7 +214,8 @@ def cmd_world(args: argparse.Namespace) -> int:
                           cycle_timeout_s=args.cycle_timeout_ms / 1e3)
     summary = run_world(sc, _zcfg(args, world=True), options=opts,
                         faults=_faults(args, sc.seed), out_dir=Path(args.out), late=args.late,
-                        exit_with_parent=args.exit_with_parent)
+                        exit_with_parent=args.exit_with_parent,
+                        observers=("launch",) if args.await_launcher else ())
     print(f"world finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed")
     print(runtime_table(summary))
     return 0

@@ -20,7 +20,9 @@ topic                      ClockTick        meaning
 =========================  ===============  =============================================
 
 Participant codes (the ``step`` of a hello): the world ``0``, robot ``r`` → ``r``, the world-side
-session of human ``h`` → ``HUMAN_CODE_BASE + h``.
+session of human ``h`` → ``HUMAN_CODE_BASE + h``, the observer session of ``dvmc launch``
+``LAUNCH_CODE`` (the world waits for it too when started by launch, so that launch sees every
+clock tick: it injects the process faults at simulated times).
 
 Handshake (why it is enough): in peer mode every session links directly to every other one
 (gossip), and a session sends its subscription declarations over a new link before any data.
@@ -66,6 +68,7 @@ PROJECT_TOPIC_ROOTS = ("state/robot", "claim", "negotiation/bid", "negotiation/r
                        "perception/hand", "arm/state", "arm/target", CLOCK, HELLO, READY,
                        ROSTER, JOIN, REPLAY, STOP)
 HUMAN_CODE_BASE = 10_000
+LAUNCH_CODE = 20_000   # the launching process's observer session ("launch")
 MODES = ("lockstep", "realtime")
 
 
@@ -73,6 +76,8 @@ def participant_code(name: str) -> int:
     """``world`` → 0, ``robot/<r>`` → r, ``human/<h>`` → ``HUMAN_CODE_BASE + h``."""
     if name == "world":
         return 0
+    if name == "launch":
+        return LAUNCH_CODE
     kind, _, num = name.partition("/")
     if kind == "robot" and num.isdigit():
         return int(num)
@@ -84,6 +89,8 @@ def participant_code(name: str) -> int:
 def participant_name(code: int) -> str:
     if code == 0:
         return "world"
+    if code == LAUNCH_CODE:
+        return "launch"
     if code >= HUMAN_CODE_BASE:
         return f"human/{code - HUMAN_CODE_BASE}"
     return f"robot/{code}"
@@ -186,6 +193,30 @@ def resolve_listen_endpoint(endpoint: str) -> str:
     return f"{m[1]}/{m[2]}:{port}"
 
 
+def wait_until_listening(endpoints: Sequence[str], timeout_s: float) -> bool:
+    """Poll (bounded) until every ``tcp/<host>:<port>`` endpoint accepts a TCP connection.
+
+    A Zenoh peer whose connect target is not up yet retries with a growing back-off (1 s, 2 s,
+    4 s...), which would delay a whole run by seconds; probing first lets the session connect at
+    once. Other endpoint kinds are not probed. Returns False on timeout.
+    """
+    deadline = time.monotonic() + timeout_s
+    for ep in endpoints:
+        m = re.fullmatch(r"tcp/(\[[0-9A-Fa-f:.]+\]|[^\[\]:/]+):(\d+)", ep)
+        if m is None:
+            continue
+        host, port = m[1].strip("[]"), int(m[2])
+        while True:
+            try:
+                with socket.create_connection((host, port), timeout=0.2):
+                    break
+            except OSError:
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(0.02)
+    return True
+
+
 class Greeter:
     """Hellos of one session and the set of participants it has heard.
 
@@ -219,6 +250,12 @@ class Greeter:
                 if isinstance(m, ClockTick) and m.step != self.code:
                     self.heard[participant_name(m.step)] = now
         return self.heard
+
+    def close(self) -> None:
+        """Stop listening to hellos (this session still greets when asked)."""
+        if self._sub is not None:
+            self._sub.close()
+            self._sub = None
 
     def has_heard(self, names: Iterable[str]) -> bool:
         self.poll()
@@ -310,8 +347,24 @@ def write_json_atomic(path: Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
-def agent_report_path(out_dir: Path, robot_id: int) -> Path:
-    return Path(out_dir) / "runtime" / f"robot_{robot_id}.json"
+def agent_report_path(out_dir: Path, robot_id: int, pid: int) -> Path:
+    """Where the agent process ``pid`` of robot ``robot_id`` writes its report (one file per
+    process: a restarted robot has one per life)."""
+    return Path(out_dir) / "runtime" / f"robot_{robot_id}-{pid}.json"
+
+
+def load_agent_reports(out_dir: Path, robot_id: int, run_id: str) -> list[dict]:
+    """Every report of robot ``robot_id`` in this run, oldest process first (unreadable or
+    other runs' files are skipped)."""
+    out = []
+    for p in (Path(out_dir) / "runtime").glob(f"robot_{robot_id}-*.json"):
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and data.get("run_id") == run_id:
+            out.append(data)
+    return sorted(out, key=lambda d: d.get("started", 0.0))
 
 
 @dataclass

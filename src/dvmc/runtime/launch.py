@@ -36,8 +36,10 @@ from dvmc.messages import ClockTick
 from dvmc.runtime.common import (
     CLOCK,
     STOP,
+    Greeter,
     RuntimeOptions,
     resolve_listen_endpoint,
+    wait_until_listening,
     write_json_atomic,
     zenoh_config,
 )
@@ -128,6 +130,8 @@ def _check(scenario: Scenario, opts: LaunchOptions) -> None:
                                   f"({sorted(ids)})")
             if not t >= 0:
                 raise ConfigError(f"--{what}-at", t, "must be >= 0")
+    if opts.zenoh_mode == "client" and not opts.router:
+        raise ConfigError("--router", opts.router, "is required with --zenoh-mode client")
     if opts.timeout_s <= 0:
         raise ConfigError("--timeout", opts.timeout_s, "must be > 0")
     FaultConfig(delay_s=opts.delay_ms / 1e3, loss=opts.loss)  # validates
@@ -210,7 +214,7 @@ def launch(
                    if not any(rk == rid and tk < tj for rk, tk in opts.kill)})
     for rid in late:
         common += ["--late", str(rid)]
-    world_argv = [*py, "world", *scen_argv, *common]
+    world_argv = [*py, "world", *scen_argv, *common, "--await-launcher"]
     if opts.zenoh_mode == "peer":
         world_argv += ["--listen", listen]
     if opts.cycle_timeout_ms is not None:
@@ -244,9 +248,16 @@ def launch(
                 procs.append(agents[s.id])
         ocfg = zenoh_config(run_id=run_id, connect=connect, router=opts.router,
                             mode=opts.zenoh_mode, lockstep=lockstep)
+        # the observer: the simulated time (for the faults) from the clock; the world waits for
+        # its hello before the first cycle, so it sees every tick
+        listen_deadline = time.monotonic() + 120.0
+        while (not wait_until_listening(ocfg.connect_endpoints, 0.5)
+               and world.popen.poll() is None and time.monotonic() < listen_deadline):
+            pass
         obs = ZenohTransport("launch", ocfg)
         clock = obs.subscribe(CLOCK, queue_maxlen=8)
         stop = obs.subscribe(STOP)
+        greeter: Greeter | None = Greeter(obs, "launch").open()
         deadline = wall0 + opts.timeout_s
         next_echo = time.monotonic() + 10.0
         started = None
@@ -256,6 +267,11 @@ def launch(
                     t_sim = max(t_sim, m.t)
                     if started is None:
                         started = time.monotonic()
+            if started is None:
+                greeter.hello(period_s=0.02)
+            elif greeter is not None:
+                greeter.close()  # it only needs to be heard before the start
+                greeter = None
             stop.drain()
             while kills and t_sim >= kills[0][1]:
                 rid, _ = kills.pop(0)
@@ -326,8 +342,8 @@ def launch(
     rt["timed_out"] = timed_out
     for k in killed:
         a = rt.get("agents", {}).get(k["robot"])
-        if a is not None and a.get("report") == "missing":
-            a["report"] = "missing (killed)"
+        if a is not None and a.get("report") in ("missing", "partial"):
+            a["report"] += " (killed)"
     write_json_atomic(summary_path, summary)
     if timed_out:
         raise DvmcError(f"the run exceeded the wall-clock timeout of {opts.timeout_s:g} s "

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import logging
 import signal
 import time
@@ -58,7 +57,7 @@ from dvmc.runtime.common import (
     Greeter,
     ParentWatch,
     RuntimeOptions,
-    agent_report_path,
+    load_agent_reports,
     poll_pause,
     robot_mask,
     write_json_atomic,
@@ -165,6 +164,7 @@ class WorldProcess:
         self, scenario: Scenario, zenoh_cfg: ZenohConfig, *, options: RuntimeOptions | None = None,
         faults: FaultConfig | None = None, out_dir: str | Path = "results/world",
         late: Iterable[int] = (), exit_with_parent: bool = False,
+        observers: Iterable[str] = (),
     ) -> None:
         self.scenario = scenario
         self.zcfg = zenoh_cfg
@@ -172,6 +172,7 @@ class WorldProcess:
         self.faults = faults or FaultConfig(seed=scenario.seed)
         self.out = Path(out_dir)
         self.late = set(late)
+        self.observers = set(observers)   # e.g. {"launch"}: waited for at the start too
         self.watch = ParentWatch(exit_with_parent)
         self.dt = scenario.run.dt
         self.k = 0
@@ -327,7 +328,7 @@ class WorldProcess:
     def _handshake(self) -> set[int]:
         """Greet until every expected robot is ready (bounded); returns the ready ones."""
         expected = {s.id for s in self.scenario.robots} - self.late
-        robots = {f"robot/{i}" for i in expected}
+        robots = {f"robot/{i}" for i in expected} | self.observers
         world_side = ["world", *self.sessions]
         deadline = time.monotonic() + self.opts.startup_timeout_s
         while True:
@@ -339,7 +340,8 @@ class WorldProcess:
             side_ok = all(g.has_heard(robots | (set(world_side) - {g.name}))
                           for g in self._greeters)
             if self._ready >= expected and side_ok:
-                log.info("world: every robot ready (%s)", sorted(expected))
+                log.info("world: every robot ready (%s)%s", sorted(expected),
+                         f", observers {sorted(self.observers)}" if self.observers else "")
                 return set(self._ready)
             if self._stop or time.monotonic() >= deadline or self.watch.parent_gone():
                 log.warning("world: start-up handshake incomplete after %.1f s: ready %s of %s; "
@@ -409,30 +411,22 @@ class WorldProcess:
         reports = self._collect_reports()
         return self._write(res, reports, ready, handshake_s)
 
-    def _collect_reports(self) -> dict[int, dict]:
-        """The reports of the agents still alive at the end (bounded wait)."""
+    def _collect_reports(self) -> dict[int, list[dict]]:
+        """Every agent's reports (one per process), waiting (bounded) for the final report of
+        each agent still alive at the end."""
         assert self.world is not None
         alive = set(self._live_ids())
-        deadline = time.monotonic() + self.opts.report_timeout_s
-        reports: dict[int, dict] = {}
         ids = [s.id for s in self.scenario.robots]
+        deadline = time.monotonic() + self.opts.report_timeout_s
         while True:
-            for rid in ids:
-                if rid in reports:
-                    continue
-                p = agent_report_path(self.out, rid)
-                try:
-                    data = json.loads(p.read_text())
-                except (OSError, ValueError):
-                    continue
-                if data.get("run_id") == self.zcfg.run_id:
-                    reports[rid] = data
-            if alive <= set(reports) or time.monotonic() >= deadline:
+            reports = {rid: load_agent_reports(self.out, rid, self.zcfg.run_id) for rid in ids}
+            done = {rid for rid, reps in reports.items() if reps and reps[-1].get("final")}
+            if alive <= done or time.monotonic() >= deadline:
                 break
             time.sleep(0.02)
-        missing = sorted(alive - set(reports))
+        missing = sorted(alive - done)
         if missing:
-            log.warning("world: no report from robot(s) %s", missing)
+            log.warning("world: no final report from robot(s) %s", missing)
         return reports
 
     def _write(self, res: RunResult, reports: dict[int, dict], ready: set[int],
@@ -441,13 +435,23 @@ class WorldProcess:
         agents_rt: dict[str, Any] = {}
         for rid, drv in self.world.drivers.items():
             key = f"robot/{rid}"
-            rep = reports.get(rid)
+            reps = reports.get(rid, [])
             info = dict(drv.info())
-            if rep is not None:
+            if reps:
+                rep = reps[-1]  # the latest life of this robot
                 info = {**rep.get("info", {}), **info}
-                for t, kind, ev in rep.get("events", []):
-                    res.events.append((float(t), key, f"agent_{kind}", ev))
-                agents_rt[key] = {**rep.get("stats", {}), "report": "received"}
+                for r in reps:
+                    for t, kind, ev in r.get("events", []):
+                        res.events.append((float(t), key, f"agent_{kind}", ev))
+                agents_rt[key] = {**rep.get("stats", {}),
+                                  "report": "received" if rep.get("final") else "partial",
+                                  "lives": len(reps)}
+                if len(reps) > 1:
+                    agents_rt[key]["previous_lives"] = [
+                        {k: r.get("stats", {}).get(k) for k in
+                         ("exit_reason", "cycles", "first_t", "last_t")}
+                        | {"report": "received" if r.get("final") else "partial"}
+                        for r in reps[:-1]]
             else:
                 agents_rt[key] = {"report": "missing"}
             res.agents_info[key] = info
