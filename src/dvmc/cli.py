@@ -42,33 +42,13 @@ def _progress_bar(total_s: float, desc: str, world=None):
 
 
 def _scenario_from_args(args: argparse.Namespace):
-    from dvmc.sim import load_scenario, scenario_from_dict
+    from dvmc.sim.scenario import scenario_from_options
 
-    if args.scenario_file:
-        sc = load_scenario(args.scenario_file)
-        overrides: dict[str, Any] = {}
-        if args.seed is not None:
-            overrides["seed"] = args.seed
-        if args.no_negotiation:
-            overrides["negotiation"] = False
-        if args.humans:
-            raise DvmcError("--humans applies without a scenario file; give [[human]] tables")
-        if overrides:
-            from dataclasses import replace
-            sc = replace(sc, **overrides)
-        return sc
-    run: dict[str, Any] = {}
-    if args.max_time is not None:
-        run["max_time_s"] = args.max_time
-    data: dict[str, Any] = {
-        "robots": args.robots, "scenario": args.scenario, "seed": args.seed or 0,
-        "preset": args.preset, "negotiation": not args.no_negotiation,
-    }
-    if run:
-        data["run"] = run
-    if getattr(args, "humans", 0):
-        data["humans"] = args.humans
-    return scenario_from_dict(data)
+    return scenario_from_options(
+        args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
+        preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
+        max_time_s=args.max_time,
+    )
 
 
 def summary_table(summary: dict[str, Any]) -> str:

@@ -17,7 +17,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from dvmc.errors import ConfigError, DvmcError
+from dvmc.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -116,31 +116,13 @@ def add_runtime_commands(sub: Any) -> None:
 
 def scenario_from_args(args: argparse.Namespace):
     """The scenario of the scenario arguments (the same rules as ``dvmc run``)."""
-    from dataclasses import replace
+    from dvmc.sim.scenario import scenario_from_options
 
-    from dvmc.sim import load_scenario, scenario_from_dict
-
-    if args.scenario_file:
-        sc = load_scenario(args.scenario_file)
-        overrides: dict[str, Any] = {}
-        if args.seed is not None:
-            overrides["seed"] = args.seed
-        if args.no_negotiation:
-            overrides["negotiation"] = False
-        if args.humans:
-            raise DvmcError("--humans applies without a scenario file; give [[human]] tables")
-        if args.max_time is not None:
-            overrides["run"] = replace(sc.run, max_time_s=args.max_time)
-        return replace(sc, **overrides) if overrides else sc
-    data: dict[str, Any] = {
-        "robots": args.robots, "scenario": args.scenario, "seed": args.seed or 0,
-        "preset": args.preset, "negotiation": not args.no_negotiation,
-    }
-    if args.max_time is not None:
-        data["run"] = {"max_time_s": args.max_time}
-    if args.humans:
-        data["humans"] = args.humans
-    return scenario_from_dict(data)
+    return scenario_from_options(
+        args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
+        preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
+        max_time_s=args.max_time,
+    )
 
 
 def _zcfg(args: argparse.Namespace, *, world: bool):

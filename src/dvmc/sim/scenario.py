@@ -253,6 +253,46 @@ def default_scenario(
     return scenario_from_dict(data)
 
 
+def scenario_from_options(
+    path: str | Path | None = None,
+    *,
+    robots: int = 2,
+    scenario: str = "A",
+    seed: int | None = None,
+    preset: str = "medium",
+    negotiation: bool = True,
+    humans: int = 0,
+    max_time_s: float | None = None,
+) -> Scenario:
+    """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
+
+    With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
+    override it (``humans`` then must come from ``[[human]]`` tables); without, the options
+    describe the paper's setting.
+    """
+    if path:
+        sc = load_scenario(path)
+        overrides: dict[str, Any] = {}
+        if seed is not None:
+            overrides["seed"] = seed
+        if not negotiation:
+            overrides["negotiation"] = False
+        if humans:
+            raise ConfigError("--humans", humans,
+                              "applies without a scenario file; give [[human]] tables")
+        if max_time_s is not None:
+            overrides["run"] = replace(sc.run, max_time_s=check_finite("--max-time",
+                                                                         max_time_s))
+        return replace(sc, **overrides) if overrides else sc
+    data: dict[str, Any] = {"robots": robots, "scenario": scenario, "seed": seed or 0,
+                            "preset": preset, "negotiation": negotiation}
+    if max_time_s is not None:
+        data["run"] = {"max_time_s": max_time_s}
+    if humans:
+        data["humans"] = humans
+    return scenario_from_dict(data)
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; errors name the offending key."""
     p = Path(path)
