@@ -345,10 +345,17 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
-def stall_metric_unchecked(forces: np.ndarray) -> float:
-    """:func:`stall_metric` for one robot's (N, 3) forces, without validation (hot path)."""
-    net = forces.sum(axis=0)
-    return abs(math.sqrt(float(net @ net)) - float(np.sqrt((forces * forces).sum(axis=1)).sum()))
+def stall_metric_unchecked(forces) -> float:
+    """:func:`stall_metric` of one robot's few component forces (an iterable of (3,) vectors),
+    without validation, in plain floats (hot path)."""
+    nx = ny = nz = tot = 0.0
+    for f in forces:
+        x, y, z = f.tolist()
+        nx += x
+        ny += y
+        nz += z
+        tot += math.sqrt(x * x + y * y + z * z)
+    return abs(math.sqrt(nx * nx + ny * ny + nz * nz) - tot)
 
 
 def stall_metric(forces: np.ndarray) -> np.ndarray:

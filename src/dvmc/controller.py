@@ -158,7 +158,13 @@ class VMController:
         self._target = kin.tool.copy()
         self._body_lift = np.full(N_POINTS, self.params.table_clearance)
         self._body_lift[TOOL_INDEX] = 0.0
+        self._z_eff = self.params.table_z + self._body_lift
         self.last: ControlOutput | None = None
+        self._aug_src: np.ndarray | None = None
+        self._twist_kin = None
+        self._twist = np.zeros(6)
+        self._goal_now = kin.tool.copy()
+        self._aug: tuple[np.ndarray, np.ndarray] = (np.zeros((5, 0)), np.zeros((0, 4)))
 
     # ------------------------------------------------------------------ goal management
     @property
@@ -200,6 +206,7 @@ class VMController:
         if obs.goal_active:
             v_tool = self._tool_velocity(kin)
             x_g, v_g = self._goal.state(t)
+            self._goal_now = x_g
             f_damp = p.goal_damping * (v_g - v_tool)
             n2 = float(f_damp @ f_damp)
             f_lim = p.goal_spring.f_max
@@ -217,10 +224,16 @@ class VMController:
         Q = obs.robot_points
         s = p.robot_avoidance if obs.robot_avoidance_active else p.priority_safety
         if p.robot_avoidance is not None and s is not None and len(Q):
-            # f_i = k Σ_j w_ij (q_j - p_i),  w_ij = exp(-‖q_j - p_i‖²/2σ²)  (eq. 3, all pairs)
-            r2 = (P * P).sum(axis=1)[:, None] + (Q * Q).sum(axis=1)[None, :] - 2.0 * (P @ Q.T)
-            w = np.exp(r2 * (-0.5 / s.sigma**2))
-            f = s.stiffness * (w @ Q - w.sum(axis=1)[:, None] * P)
+            # f_i = k Σ_j w_ij (q_j - p_i),  w_ij = exp(-‖q_j - p_i‖²/2σ²)  (eq. 3, all pairs);
+            # ‖q_j - p_i‖² and Σ_j w_ij [q_j, 1] as two matrix products with augmented points
+            Qa, Q1 = self._augmented(Q)
+            Pa = np.empty((N_POINTS, 5))
+            Pa[:, :3] = P
+            Pa[:, 3] = (P * P).sum(axis=1)
+            Pa[:, 4] = 1.0
+            w = np.exp((Pa @ Qa) * (-0.5 / s.sigma**2))
+            WQ = w @ Q1
+            f = s.stiffness * (WQ[:, :3] - WQ[:, 3:4] * P)
             F += f
             groups["robot_avoidance" if obs.robot_avoidance_active else "priority_safety"] = \
                 f.sum(axis=0)
@@ -248,7 +261,7 @@ class VMController:
                 groups["human_damper"] = fb
 
         # table barrier
-        z_eff = p.table_z + self._body_lift
+        z_eff = self._z_eff
         if obs.tool_table_z is not None:
             z_eff = z_eff.copy()
             z_eff[TOOL_INDEX] = obs.tool_table_z
@@ -259,28 +272,47 @@ class VMController:
             groups["table"] = np.array([0.0, 0.0, fz.sum()])
         return F, groups
 
+    def _augmented(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``[-2q, 1, ‖q‖²]ᵀ`` (5, M) and ``[q, 1]`` (M, 4) of the foreign points, cached while
+        the same array is passed (all substeps of a cycle, and cycles without new states)."""
+        if self._aug_src is not Q:
+            Qa = np.empty((5, len(Q)))
+            Qa[:3] = -2.0 * Q.T
+            Qa[3] = 1.0
+            Qa[4] = (Q * Q).sum(axis=1)
+            Q1 = np.empty((len(Q), 4))
+            Q1[:, :3] = Q
+            Q1[:, 3] = 1.0
+            self._aug = (Qa, Q1)
+            self._aug_src = Q
+        return self._aug
+
     def _tool_velocity(self, kin) -> np.ndarray:
-        """``ẋ_tool = v_o + ω × p_tool`` from the WORLD-frame twist ``J q̇``."""
-        v = self.virtual.v
-        return kin.Jv @ v + cross3(kin.Jw @ v, kin.points[TOOL_INDEX])
+        """``ẋ_tool = v_o + ω × p_tool`` from the WORLD-frame twist ``J q̇`` (cached per pass)."""
+        if self._twist_kin is not kin:
+            self._twist = kin.J @ self.virtual.v
+            self._twist_kin = kin
+        tw = self._twist
+        return tw[:3] + cross3(tw[3:], kin.points[TOOL_INDEX])
 
     def step(self, obs: Observation, t: float, dt: float) -> ControlOutput:
         """Simulate the virtual robot under its mechanism for one cycle ``dt``; return ``q_d``."""
         vr = self.virtual
         n = vr.params.substeps
         h = dt / n
-        out_F = out_groups = out_kin = None
+        out_F = out_groups = out_kin = out_goal = None
         for i in range(n):
             kin = vr.kinematics()
             F, groups = self.mechanism(kin, obs, t + i * h)
-            tau = vr.total_torque(kin, F, obs.q_measured)
+            self._tool_velocity(kin)  # the twist J q̇ of this pass, shared below
+            tau = vr.total_torque(kin, F, obs.q_measured, omega=self._twist[3:])
             if i == 0:
-                out_F, out_groups, out_kin = F, groups, kin
+                out_F, out_groups, out_kin, out_goal = F, groups, kin, self._goal_now
             vr.integrate(tau, h)
-        gf = np.array(list(out_groups.values())) if out_groups else np.zeros((1, 3))
-        rho = stall_metric_unchecked(gf)
+        rho = stall_metric_unchecked(out_groups.values())
         self.last = ControlOutput(
             q_d=vr.q.copy(), points=out_kin.points, tool=out_kin.tool,
-            goal=self._goal.position(t), forces=out_groups, rho=rho, point_forces=out_F,
+            goal=out_goal if obs.goal_active else self._goal.position(t),
+            forces=out_groups, rho=rho, point_forces=out_F,
         )
         return self.last

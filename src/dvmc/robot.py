@@ -219,8 +219,10 @@ class UR5Model:
         ``M_k = Σ_{i moved by k} p_i × f_i`` (+ m).
         """
         n = forces.shape[0]
-        outer = (kin.points[:, :, None] * forces[:, None, :]).reshape(n, 9)  # p_i f_iᵀ
-        W = self._support_t @ np.hstack([forces, outer])                     # (6, 12)
+        buf = np.empty((n, 4, 3))                     # row i: [f_i, p_i f_iᵀ] (12 values)
+        buf[:, 0, :] = forces
+        np.multiply(kin.points[:, :, None], forces[:, None, :], out=buf[:, 1:, :])
+        W = self._support_t @ buf.reshape(n, 12)                             # (6, 12)
         FM = W @ self._wrench_map                                            # (6, 6): F_k, M_k
         if moment is not None:
             FM[:, 3:] += moment
@@ -326,31 +328,36 @@ class VirtualUR5:
         return self.model.kinematics(self.data, self.q)
 
     def intrinsic_torque(
-        self, kin: Kinematics, q_measured: np.ndarray | None = None
+        self, kin: Kinematics, q_measured: np.ndarray | None = None,
+        omega: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Joint-space torques (damping, limit dead zones, twin spring) and the attitude moment.
 
         Returns ``(τ_joint, m_att)``; the moment acts on the last link, so its joint torque is
-        ``J_ωᵀ m_att`` (added by :meth:`UR5Model.generalized_force`).
+        ``J_ωᵀ m_att`` (added by :meth:`UR5Model.generalized_force`). ``omega`` is the last
+        link's angular velocity ``J_ω q̇`` if the caller already has it.
         """
         p = self.params
         q = self.q
         tau = -self._D * self.v
-        over = np.maximum(q - self._hi, 0.0) + np.minimum(q - self._lo, 0.0)
-        if over.any():
+        if (q > self._hi).any() or (q < self._lo).any():
+            over = np.maximum(q - self._hi, 0.0) + np.minimum(q - self._lo, 0.0)
             tau -= p.limit_stiffness * over
         if p.twin_stiffness > 0 and q_measured is not None:
             tau -= p.twin_stiffness * (q - q_measured)
         a0, a1, _ = kin.tool_axis.tolist()
+        if omega is None:
+            omega = kin.Jw @ self.v
         # m = k_att a × (-ẑ) - c_att ω,   a × (-ẑ) = (-a_y, a_x, 0)
-        m = np.array([-a1, a0, 0.0]) * p.attitude_stiffness - p.attitude_damping * (kin.Jw @ self.v)
+        m = np.array([-a1, a0, 0.0]) * p.attitude_stiffness - p.attitude_damping * omega
         return tau, m
 
     def total_torque(
-        self, kin: Kinematics, forces: np.ndarray, q_measured: np.ndarray | None = None
+        self, kin: Kinematics, forces: np.ndarray, q_measured: np.ndarray | None = None,
+        omega: np.ndarray | None = None,
     ) -> np.ndarray:
         """``Σ J_iᵀ f_i + J_ωᵀ m_att + τ_joint`` for point forces ``forces`` (12, 3)."""
-        tau_j, m = self.intrinsic_torque(kin, q_measured)
+        tau_j, m = self.intrinsic_torque(kin, q_measured, omega)
         return self.model.generalized_force(kin, forces, m) + tau_j
 
     def integrate(self, tau: np.ndarray, h: float) -> None:
