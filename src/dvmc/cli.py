@@ -135,7 +135,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dvmc", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="dvmc",
+        description="Distributed virtual model control of robots and humans sharing one "
+                    "workspace (Zhang et al.): simulate, reproduce the paper, run distributed.")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = p.add_subparsers(dest="command", required=True)
 
