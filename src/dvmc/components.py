@@ -280,6 +280,8 @@ class MovingGoal:
         delta.setflags(write=False)
         object.__setattr__(self, "_delta", delta)
         object.__setattr__(self, "_T", math.sqrt(float(delta @ delta)) / self.speed)
+        object.__setattr__(self, "_start_l", tuple(start.tolist()))
+        object.__setattr__(self, "_delta_l", tuple(delta.tolist()))
 
     @property
     def duration(self) -> float:
@@ -327,6 +329,12 @@ class MovingGoal:
     def velocity(self, t: float) -> np.ndarray:
         """``ẋ_g(t) = ṡ(t)·(x_goal - x_EE(0))`` (3,)."""
         return self._s_sdot(t)[1] * self._delta
+
+    def state_floats(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """:meth:`state` as plain float triples (hot path)."""
+        s, sd = self._s_sdot(t)
+        (x0, y0, z0), (dx, dy, dz) = self._start_l, self._delta_l
+        return (x0 + s * dx, y0 + s * dy, z0 + s * dz), (sd * dx, sd * dy, sd * dz)
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity of the moving goal at ``t``."""

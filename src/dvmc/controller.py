@@ -204,16 +204,28 @@ class VMController:
 
         # goal spring + damper on the tool (eq. 1 with the moving goal of eq. 2)
         if obs.goal_active:
-            v_tool = self._tool_velocity(kin)
-            x_g, v_g = self._goal.state(t)
-            self._goal_now = x_g
-            f_damp = p.goal_damping * (v_g - v_tool)
-            n2 = float(f_damp @ f_damp)
+            # in plain floats: one 3-vector spring and damper do not pay for numpy calls
+            self._tool_velocity(kin)
+            w0, w1, w2, w3, w4, w5 = self._twist.tolist()
+            px, py, pz = P[TOOL_INDEX].tolist()
+            vx = w0 + w4 * pz - w5 * py          # ẋ_tool = v_o + ω × p
+            vy = w1 + w5 * px - w3 * pz
+            vz = w2 + w3 * py - w4 * px
+            (gx, gy, gz), (gvx, gvy, gvz) = self._goal.state_floats(t)
+            c = p.goal_damping
+            dx, dy, dz = c * (gvx - vx), c * (gvy - vy), c * (gvz - vz)
             f_lim = p.goal_spring.f_max
+            n2 = dx * dx + dy * dy + dz * dz
             if n2 > f_lim * f_lim:  # the damper saturates at the spring's f_max too
-                f_damp *= f_lim / math.sqrt(n2)
-            f_goal = p.goal_spring.force_unchecked(x_g - P[TOOL_INDEX]) + f_damp
-            F[TOOL_INDEX] += f_goal
+                sc = f_lim / math.sqrt(n2)
+                dx, dy, dz = dx * sc, dy * sc, dz * sc
+            ex, ey, ez = gx - px, gy - py, gz - pz
+            n = math.sqrt(ex * ex + ey * ey + ez * ez)
+            k = p.goal_spring.stiffness
+            gain = f_lim * math.tanh(k * n / f_lim) / n if n > 1e-9 else k  # TanhSpring
+            f_goal = np.array([gain * ex + dx, gain * ey + dy, gain * ez + dz])
+            self._goal_now = (gx, gy, gz)
+            F[TOOL_INDEX] = f_goal
             groups["goal"] = f_goal
         elif p.goal_damping > 0:
             # yielding: goal-directed motion is suspended, but the tool keeps its damper (to the
@@ -312,7 +324,7 @@ class VMController:
         rho = stall_metric_unchecked(out_groups.values())
         self.last = ControlOutput(
             q_d=vr.q.copy(), points=out_kin.points, tool=out_kin.tool,
-            goal=out_goal if obs.goal_active else self._goal.position(t),
+            goal=np.array(out_goal) if obs.goal_active else self._goal.position(t),
             forces=out_groups, rho=rho, point_forces=out_F,
         )
         return self.last

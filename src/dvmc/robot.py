@@ -165,6 +165,12 @@ class UR5Model:
         model.jointPlacements[1] = base * model.jointPlacements[1]
         model.armature = arm
         model.gravity = pin.Motion.Zero()
+        # the body points as operational frames, so one updateFramePlacements places them all
+        self._point_frames = [
+            model.addFrame(pin.Frame(f"dvmc_point_{i}", int(joints[i]), 0,
+                                     pin.SE3(np.eye(3), offsets[i]), pin.FrameType.OP_FRAME))
+            for i in range(N_POINTS)
+        ]
         self.model: pin.Model = model
         self.geometry: pin.GeometryModel = geom
         self.base_position = base_position.copy()
@@ -176,7 +182,6 @@ class UR5Model:
         # support[i, k] = 1 if joint k moves point i (serial chain: k < joint of point i)
         self.support = (np.arange(NQ)[None, :] < joints[:, None]).astype(float)
         self._support_t = np.ascontiguousarray(self.support.T)
-        self._offsets_h = np.c_[offsets, np.ones(N_POINTS)][:, :, None]
         # [f, vec(p fᵀ)] (12 values) -> [f, p × f] (6 values): (p×f)_a = ε_abc p_b f_c
         wm = np.zeros((12, 6))
         wm[:3, :3] = np.eye(3)
@@ -194,15 +199,16 @@ class UR5Model:
     def kinematics(self, data: pin.Data, q: np.ndarray) -> Kinematics:
         """One pass of forward kinematics and joint Jacobians (``pin.computeJointJacobians``).
 
-        Point ``i`` on joint ``j`` sits at ``p_i = oMi[j]·offset_i``; its linear Jacobian column k
+        Point ``i`` on joint ``j`` sits at ``p_i = oMi[j]·offset_i`` (an operational frame of the
+        model, placed by ``pin.updateFramePlacements``); its linear Jacobian column k
         (k moving it) is ``v_k + ω_k × p_i`` (WORLD-frame twist of joint k).
         """
-        J = pin.computeJointJacobians(self.model, data, q)
-        H = np.array([M.homogeneous for M in data.oMi.tolist()])             # (7, 4, 4)
-        points = (H[self.point_joints] @ self._offsets_h)[:, :3, 0]            # (12, 3)
-        J = J.copy()
-        return Kinematics(q=q, points=points, tool_axis=H[NQ, :3, 1].copy(), J=J, Jv=J[:3],
-                          Jw=J[3:])
+        J = pin.computeJointJacobians(self.model, data, q).copy()
+        pin.updateFramePlacements(self.model, data)
+        frames = data.oMf.tolist()
+        points = np.array([frames[i].translation for i in self._point_frames])  # (12, 3)
+        tool_axis = data.oMi[NQ].rotation[:, 1].copy()  # tool0 z axis == wrist_3 y axis
+        return Kinematics(q=q, points=points, tool_axis=tool_axis, J=J, Jv=J[:3], Jw=J[3:])
 
     def point_jacobians(self, kin: Kinematics) -> np.ndarray:
         """Linear Jacobians of all body points, (12, 3, 6)."""
@@ -348,8 +354,10 @@ class VirtualUR5:
         a0, a1, _ = kin.tool_axis.tolist()
         if omega is None:
             omega = kin.Jw @ self.v
+        o0, o1, o2 = omega.tolist()
+        k, c = p.attitude_stiffness, p.attitude_damping
         # m = k_att a × (-ẑ) - c_att ω,   a × (-ẑ) = (-a_y, a_x, 0)
-        m = np.array([-a1, a0, 0.0]) * p.attitude_stiffness - p.attitude_damping * omega
+        m = np.array([-k * a1 - c * o0, k * a0 - c * o1, -c * o2])
         return tau, m
 
     def total_torque(
