@@ -17,7 +17,8 @@ makes them. The transport is any object with ``publish(topic, msg)`` and ``subsc
 Stale neighbours: a robot whose state has not been heard for ``neighbour_timeout_s`` is not
 forgotten: its last published body points stay in the avoidance springs (it may still be there);
 after ``lease_s`` its block and cell claims are released in this agent's claim book
-(:meth:`dvmc.task.ClaimBook.drop_agent`) so the remaining agents can finish its share.
+(:meth:`dvmc.task.ClaimBook.drop_agent`) so the remaining agents can finish its share — except a
+block it last reported holding, which stays in its gripper and is marked used instead.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ from dvmc.errors import ConfigError, MessageError, check_positive
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
     Claim,
+    ClaimAction,
+    ClaimKind,
     HandObservation,
     NegotiationBid,
     PriorityRelease,
@@ -221,6 +224,15 @@ class RobotAgent:
                 self.book.drop_agent(agent)
                 self.events.append((t, "lease_expired", {"agent": agent}))
                 del self.heard[agent]
+                # a block the silent robot last reported holding is still in its gripper: no one
+                # else can take it, so it is marked used (not freed) in this agent's book
+                nb = self.neighbours.get(int(agent.split("/")[1])) if agent.startswith(
+                    "robot/") else None
+                if nb is not None and nb.state.holding >= 0:
+                    self.book.ingest(Claim(agent, nb.state.t, ClaimKind.BLOCK,
+                                           nb.state.holding, ClaimAction.DONE))
+                    self.events.append((t, "block_stranded",
+                                        {"agent": agent, "block": nb.state.holding}))
 
     def _publish(self, msgs) -> None:
         for m in msgs:
