@@ -327,6 +327,7 @@ class VirtualUR5:
         self.v = as_vector("v", self.v, NQ).copy()
         self.data = self.model.create_data()
         self._D = np.asarray(self.params.joint_damping)
+        self._neg_D = -self._D
         self._lo = self.model.q_lower + self.params.limit_margin
         self._hi = self.model.q_upper - self.params.limit_margin
 
@@ -345,7 +346,7 @@ class VirtualUR5:
         """
         p = self.params
         q = self.q
-        tau = -self._D * self.v
+        tau = self._neg_D * self.v
         if (q > self._hi).any() or (q < self._lo).any():
             over = np.maximum(q - self._hi, 0.0) + np.minimum(q - self._lo, 0.0)
             tau -= p.limit_stiffness * over
