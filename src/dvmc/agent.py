@@ -246,9 +246,8 @@ class RobotAgent:
             res = self.selector.resolve(self.book, t)
             if res.state is PairState.IDLE:
                 pair = self.selector.next_pair(self.book, t)
-                if pair is None:
-                    if self.selector.finished(self.book) or not self._work_left():
-                        self._finish(t)
+                if pair is None:  # nothing left this agent may take: go to rest
+                    self._finish(t)
                     return
                 self._publish(pair.claims)
                 return
@@ -276,9 +275,6 @@ class RobotAgent:
             self.sequence = None
         elif seq.step != before and not np.array_equal(upd.target, self.ctrl.target):
             self.ctrl.set_target(upd.target, t)
-
-    def _work_left(self) -> bool:
-        return False
 
     def _finish(self, t: float) -> None:
         self.finished = True

@@ -368,20 +368,28 @@ def _title(results_dir: Path, title: str | None) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def build_report(results_dir: str | Path, out: str | Path | None = None, *,
-                 make_figures: bool = False, animate: bool = False,
-                 title: str | None = None) -> Path:
-    """Write the one-page HTML report of ``results_dir`` (default ``<results_dir>/index.html``)
-    and return its path. ``make_figures`` first draws the figures of run folders that have no PNG
-    (``animate`` adds their GIF). See the module docstring for the content."""
+def _prepare(results_dir: str | Path, out: str | Path | None, default_name: str,
+             make_figures: bool, animate: bool):
+    """What both report writers start with: paths, figures if asked, the folders found."""
     root = Path(results_dir)
-    out_p = Path(out) if out is not None else root / "index.html"
+    out_p = Path(out) if out is not None else root / default_name
     if make_figures:
         _make_figures(root, animate)
     groups = _collect(root, out_p)
     base = out_p.parent
     base.mkdir(parents=True, exist_ok=True)
     runs = [g for g in groups if g.summary is not None]
+    return root, out_p, base, groups, runs
+
+
+def build_report(results_dir: str | Path, out: str | Path | None = None, *,
+                 make_figures: bool = False, animate: bool = False,
+                 title: str | None = None) -> Path:
+    """Write the one-page HTML report of ``results_dir`` (default ``<results_dir>/index.html``)
+    and return its path. ``make_figures`` first draws the figures of run folders that have no PNG
+    (``animate`` adds their GIF). See the module docstring for the content."""
+    root, out_p, base, groups, runs = _prepare(results_dir, out, "index.html", make_figures,
+                                               animate)
     doc_title = _title(root, title)
     now = _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     parts = [
@@ -464,14 +472,8 @@ def build_markdown_report(results_dir: str | Path, out: str | Path | None = None
     """Write the report as Markdown (default ``<results_dir>/report.md``): the same content as
     :func:`build_report`, images as ``![name](relative/path)``, data files as links. Text from
     the files is HTML-escaped and ``|`` escaped inside table cells."""
-    root = Path(results_dir)
-    out_p = Path(out) if out is not None else root / "report.md"
-    if make_figures:
-        _make_figures(root, animate)
-    groups = _collect(root, out_p)
-    base = out_p.parent
-    base.mkdir(parents=True, exist_ok=True)
-    runs = [g for g in groups if g.summary is not None]
+    root, out_p, base, groups, runs = _prepare(results_dir, out, "report.md", make_figures,
+                                               animate)
     lines = [GENERATED_MARKER, f"# {_md_cell(_title(root, title))}", "",
              f"{len(runs)} run folder(s).", ""]
     if len(runs) > 1:

@@ -177,7 +177,6 @@ class UR5Model:
         self.base_yaw = base_yaw
         self.base_rotation = _rotz(base_yaw)
         self.tool_length = tool_length
-        self.point_joints = joints
         self.point_offsets = offsets
         # support[i, k] = 1 if joint k moves point i (serial chain: k < joint of point i)
         self.support = (np.arange(NQ)[None, :] < joints[:, None]).astype(float)

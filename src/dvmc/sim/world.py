@@ -469,9 +469,6 @@ class World:
                 self._world_ep.publish(f"{HandObservation.TOPIC}/{hid}", obs)
         self.t += self.dt
 
-    def _blocks_total(self) -> int:
-        return self.layout.n_blocks
-
     def run(self, progress: Callable[[float], None] | None = None,
             stop: Callable[[], bool] | None = None) -> RunResult:
         sc = self.scenario
@@ -484,7 +481,7 @@ class World:
         last_progress_t = 0.0
         reason = ""
         completion = None
-        n_blocks = self._blocks_total()
+        n_blocks = self.layout.n_blocks
         end_at = None
         n_placed = 0
         for k in range(n_max):
@@ -492,11 +489,9 @@ class World:
             if k % check == 0:
                 self._update_physical_points()
             self._blocks()
-            held = np.flatnonzero(self.block_held_by != -1)
-            if len(held) and k % check == 0:
-                for b in held:
-                    self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
             if k % check == 0:
+                for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
+                    self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
                 self._safety(check * self.dt)
             if k % log_every == 0:
                 rec.sample()
