@@ -366,7 +366,7 @@ def _mechanism_energy(ctrl: VMController, target: np.ndarray) -> float:
     lo = vr.model.q_lower + p.virtual.limit_margin
     hi = vr.model.q_upper - p.virtual.limit_margin
     over = np.maximum(vr.q - hi, 0.0) + np.minimum(vr.q - lo, 0.0)
-    z_eff = p.table_z + ctrl._body_lift
+    z_eff = p.table_z + ctrl.table_lift
     return (
         vr.kinetic_energy()
         + float(p.goal_spring.energy(target - kin.tool))

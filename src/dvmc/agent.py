@@ -24,13 +24,14 @@ block it last reported holding, which stays in its gripper and is marked used in
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
-from dvmc.errors import ConfigError, MessageError, check_positive
+from dvmc.errors import ConfigError, DvmcError, MessageError, check_positive
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
     Claim,
@@ -169,6 +170,7 @@ class RobotAgent:
         self._foreign_dirty = True
         self._goal_was_active = True
         self._n_logged = 0
+        self._state_topic = f"{RobotState.TOPIC}/{self.id}"
 
     # ---------------------------------------------------------------- messages
     def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
@@ -297,17 +299,18 @@ class RobotAgent:
     # ---------------------------------------------------------------- negotiation
     def _negotiate(self, t: float, tool: np.ndarray, msgs) -> tuple[bool, bool]:
         neg = self.negotiator
-        foreign = self.foreign_points()
-        nearest = (float(np.sqrt(((foreign - tool) ** 2).sum(axis=1)).min()) if len(foreign)
-                   else float("inf"))
+        last = self.last
+        # the tool's distance to the closest foreign point, as the controller measured it in the
+        # last cycle (the same one-cycle-old picture as ρ)
+        nearest = last.nearest_robot_m if last is not None else math.inf
         target = self.ctrl.target
         own = OwnInfo(
-            rho=self.last.rho if self.last is not None else 0.0,
+            rho=last.rho if last is not None else 0.0,
             resting=self.finished,
             handling=self.sequence is not None and self.sequence.handling,
             nearest_robot_m=nearest,
             target=target,
-            target_distance_m=float(np.linalg.norm(target - tool)),
+            target_distance_m=math.dist(target.tolist(), tool.tolist()),
             position=tool,
         )
         holder_alive = True
@@ -375,7 +378,8 @@ class RobotAgent:
     def step(self, t: float, q_measured: np.ndarray) -> np.ndarray:
         """One control cycle at time ``t`` with the arm at ``q_measured``; returns ``q_d``."""
         q_measured = np.asarray(q_measured, dtype=float)
-        if q_measured.shape != (NQ,) or not np.isfinite(q_measured).all():
+        # a sum is non-finite iff some entry is (or it overflows: equally unusable)
+        if q_measured.shape != (NQ,) or not math.isfinite(q_measured.sum()):
             raise ConfigError("q_measured", q_measured, "must be 6 finite joint angles")
         neg_msgs, changed = self._drain(t)
         if changed:
@@ -392,7 +396,8 @@ class RobotAgent:
         self._goal_was_active = goal_active
         hands, hand_vel = self.hand_arrays(t)
         z_tool = None
-        if self.holding >= 0 and (self.sequence is None or self.sequence.step != 5):
+        holding = self.holding
+        if holding >= 0 and (self.sequence is None or self.sequence.step != 5):
             z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
         obs = Observation(
             q_measured=q_measured, robot_points=self.foreign_points(), hands=hands,
@@ -400,14 +405,19 @@ class RobotAgent:
             robot_avoidance_active=avoid_active, tool_table_z=z_tool,
         )
         out = self.ctrl.step(obs, t, self.config.dt)
+        # every force, point and q_d stems from q and q̇ of the virtual robot: a non-finite ρ
+        # means the virtual robot diverged (or was fed NaN), never published as a state
+        if not math.isfinite(out.rho) or not math.isfinite(out.q_d.sum()):
+            raise DvmcError(f"robot {self.id}: the virtual robot diverged at t={t:.3f} s "
+                            f"(rho={out.rho}, q_d={out.q_d.tolist()})")
         self.last = out
         self.status = self.current_status()
         if self.cycle % self.config.state_period == 0:
             self.transport.publish(
-                f"{RobotState.TOPIC}/{self.id}",
-                RobotState(self.id, t, self.cycle, out.points, out.tool, self.status,
-                           self.holding, bool(self.negotiator is not None
-                                              and self.negotiator.prioritised)),
+                self._state_topic,
+                RobotState.unchecked(self.id, float(t), self.cycle, out.points, out.tool,
+                                     self.status, holding,
+                                     self.negotiator is not None and self.negotiator.prioritised),
             )
         self.cycle += 1
         return out.q_d

@@ -29,22 +29,41 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
+import pinocchio as pin
 
+from dvmc import kernels as K
 from dvmc.components import (
     GaussianSpring,
     MovingGoal,
     PlaneBarrier,
     TanhSpring,
     UnilateralSaturatingDamper,
-    cross3,
-    stall_metric_unchecked,
 )
 from dvmc.errors import ConfigError, as_points, as_vector, check_finite, check_positive
+from dvmc.kernels import (
+    GROUPS,
+    OUT_ROWS,
+    ROBOT_FULL,
+    ROBOT_OFF,
+    ROBOT_SAFETY,
+    ROW_FORCES,
+    ROW_GOAL,
+    ROW_GROUPS,
+    ROW_POINTS,
+    ROW_TAU,
+    SP_SIZE,
+    integrate_kernel,
+    mechanism_kernel,
+)
 from dvmc.robot import N_POINTS, NQ, TOOL_INDEX, UR5Model, VirtualRobotParams, VirtualUR5
 
 _EMPTY_POINTS = np.zeros((0, 3))
+_EMPTY_POINTS.setflags(write=False)
+_NO_HANDS = np.zeros((0, 21, 3))
+_NO_HANDS.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -107,9 +126,9 @@ class ControllerParams:
         check_finite("table_z", self.table_z)
 
 
-@dataclass(frozen=True)
-class Observation:
-    """What a controller knows at the start of a cycle.
+class Observation(NamedTuple):
+    """What a controller knows at the start of a cycle (immutable; a NamedTuple, cheap to build
+    every cycle).
 
     ``q_measured`` (6,) the physical arm's joints; ``robot_points`` (M, 3) the latest published
     body points of all other robots (M = 12 per robot, possibly 0); ``hands`` (H, 21, 3) perceived
@@ -119,21 +138,21 @@ class Observation:
     """
 
     q_measured: np.ndarray
-    robot_points: np.ndarray = field(default_factory=lambda: _EMPTY_POINTS)
-    hands: np.ndarray = field(default_factory=lambda: np.zeros((0, 21, 3)))
+    robot_points: np.ndarray = _EMPTY_POINTS
+    hands: np.ndarray = _NO_HANDS
     hand_velocities: np.ndarray | None = None
     goal_active: bool = True
     robot_avoidance_active: bool = True
     tool_table_z: float | None = None
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """Result of one cycle: ``q_d`` and the virtual mechanism's state at the cycle start.
 
     ``forces`` maps component group → net force vector (3,) summed over the points it acts on
     (``goal``, ``robot_avoidance``, ``human_avoidance``, ``human_damper``, ``table``); ``rho`` the
-    stall metric (eq. 5) over these groups; ``points`` (12, 3) virtual body points.
+    stall metric (eq. 5) over these groups; ``points`` (12, 3) virtual body points;
+    ``nearest_robot_m`` the distance from the tool to the closest foreign robot point.
     """
 
     q_d: np.ndarray
@@ -143,6 +162,32 @@ class ControlOutput:
     forces: dict[str, np.ndarray]
     rho: float
     point_forces: np.ndarray
+    nearest_robot_m: float = math.inf
+
+
+def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
+    """The constant parameter vector of :func:`dvmc.kernels.mechanism_kernel` (``SP_*``)."""
+    sp = np.zeros(SP_SIZE)
+    sp[K.SP_GOAL_K] = p.goal_spring.stiffness
+    sp[K.SP_GOAL_FMAX] = p.goal_spring.f_max
+    sp[K.SP_GOAL_C] = p.goal_damping
+    if p.robot_avoidance is not None:
+        sp[K.SP_ROB_K], sp[K.SP_ROB_SIGMA] = p.robot_avoidance.stiffness, p.robot_avoidance.sigma
+    if p.priority_safety is not None:
+        sp[K.SP_SAFE_K], sp[K.SP_SAFE_SIGMA] = p.priority_safety.stiffness, p.priority_safety.sigma
+    sp[K.SP_HUM_K], sp[K.SP_HUM_SIGMA] = p.human_avoidance.stiffness, p.human_avoidance.sigma
+    if p.human_damper is not None:
+        d = p.human_damper
+        sp[K.SP_DAMP_C0], sp[K.SP_DAMP_R], sp[K.SP_DAMP_FMAX] = d.c0, d.radius, d.f_max
+    sp[K.SP_TABLE_FMAX], sp[K.SP_TABLE_SIGMA] = p.table.f_max, p.table.sigma
+    sp[K.SP_TABLE_Z] = p.table_z
+    v = p.virtual
+    sp[K.SP_LIMIT_K], sp[K.SP_TWIN_K] = v.limit_stiffness, v.twin_stiffness
+    sp[K.SP_ATT_K], sp[K.SP_ATT_C] = v.attitude_stiffness, v.attitude_damping
+    sp[K.SP_D:K.SP_D + NQ] = v.joint_damping
+    sp[K.SP_LO:K.SP_LO + NQ] = model.q_lower + v.limit_margin
+    sp[K.SP_HI:K.SP_HI + NQ] = model.q_upper - v.limit_margin
+    return sp
 
 
 class VMController:
@@ -153,18 +198,29 @@ class VMController:
         self.params = params or ControllerParams()
         self.virtual = VirtualUR5(model, as_vector("q0", q0, NQ), self.params.virtual)
         kin = self.virtual.kinematics()
-        self._goal = MovingGoal(kin.tool, kin.tool, self.params.goal_speed, 0.0,
-                                self.params.time_law)
+        p = self.params
+        # per body point: joint, offset, table clearance (the tool's is 0: it grasps there)
+        self._geo = np.zeros((N_POINTS, 5))
+        self._geo[:, 0] = model.point_joints
+        self._geo[:, 1:4] = model.point_offsets
+        self._geo[:, 4] = p.table_clearance
+        self._geo[TOOL_INDEX, 4] = 0.0
+        self._sp = _kernel_params(p, model)
+        self._twin = p.virtual.twin_stiffness > 0
+        self._goal_vec = np.zeros(9)
+        self._set_goal(MovingGoal(kin.tool, kin.tool, p.goal_speed, 0.0, p.time_law))
         self._target = kin.tool.copy()
-        self._body_lift = np.full(N_POINTS, self.params.table_clearance)
-        self._body_lift[TOOL_INDEX] = 0.0
-        self._z_eff = self.params.table_z + self._body_lift
         self.last: ControlOutput | None = None
-        self._aug_src: np.ndarray | None = None
-        self._twist_kin = None
-        self._twist = np.zeros(6)
-        self._goal_now = kin.tool.copy()
-        self._aug: tuple[np.ndarray, np.ndarray] = (np.zeros((5, 0)), np.zeros((0, 4)))
+
+    @property
+    def table_lift(self) -> np.ndarray:
+        """Per body point clearance above ``table_z`` of its effective table surface (12,)."""
+        return self._geo[:, 4].copy()
+
+    def _set_goal(self, goal: MovingGoal) -> None:
+        self._goal = goal
+        self._goal_vec = np.concatenate([goal.start, goal.goal - goal.start, [
+            goal.t0, goal.duration, 0.0 if goal.time_law == "linear" else 1.0]])
 
     # ------------------------------------------------------------------ goal management
     @property
@@ -180,9 +236,9 @@ class VMController:
         """Start a new moving goal from the current virtual tool position toward ``target``."""
         target = as_points("target", target).reshape(3)
         start = self.virtual.kinematics().tool
-        self._goal = MovingGoal(start, target,
-                                self.params.goal_speed if speed is None else speed, t,
-                                self.params.time_law)
+        self._set_goal(MovingGoal(start, target,
+                                  self.params.goal_speed if speed is None else speed, t,
+                                  self.params.time_law))
         self._target = target.copy()
 
     def restart_goal(self, t: float) -> None:
@@ -193,138 +249,81 @@ class VMController:
         return self._goal.settled(t)
 
     # ------------------------------------------------------------------ the mechanism
+    def _kernel_args(self, obs: Observation) -> tuple:
+        """The observation-dependent arguments of :func:`dvmc.kernels.mechanism_kernel`."""
+        p = self.params
+        Q = obs.robot_points
+        mode = ROBOT_OFF
+        if p.robot_avoidance is not None and len(Q):
+            if obs.robot_avoidance_active:
+                mode = ROBOT_FULL
+            elif p.priority_safety is not None:
+                mode = ROBOT_SAFETY
+        hands = obs.hands
+        hv = obs.hand_velocities
+        use_damper = p.human_damper is not None and hv is not None and len(hands) > 0
+        if not use_damper:
+            hv = hands
+        qm = obs.q_measured
+        use_twin = self._twin and qm is not None
+        if qm is None:
+            qm = self.virtual.q
+        tz = math.nan if obs.tool_table_z is None else float(obs.tool_table_z)
+        return (qm, Q, hands, hv, bool(obs.goal_active), mode, tz, use_damper, use_twin)
+
+    def _run_kernel(self, poses, J, args: tuple, t: float) -> tuple[np.ndarray, float, int, float]:
+        qm, Q, hands, hv, ga, mode, tz, ud, ut = args
+        out = np.empty((OUT_ROWS, 3))
+        H1, H2, H3, H4, H5, H6 = poses
+        vr = self.virtual
+        rho, mask, nearest = mechanism_kernel(H1, H2, H3, H4, H5, H6, J, vr.q, vr.v, qm, Q, hands,
+                                              hv, self._geo, self._sp, self._goal_vec, t, ga,
+                                              mode, tz, ud, ut, out)
+        return out, rho, mask, nearest
+
+    @staticmethod
+    def _groups(out: np.ndarray, mask: int) -> dict[str, np.ndarray]:
+        return {name: out[ROW_GROUPS + g] for g, name in enumerate(GROUPS) if mask >> g & 1}
+
     def mechanism(
         self, kin, obs: Observation, t: float
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Point forces (12, 3) of every virtual component and the per-group net forces."""
-        p = self.params
-        P = kin.points
-        F = np.zeros((N_POINTS, 3))
-        groups: dict[str, np.ndarray] = {}
-
-        # goal spring + damper on the tool (eq. 1 with the moving goal of eq. 2)
-        if obs.goal_active:
-            # in plain floats: one 3-vector spring and damper do not pay for numpy calls
-            self._tool_velocity(kin)
-            w0, w1, w2, w3, w4, w5 = self._twist.tolist()
-            px, py, pz = P[TOOL_INDEX].tolist()
-            vx = w0 + w4 * pz - w5 * py          # ẋ_tool = v_o + ω × p
-            vy = w1 + w5 * px - w3 * pz
-            vz = w2 + w3 * py - w4 * px
-            (gx, gy, gz), (gvx, gvy, gvz) = self._goal.state_floats(t)
-            c = p.goal_damping
-            dx, dy, dz = c * (gvx - vx), c * (gvy - vy), c * (gvz - vz)
-            f_lim = p.goal_spring.f_max
-            n2 = dx * dx + dy * dy + dz * dz
-            if n2 > f_lim * f_lim:  # the damper saturates at the spring's f_max too
-                sc = f_lim / math.sqrt(n2)
-                dx, dy, dz = dx * sc, dy * sc, dz * sc
-            ex, ey, ez = gx - px, gy - py, gz - pz
-            n = math.sqrt(ex * ex + ey * ey + ez * ez)
-            k = p.goal_spring.stiffness
-            gain = f_lim * math.tanh(k * n / f_lim) / n if n > 1e-9 else k  # TanhSpring
-            f_goal = np.array([gain * ex + dx, gain * ey + dy, gain * ez + dz])
-            self._goal_now = (gx, gy, gz)
-            F[TOOL_INDEX] = f_goal
-            groups["goal"] = f_goal
-        elif p.goal_damping > 0:
-            # yielding: goal-directed motion is suspended, but the tool keeps its damper (to the
-            # world, F = -c ẋ_tool) so avoidance pushes it aside instead of flinging it
-            F[TOOL_INDEX] -= p.goal_damping * self._tool_velocity(kin)
-
-        # robot-robot Gaussian springs between all pairs of points (eq. 3)
-        Q = obs.robot_points
-        s = p.robot_avoidance if obs.robot_avoidance_active else p.priority_safety
-        if p.robot_avoidance is not None and s is not None and len(Q):
-            # f_i = k Σ_j w_ij (q_j - p_i),  w_ij = exp(-‖q_j - p_i‖²/2σ²)  (eq. 3, all pairs);
-            # ‖q_j - p_i‖² and Σ_j w_ij [q_j, 1] as two matrix products with augmented points
-            Qa, Q1 = self._augmented(Q)
-            Pa = np.empty((N_POINTS, 5))
-            Pa[:, :3] = P
-            Pa[:, 3] = (P * P).sum(axis=1)
-            Pa[:, 4] = 1.0
-            w = np.exp((Pa @ Qa) * (-0.5 / s.sigma**2))
-            WQ = w @ Q1
-            f = s.stiffness * (WQ[:, :3] - WQ[:, 3:4] * P)
-            F += f
-            groups["robot_avoidance" if obs.robot_avoidance_active else "priority_safety"] = \
-                f.sum(axis=0)
-
-        # human hands: nearest keypoint per hand and body point
-        H = obs.hands
-        if len(H):
-            d = H[None, :, :, :] - P[:, None, None, :]                  # (12, Hn, 21, 3)
-            r2 = np.einsum("nhkc,nhkc->nhk", d, d)
-            idx = np.argmin(r2, axis=2)                                 # (12, Hn)
-            dn = np.take_along_axis(d, idx[:, :, None, None], axis=2)[:, :, 0, :]
-            r2n = np.take_along_axis(r2, idx[:, :, None], axis=2)[:, :, 0]
-            s = p.human_avoidance
-            w = s.stiffness * np.exp(r2n * (-0.5 / s.sigma**2))
-            f = np.einsum("nh,nhk->nk", w, dn)
-            F += f
-            groups["human_avoidance"] = f.sum(axis=0)
-            if p.human_damper is not None and obs.hand_velocities is not None:
-                k_t = idx[TOOL_INDEX]
-                dh = dn[TOOL_INDEX]                                     # (Hn, 3)
-                hv = obs.hand_velocities[np.arange(len(H)), k_t]        # (Hn, 3)
-                v_tool = self._tool_velocity(kin)
-                fb = p.human_damper.force_unchecked(dh, hv - v_tool).sum(axis=0)
-                F[TOOL_INDEX] += fb
-                groups["human_damper"] = fb
-
-        # table barrier
-        z_eff = self._z_eff
-        if obs.tool_table_z is not None:
-            z_eff = z_eff.copy()
-            z_eff[TOOL_INDEX] = obs.tool_table_z
-        h = P[:, 2] - z_eff
-        if h.min() < 6.0 * p.table.sigma:  # beyond 6σ the barrier is below 1e-6 |f_max|
-            fz = p.table.force_z(h)
-            F[:, 2] += fz
-            groups["table"] = np.array([0.0, 0.0, fz.sum()])
-        return F, groups
-
-    def _augmented(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``[-2q, 1, ‖q‖²]ᵀ`` (5, M) and ``[q, 1]`` (M, 4) of the foreign points, cached while
-        the same array is passed (all substeps of a cycle, and cycles without new states)."""
-        if self._aug_src is not Q:
-            Qa = np.empty((5, len(Q)))
-            Qa[:3] = -2.0 * Q.T
-            Qa[3] = 1.0
-            Qa[4] = (Q * Q).sum(axis=1)
-            Q1 = np.empty((len(Q), 4))
-            Q1[:, :3] = Q
-            Q1[:, 3] = 1.0
-            self._aug = (Qa, Q1)
-            self._aug_src = Q
-        return self._aug
-
-    def _tool_velocity(self, kin) -> np.ndarray:
-        """``ẋ_tool = v_o + ω × p_tool`` from the WORLD-frame twist ``J q̇`` (cached per pass)."""
-        if self._twist_kin is not kin:
-            self._twist = kin.J @ self.virtual.v
-            self._twist_kin = kin
-        tw = self._twist
-        return tw[:3] + cross3(tw[3:], kin.points[TOOL_INDEX])
+        """Point forces (12, 3) of every virtual component and the per-group net forces, for the
+        virtual robot's current velocity at the configuration of ``kin``."""
+        out, _, mask, _ = self._run_kernel(kin.poses, kin.J, self._kernel_args(obs), t)
+        return out[ROW_FORCES:ROW_FORCES + N_POINTS], self._groups(out, mask)
 
     def step(self, obs: Observation, t: float, dt: float) -> ControlOutput:
-        """Simulate the virtual robot under its mechanism for one cycle ``dt``; return ``q_d``."""
+        """Simulate the virtual robot under its mechanism for one cycle ``dt``; return ``q_d``.
+
+        Per substep ``h``: Pinocchio's ``computeJointJacobians`` (placements and WORLD Jacobian),
+        the compiled mechanism (:mod:`dvmc.kernels`: forces, ``τ``), Pinocchio's ABA for ``q̈``,
+        then semi-implicit Euler ``q̇ += h q̈; q += h q̇``.
+        """
         vr = self.virtual
+        model, data = self.model.model, vr.data
         n = vr.params.substeps
         h = dt / n
-        out_F = out_groups = out_kin = out_goal = None
+        args = self._kernel_args(obs)
+        first = None
         for i in range(n):
-            kin = vr.kinematics()
-            F, groups = self.mechanism(kin, obs, t + i * h)
-            self._tool_velocity(kin)  # the twist J q̇ of this pass, shared below
-            tau = vr.total_torque(kin, F, obs.q_measured, omega=self._twist[3:])
-            if i == 0:
-                out_F, out_groups, out_kin, out_goal = F, groups, kin, self._goal_now
-            vr.integrate(tau, h)
-        rho = stall_metric_unchecked(out_groups.values())
+            J = pin.computeJointJacobians(model, data, vr.q)
+            oMi = data.oMi.tolist()
+            res = self._run_kernel(
+                (oMi[1].homogeneous, oMi[2].homogeneous, oMi[3].homogeneous,
+                 oMi[4].homogeneous, oMi[5].homogeneous, oMi[6].homogeneous), J, args, t + i * h)
+            out = res[0]
+            if first is None:
+                first = res
+            a = pin.aba(model, data, vr.q, vr.v, out[ROW_TAU:ROW_TAU + 2].reshape(NQ))
+            q_new, v_new = np.empty(NQ), np.empty(NQ)
+            integrate_kernel(vr.q, vr.v, a, h, q_new, v_new)
+            vr.q, vr.v = q_new, v_new
+        out, rho, mask, nearest = first
         self.last = ControlOutput(
-            q_d=vr.q.copy(), points=out_kin.points, tool=out_kin.tool,
-            goal=np.array(out_goal) if obs.goal_active else self._goal.position(t),
-            forces=out_groups, rho=rho, point_forces=out_F,
+            q_d=vr.q.copy(), points=out[ROW_POINTS:ROW_POINTS + N_POINTS],
+            tool=out[ROW_POINTS + TOOL_INDEX], goal=out[ROW_GOAL],
+            forces=self._groups(out, mask), rho=rho,
+            point_forces=out[ROW_FORCES:ROW_FORCES + N_POINTS], nearest_robot_m=nearest,
         )
         return self.last

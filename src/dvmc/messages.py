@@ -117,6 +117,22 @@ class RobotState:
         object.__setattr__(self, "holding", _int("holding", self.holding, minimum=-1))
         object.__setattr__(self, "prioritised", bool(self.prioritised))
 
+    @classmethod
+    def unchecked(cls, robot_id: int, t: float, seq: int, points: np.ndarray, tool: np.ndarray,
+                  status: Status, holding: int, prioritised: bool) -> RobotState:
+        """Build without validation: for the sending agent, whose fields come from its own
+        controller every cycle (ints, a :class:`Status`, float64 arrays it checked finite).
+        The arrays are made read-only, as the validating constructor does. A receiver over a
+        network always gets the validating constructor (:mod:`dvmc.transport.codec`)."""
+        m = object.__new__(cls)
+        points.setflags(write=False)
+        tool.setflags(write=False)
+        for name, value in (("robot_id", robot_id), ("t", t), ("seq", seq), ("points", points),
+                            ("tool", tool), ("status", status), ("holding", holding),
+                            ("prioritised", prioritised)):
+            object.__setattr__(m, name, value)
+        return m
+
 
 @dataclass(frozen=True, slots=True)
 class Claim:

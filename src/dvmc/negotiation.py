@@ -44,6 +44,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -103,8 +104,7 @@ class StallDetector:
         return self.stalled
 
 
-@dataclass(frozen=True)
-class OwnInfo:
+class OwnInfo(NamedTuple):
     """A robot's own situation, given to its negotiator each cycle."""
 
     rho: float

@@ -44,6 +44,7 @@ import numpy as np
 import pinocchio as pin
 
 from dvmc.errors import ConfigError, DvmcError, as_points, as_vector, check_finite, check_positive
+from dvmc.kernels import points_kernel, servo_kernel
 
 NQ = 6
 N_POINTS = 12
@@ -103,7 +104,8 @@ class Kinematics:
 
     ``points`` (12, 3) world positions; ``tool_axis`` (3,) unit approach axis of the tool;
     ``Jv``/``Jw`` (3, 6) the linear/angular parts of the joint Jacobians in Pinocchio's WORLD
-    convention (column k: twist of joint k at the world origin); ``J`` (6, 6) both stacked.
+    convention (column k: twist of joint k at the world origin); ``J`` (6, 6) both stacked;
+    ``poses`` the six joint placements ``oMi[1..6]`` as (4, 4) homogeneous matrices.
     """
 
     q: np.ndarray
@@ -112,6 +114,7 @@ class Kinematics:
     J: np.ndarray
     Jv: np.ndarray
     Jw: np.ndarray
+    poses: tuple[np.ndarray, ...] = ()
 
     @property
     def tool(self) -> np.ndarray:
@@ -178,6 +181,8 @@ class UR5Model:
         self.base_rotation = _rotz(base_yaw)
         self.tool_length = tool_length
         self.point_offsets = offsets
+        self.point_joints = joints.copy()
+        self._geo = np.column_stack([joints.astype(float), offsets])  # for the compiled kernels
         # support[i, k] = 1 if joint k moves point i (serial chain: k < joint of point i)
         self.support = (np.arange(NQ)[None, :] < joints[:, None]).astype(float)
         self._support_t = np.ascontiguousarray(self.support.T)
@@ -207,7 +212,19 @@ class UR5Model:
         frames = data.oMf.tolist()
         points = np.array([frames[i].translation for i in self._point_frames])  # (12, 3)
         tool_axis = data.oMi[NQ].rotation[:, 1].copy()  # tool0 z axis == wrist_3 y axis
-        return Kinematics(q=q, points=points, tool_axis=tool_axis, J=J, Jv=J[:3], Jw=J[3:])
+        poses = tuple(o.homogeneous for o in data.oMi.tolist()[1:])
+        return Kinematics(q=q, points=points, tool_axis=tool_axis, J=J, Jv=J[:3], Jw=J[3:],
+                          poses=poses)
+
+    def body_points(self, data: pin.Data, q: np.ndarray) -> np.ndarray:
+        """The 12 body points (12, 3) alone: ``pin.forwardKinematics`` and ``p_i = oMi[j]·o_i``
+        (compiled; the same points as :meth:`kinematics`, without Jacobians)."""
+        pin.forwardKinematics(self.model, data, q)
+        o = data.oMi.tolist()
+        P = np.empty((N_POINTS, 3))
+        points_kernel(o[1].homogeneous, o[2].homogeneous, o[3].homogeneous, o[4].homogeneous,
+                      o[5].homogeneous, o[6].homogeneous, self._geo, P)
+        return P
 
     def point_jacobians(self, kin: Kinematics) -> np.ndarray:
         """Linear Jacobians of all body points, (12, 3, 6)."""
@@ -411,10 +428,12 @@ class PositionServoArm:
 
         Exact for the linear servo while unsaturated; the clip bounds every joint's speed.
         """
-        err = q_d - self.q
-        # largest speed that does not overshoot within dt, for a stable servo at any dt
-        v = np.clip(err * min(self.gain, 1.0 / dt), -self._vmax, self._vmax)
-        q = np.clip(self.q + v * dt, self.model.q_lower, self.model.q_upper)
-        self.dq = (q - self.q) / dt  # the speed actually achieved (0 when pinned at a limit)
+        # gain capped at 1/dt: the largest speed that does not overshoot within dt, so the servo
+        # is stable at any dt; dq is the speed actually achieved (0 when pinned at a limit)
+        q = np.empty(NQ)
+        dq = np.empty(NQ)
+        servo_kernel(self.q, np.asarray(q_d, dtype=float), min(self.gain, 1.0 / dt), self._vmax,
+                     self.model.q_lower, self.model.q_upper, float(dt), q, dq)
         self.q = q
+        self.dq = dq
         return self.q

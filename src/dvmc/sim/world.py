@@ -36,6 +36,7 @@ import numpy as np
 from dvmc.agent import AgentConfig, RobotAgent
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
+from dvmc.kernels import capsule_gaps
 from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
 from dvmc.metrics import protective_separation_distance
 from dvmc.negotiation import Negotiator
@@ -327,7 +328,7 @@ class World:
     # ------------------------------------------------------------------ physics
     def _update_physical_points(self) -> None:
         for i, m in self.models.items():
-            self._phys_points[i] = m.kinematics(self._data[i], self.arms[i].q).points
+            self._phys_points[i] = m.body_points(self._data[i], self.arms[i].q)
 
     def _blocks(self) -> None:
         """Attach / release blocks according to the agents' holding state (robots: their
@@ -402,7 +403,7 @@ class World:
     def _safety(self, dt_check: float) -> None:
         ids = list(self.models)
         caps = {i: (self._phys_points[i][CAPSULES[:, 0]], self._phys_points[i][CAPSULES[:, 1]])
-                for i in ids}
+                for i in ids}  # capsule gaps: dvmc.kernels.capsule_gaps (= segment_distances)
         table_z = self.layout.grid.center[2]
         contacts: set[tuple[str, str]] = set()
         for i in ids:
@@ -420,8 +421,8 @@ class World:
                 self.d_min_rr = min(self.d_min_rr, float(np.linalg.norm(ti - tj)))
                 a0, a1 = caps[i]
                 b0, b1 = caps[j]
-                dist = segment_distances(a0[:, None], a1[:, None], b0[None], b1[None])
-                gap = dist - CAPSULE_RADII[:, None] - CAPSULE_RADII[None, :]
+                gap = np.empty((len(CAPSULES), len(CAPSULES)))
+                capsule_gaps(a0, a1, CAPSULE_RADII, b0, b1, CAPSULE_RADII, gap)
                 for ka, kb in zip(*np.nonzero(gap < 0.0), strict=True):
                     self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}",
                                   f"robot/{j}/{CAPSULE_NAMES[kb]}", gap[ka, kb], contacts)
@@ -430,14 +431,15 @@ class World:
         for hid, h in self.humans.items():
             if not h.visible:
                 continue
-            kp = np.asarray(h.keypoints)
+            kp = np.ascontiguousarray(h.keypoints, dtype=float)
             for i in ids:
                 d_tool = float(np.sqrt(((kp - self._phys_points[i][11]) ** 2).sum(axis=1)).min())
                 self.d_min_rh = min(self.d_min_rh, d_tool)
                 below = below or d_tool < self.s_p
                 a0, a1 = caps[i]
-                dist = segment_distances(a0[:, None], a1[:, None], kp[None], kp[None])
-                gap = dist - CAPSULE_RADII[:, None] - HAND_KEYPOINT_RADIUS
+                gap = np.empty((len(CAPSULES), len(kp)))
+                capsule_gaps(a0, a1, CAPSULE_RADII, kp, kp, np.full(len(kp), HAND_KEYPOINT_RADIUS),
+                             gap)
                 for ka in np.flatnonzero((gap < 0.0).any(axis=1)):
                     self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}", f"human/{hid}/hand",
                                   float(gap[ka].min()), contacts)

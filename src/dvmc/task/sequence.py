@@ -97,6 +97,7 @@ class PickPlaceSequence:
         wp = np.array([b + up, b, b + up, p + up, p, p + up])
         wp.setflags(write=False)
         self._waypoints = wp
+        self._wp_l = tuple(tuple(w) for w in wp.tolist())  # plain floats for the per-cycle path
         self._steps: tuple[_Step, ...] = (
             _Step(0, None, Status.MOVING),
             _Step(1, None, Status.MOVING),
@@ -160,7 +161,12 @@ class PickPlaceSequence:
         t = check_finite("t", t)
         if t < self._t_last:
             raise ConfigError("t", t, f"must be >= the previous update time {self._t_last}")
-        tool = as_vector("tool_pos", tool_pos, 3)
+        if type(tool_pos) is np.ndarray and tool_pos.shape == (3,):  # the per-cycle path
+            tool = tool_pos.tolist()
+            if not all(map(math.isfinite, tool)):
+                raise ConfigError("tool_pos", tool, "must be finite")
+        else:
+            tool = as_vector("tool_pos", tool_pos, 3).tolist()
         self._t_last = t
         goal_settled = bool(goal_settled)
         events: list[TaskEvent] = []
@@ -168,12 +174,12 @@ class PickPlaceSequence:
         while not self.done:
             st = self._steps[self._step]
             if st.dwell_s is None:
-                dist = float(np.linalg.norm(tool - self._waypoints[st.waypoint]))
+                dist = math.dist(tool, self._wp_l[st.waypoint])
                 if moved or not (goal_settled and dist <= self.reach_tolerance_m):
                     break
                 moved = True
             else:
-                dist = float(np.linalg.norm(tool - self._waypoints[st.waypoint]))
+                dist = math.dist(tool, self._wp_l[st.waypoint])
                 if dist > 2.0 * self.reach_tolerance_m:
                     self._dwell_start = None  # pushed away mid-dwell: grasp/release restarts
                     break

@@ -1,0 +1,363 @@
+"""Compiled per-cycle kernel of one robot's virtual mechanism (numba).
+
+The formulas are those of :mod:`dvmc.components` and :mod:`dvmc.robot`; this module only fuses
+them into one compiled pass so that a control cycle costs a few microseconds instead of a hundred
+numpy calls (issue "core", section 5). Nothing here is new physics: every term is checked against
+the component classes in ``tests/test_kernels.py`` and ``tests/test_controller.py``.
+
+One call of :func:`mechanism_kernel` computes, from the Pinocchio joint placements ``oMi[1..6]``
+and the WORLD joint Jacobian ``J`` (both from ``pin.computeJointJacobians``):
+
+* the 12 body points ``p_i = oMi[j_i]·offset_i``;
+* the goal spring + damper on the tool (eqs. 1-2; :class:`~dvmc.components.TanhSpring`, the
+  moving goal :class:`~dvmc.components.MovingGoal`), or while yielding the tool damper alone;
+* Gaussian springs (eq. 3) between every body point and every foreign robot point
+  (:class:`~dvmc.components.GaussianSpring`), the full one or the prioritised safety one;
+* Gaussian springs to the nearest keypoint of each hand, and the unilateral saturating damper
+  (eq. 4, repulsive reading; :class:`~dvmc.components.UnilateralSaturatingDamper`) on the tool;
+* the table barrier (:class:`~dvmc.components.PlaneBarrier`);
+* the virtual robot's joint torque ``τ = Σ_k v_k·F_k + ω_k·M_k`` (= ``Σ_i J_iᵀ f_i + J_ωᵀ m``),
+  joint damping, limit dead zones, twin spring and the attitude moment
+  (:meth:`dvmc.robot.VirtualUR5.total_torque`);
+* the stall metric ρ (eq. 5) over the active component groups.
+
+Layouts (all float64):
+
+``geo`` (12, 5)  per body point: joint index 1..6, offset in that joint's frame (3), table
+                 clearance above ``table_z`` (its effective table height is ``table_z + lift``);
+``sp`` (SP_SIZE,) the constant parameters, indices ``SP_*`` below;
+``goal`` (9,)    the moving goal: start (3), delta = goal - start (3), t0, duration T, law
+                 (0 linear, 1 minimum jerk);
+``out`` (OUT_ROWS, 3) receives body points (rows 0-11), point forces (12-23), group forces
+                 (24-29, in the order of :data:`GROUPS`), the joint torque (rows 30-31) and the
+                 moving goal's position ``x_g(t)`` (row 32).
+
+Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was active this cycle,
+``nearest`` the distance from the tool to the closest foreign robot point (inf if none).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
+          "table")
+G_GOAL, G_ROBOT, G_SAFETY, G_HUMAN, G_DAMPER, G_TABLE = range(6)
+ROW_POINTS, ROW_FORCES, ROW_GROUPS, ROW_TAU, ROW_GOAL = 0, 12, 24, 30, 32
+OUT_ROWS = 33
+
+(SP_GOAL_K, SP_GOAL_FMAX, SP_GOAL_C, SP_ROB_K, SP_ROB_SIGMA, SP_SAFE_K, SP_SAFE_SIGMA,
+ SP_HUM_K, SP_HUM_SIGMA, SP_DAMP_C0, SP_DAMP_R, SP_DAMP_FMAX, SP_TABLE_FMAX, SP_TABLE_SIGMA,
+ SP_TABLE_Z, SP_LIMIT_K, SP_TWIN_K, SP_ATT_K, SP_ATT_C) = range(19)
+SP_D, SP_LO, SP_HI = 19, 25, 31
+SP_SIZE = 37
+
+#: robot-avoidance modes of the kernel
+ROBOT_OFF, ROBOT_FULL, ROBOT_SAFETY = 0, 1, 2
+
+_EPS = 1e-12
+
+
+@njit(cache=True)
+def _time_law(goal: np.ndarray, t: float) -> tuple[float, float]:
+    """``s(t)``, ``ṡ(t)`` of :class:`~dvmc.components.MovingGoal` (linear or minimum jerk)."""
+    T = goal[7]
+    if T <= 0.0:
+        return 1.0, 0.0
+    tau = (t - goal[6]) / T
+    if tau <= 0.0:
+        return 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0
+    if goal[8] == 0.0:
+        return tau, 1.0 / T
+    return (tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2),
+            30.0 * tau**2 * (1.0 - tau) ** 2 / T)
+
+
+@njit(cache=True)
+def _body_points(H1, H2, H3, H4, H5, H6, geo, P):
+    """Body points ``p_i = R_j o_i + t_j`` from the joint placements ``oMi[j] = (R_j, t_j)``."""
+    for i in range(geo.shape[0]):
+        j = int(geo[i, 0])
+        if j == 1:
+            Hj = H1
+        elif j == 2:
+            Hj = H2
+        elif j == 3:
+            Hj = H3
+        elif j == 4:
+            Hj = H4
+        elif j == 5:
+            Hj = H5
+        else:
+            Hj = H6
+        ox, oy, oz = geo[i, 1], geo[i, 2], geo[i, 3]
+        for a in range(3):
+            P[i, a] = Hj[a, 0] * ox + Hj[a, 1] * oy + Hj[a, 2] * oz + Hj[a, 3]
+
+
+@njit(cache=True)
+def points_kernel(H1, H2, H3, H4, H5, H6, geo, P):
+    """The body points alone (the world's view of a physical arm), into ``P`` (12, 3)."""
+    _body_points(H1, H2, H3, H4, H5, H6, geo, P)
+
+
+@njit(cache=True)
+def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel, geo, sp,
+                     goal, t, goal_active, robot_mode, tool_table_z, use_damper, use_twin,
+                     out):
+    n_pts = geo.shape[0]
+    P = out[ROW_POINTS:ROW_POINTS + n_pts]
+    F = out[ROW_FORCES:ROW_FORCES + n_pts]
+    G = out[ROW_GROUPS:ROW_GROUPS + 6]
+    out[:, :] = 0.0
+    mask = 0
+    tool = n_pts - 1
+
+    _body_points(H1, H2, H3, H4, H5, H6, geo, P)
+
+    # ---- twist of the last joint J q̇ and the tool velocity ẋ = v_o + ω × p
+    tw = np.zeros(6)
+    for r in range(6):
+        acc = 0.0
+        for k in range(6):
+            acc += J[r, k] * v[k]
+        tw[r] = acc
+    px, py, pz = P[tool, 0], P[tool, 1], P[tool, 2]
+    vtx = tw[0] + tw[4] * pz - tw[5] * py
+    vty = tw[1] + tw[5] * px - tw[3] * pz
+    vtz = tw[2] + tw[3] * py - tw[4] * px
+
+    # ---- goal spring and damper (eqs. 1-2), or the tool damper alone while yielding
+    c = sp[SP_GOAL_C]
+    s, sd = _time_law(goal, t)
+    gx = goal[0] + s * goal[3]
+    gy = goal[1] + s * goal[4]
+    gz = goal[2] + s * goal[5]
+    out[ROW_GOAL, 0], out[ROW_GOAL, 1], out[ROW_GOAL, 2] = gx, gy, gz
+    if goal_active:
+        dx = c * (sd * goal[3] - vtx)
+        dy = c * (sd * goal[4] - vty)
+        dz = c * (sd * goal[5] - vtz)
+        f_lim = sp[SP_GOAL_FMAX]
+        n2 = dx * dx + dy * dy + dz * dz
+        if n2 > f_lim * f_lim:  # the damper saturates at the spring's f_max too
+            sc = f_lim / math.sqrt(n2)
+            dx, dy, dz = dx * sc, dy * sc, dz * sc
+        ex, ey, ez = gx - px, gy - py, gz - pz
+        n = math.sqrt(ex * ex + ey * ey + ez * ez)
+        k = sp[SP_GOAL_K]
+        gain = f_lim * math.tanh(k * n / f_lim) / n if n > 1e-9 else k
+        G[G_GOAL, 0] = gain * ex + dx
+        G[G_GOAL, 1] = gain * ey + dy
+        G[G_GOAL, 2] = gain * ez + dz
+        for a in range(3):
+            F[tool, a] += G[G_GOAL, a]
+        mask |= 1 << G_GOAL
+    elif c > 0.0:
+        F[tool, 0] -= c * vtx
+        F[tool, 1] -= c * vty
+        F[tool, 2] -= c * vtz
+
+    # ---- distance from the tool to the closest foreign robot point (for the negotiation)
+    m = Q.shape[0]
+    nearest2 = np.inf
+    for jq in range(m):
+        dx = Q[jq, 0] - px
+        dy = Q[jq, 1] - py
+        dz = Q[jq, 2] - pz
+        nearest2 = min(nearest2, dx * dx + dy * dy + dz * dz)
+
+    # ---- robot avoidance: f_i = k Σ_j exp(-‖q_j - p_i‖²/2σ²)(q_j - p_i)   (eq. 3)
+    if robot_mode != ROBOT_OFF and m > 0:
+        if robot_mode == ROBOT_FULL:
+            ks, sig, g = sp[SP_ROB_K], sp[SP_ROB_SIGMA], G_ROBOT
+        else:
+            ks, sig, g = sp[SP_SAFE_K], sp[SP_SAFE_SIGMA], G_SAFETY
+        inv = -0.5 / (sig * sig)
+        for i in range(n_pts):
+            fx = fy = fz = 0.0
+            for jq in range(m):
+                dx = Q[jq, 0] - P[i, 0]
+                dy = Q[jq, 1] - P[i, 1]
+                dz = Q[jq, 2] - P[i, 2]
+                w = math.exp((dx * dx + dy * dy + dz * dz) * inv)
+                fx += w * dx
+                fy += w * dy
+                fz += w * dz
+            F[i, 0] += ks * fx
+            F[i, 1] += ks * fy
+            F[i, 2] += ks * fz
+            G[g, 0] += ks * fx
+            G[g, 1] += ks * fy
+            G[g, 2] += ks * fz
+        mask |= 1 << g
+
+    # ---- human hands: nearest keypoint per hand and body point; damper on the tool
+    nh = hands.shape[0]
+    if nh > 0:
+        kh = sp[SP_HUM_K]
+        inv = -0.5 / (sp[SP_HUM_SIGMA] * sp[SP_HUM_SIGMA])
+        for i in range(n_pts):
+            for h in range(nh):
+                best = 0
+                best_r2 = np.inf
+                for kp in range(hands.shape[1]):
+                    dx = hands[h, kp, 0] - P[i, 0]
+                    dy = hands[h, kp, 1] - P[i, 1]
+                    dz = hands[h, kp, 2] - P[i, 2]
+                    r2 = dx * dx + dy * dy + dz * dz
+                    if r2 < best_r2:
+                        best_r2 = r2
+                        best = kp
+                w = kh * math.exp(best_r2 * inv)
+                for a in range(3):
+                    f = w * (hands[h, best, a] - P[i, a])
+                    F[i, a] += f
+                    G[G_HUMAN, a] += f
+                if use_damper and i == tool:
+                    ddx = hands[h, best, 0] - px
+                    ddy = hands[h, best, 1] - py
+                    ddz = hands[h, best, 2] - pz
+                    dist = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
+                    safe = max(dist, _EPS)
+                    ux, uy, uz = ddx / safe, ddy / safe, ddz / safe
+                    r_dot = (ux * (hand_vel[h, best, 0] - vtx) + uy * (hand_vel[h, best, 1] - vty)
+                             + uz * (hand_vel[h, best, 2] - vtz))
+                    R = sp[SP_DAMP_R]
+                    coef = sp[SP_DAMP_C0] * (1.0 - dist / R) if dist < R else 0.0
+                    mag = 0.0
+                    if r_dot < 0.0:
+                        mag = max(min(-coef * r_dot, sp[SP_DAMP_FMAX]), 0.0)
+                    G[G_DAMPER, 0] -= mag * ux
+                    G[G_DAMPER, 1] -= mag * uy
+                    G[G_DAMPER, 2] -= mag * uz
+        mask |= 1 << G_HUMAN
+        if use_damper:
+            for a in range(3):
+                F[tool, a] += G[G_DAMPER, a]
+            mask |= 1 << G_DAMPER
+
+    # ---- table barrier: F_z = |f_max| ψ(h), ψ = r exp(½ - r²/2), r = max(h, 0)/σ + 1
+    sig_t = sp[SP_TABLE_SIGMA]
+    h_min = np.inf
+    for i in range(n_pts):
+        z_eff = sp[SP_TABLE_Z] + geo[i, 4]
+        if i == tool and not math.isnan(tool_table_z):
+            z_eff = tool_table_z
+        h_min = min(h_min, P[i, 2] - z_eff)
+    if h_min < 6.0 * sig_t:  # beyond 6σ the barrier is below 1e-6 |f_max|
+        for i in range(n_pts):
+            z_eff = sp[SP_TABLE_Z] + geo[i, 4]
+            if i == tool and not math.isnan(tool_table_z):
+                z_eff = tool_table_z
+            r = max(P[i, 2] - z_eff, 0.0) / sig_t + 1.0
+            fz = sp[SP_TABLE_FMAX] * r * math.exp(0.5 - 0.5 * r * r)
+            F[i, 2] += fz
+            G[G_TABLE, 2] += fz
+        mask |= 1 << G_TABLE
+
+    # ---- joint torque: τ_k = v_k·F_k + ω_k·M_k over the points joint k moves, + m_att
+    # attitude moment m = k_att a × (-ẑ) - c_att ω,  a = tool axis (wrist_3 y axis)
+    ka, ca = sp[SP_ATT_K], sp[SP_ATT_C]
+    mx = -ka * H6[1, 1] - ca * tw[3]
+    my = ka * H6[0, 1] - ca * tw[4]
+    mz = -ca * tw[5]
+    for k in range(6):
+        Fx = Fy = Fz = 0.0
+        Mx, My, Mz = mx, my, mz
+        for i in range(n_pts):
+            if k < int(geo[i, 0]):
+                fx, fy, fz = F[i, 0], F[i, 1], F[i, 2]
+                Fx += fx
+                Fy += fy
+                Fz += fz
+                Mx += P[i, 1] * fz - P[i, 2] * fy
+                My += P[i, 2] * fx - P[i, 0] * fz
+                Mz += P[i, 0] * fy - P[i, 1] * fx
+        tau = (J[0, k] * Fx + J[1, k] * Fy + J[2, k] * Fz
+               + J[3, k] * Mx + J[4, k] * My + J[5, k] * Mz)
+        # joint damping, limit dead zones, twin spring
+        tau -= sp[SP_D + k] * v[k]
+        lo, hi = sp[SP_LO + k], sp[SP_HI + k]
+        if q[k] > hi:
+            tau -= sp[SP_LIMIT_K] * (q[k] - hi)
+        elif q[k] < lo:
+            tau -= sp[SP_LIMIT_K] * (q[k] - lo)
+        if use_twin:
+            tau -= sp[SP_TWIN_K] * (q[k] - q_meas[k])
+        out[ROW_TAU + k // 3, k % 3] = tau
+
+    # ---- stall metric ρ = | ‖Σ f_g‖ - Σ ‖f_g‖ | over the active groups   (eq. 5)
+    nx = ny = nz = tot = 0.0
+    for g in range(6):
+        if mask & (1 << g):
+            nx += G[g, 0]
+            ny += G[g, 1]
+            nz += G[g, 2]
+            tot += math.sqrt(G[g, 0] ** 2 + G[g, 1] ** 2 + G[g, 2] ** 2)
+    rho = abs(math.sqrt(nx * nx + ny * ny + nz * nz) - tot)
+    return rho, mask, math.sqrt(nearest2)
+
+
+@njit(cache=True)
+def servo_kernel(q, q_d, gain, v_max, q_lo, q_hi, dt, q_new, dq):
+    """One step of :class:`~dvmc.robot.PositionServoArm`:
+    ``v = clip(gain (q_d - q), ±v_max)``, ``q' = clip(q + v dt, q_lo, q_hi)``,
+    ``dq = (q' - q)/dt`` (the speed actually achieved). Writes ``q_new`` and ``dq``."""
+    for k in range(q.shape[0]):
+        v = min(max(gain * (q_d[k] - q[k]), -v_max[k]), v_max[k])
+        qn = min(max(q[k] + v * dt, q_lo[k]), q_hi[k])
+        dq[k] = (qn - q[k]) / dt
+        q_new[k] = qn
+
+
+@njit(cache=True)
+def integrate_kernel(q, v, a, h, q_new, v_new):
+    """Semi-implicit Euler: ``q̇' = q̇ + h q̈``, ``q' = q + h q̇'`` (into ``q_new``, ``v_new``)."""
+    for k in range(q.shape[0]):
+        v_new[k] = v[k] + h * a[k]
+        q_new[k] = q[k] + h * v_new[k]
+
+
+@njit(cache=True)
+def _segment_distance(a0, a1, b0, b1):
+    """Closest distance between segments [a0, a1], [b0, b1] (3-vectors); the closed form of
+    :func:`dvmc.sim.world.segment_distances` (Ericson, Real-Time Collision Detection §5.1.9)."""
+    eps = 1e-12
+    d1x, d1y, d1z = a1[0] - a0[0], a1[1] - a0[1], a1[2] - a0[2]
+    d2x, d2y, d2z = b1[0] - b0[0], b1[1] - b0[1], b1[2] - b0[2]
+    rx, ry, rz = a0[0] - b0[0], a0[1] - b0[1], a0[2] - b0[2]
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    c = d1x * rx + d1y * ry + d1z * rz
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    denom = a * e - b * b
+    s = min(max((b * f - c * e) / max(denom, eps), 0.0), 1.0) if denom > eps else 0.0
+    t = (b * s + f) / max(e, eps)
+    t_c = min(max(t, 0.0), 1.0)
+    if t < 0.0:
+        s = min(max(-c / max(a, eps), 0.0), 1.0)
+    elif t > 1.0:
+        s = min(max((b - c) / max(a, eps), 0.0), 1.0)
+    if a <= eps:
+        s = 0.0
+    t = t_c if e > eps else 0.0
+    dx = rx + s * d1x - t * d2x
+    dy = ry + s * d1y - t * d2y
+    dz = rz + s * d1z - t * d2z
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(cache=True)
+def capsule_gaps(a0, a1, ra, b0, b1, rb, gaps):
+    """Surface gaps ``dist(seg a_i, seg b_j) - ra_i - rb_j`` of two capsule sets into ``gaps``
+    (na, nb); negative means penetration. ``a0, a1`` (na, 3) segment ends, ``ra`` (na,)."""
+    for i in range(a0.shape[0]):
+        for j in range(b0.shape[0]):
+            gaps[i, j] = _segment_distance(a0[i], a1[i], b0[j], b1[j]) - ra[i] - rb[j]

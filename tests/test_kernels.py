@@ -1,0 +1,136 @@
+"""The compiled mechanism kernel (dvmc.kernels) against the reference classes it fuses.
+
+tests/test_controller.py checks every force group against dvmc.components pair by pair; here
+the rest of the kernel is checked against dvmc.robot: the body points against Pinocchio's frames,
+the joint torque against ``VirtualUR5.total_torque`` (Σ Jᵢᵀfᵢ + attitude moment + damping, limit
+dead zones and twin spring), the goal row against ``MovingGoal``, and a whole controller step
+against the reference integration with Pinocchio's ABA.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvmc.components import UnilateralSaturatingDamper, stall_metric
+from dvmc.controller import ControllerParams, Observation, VMController
+from dvmc.robot import N_POINTS, NQ, Q_HOME, UR5Model, VirtualRobotParams
+
+
+@pytest.fixture(scope="module")
+def ur5() -> UR5Model:
+    return UR5Model(base_position=(0.1, -0.2, 0.0), base_yaw=0.7)
+
+
+def _random_scene(ctrl: VMController, rng: np.random.Generator) -> Observation:
+    kin = ctrl.virtual.kinematics()
+    hands = kin.points[rng.integers(0, N_POINTS, size=2)][:, None, :] + rng.normal(
+        scale=0.1, size=(2, 21, 3))
+    return Observation(
+        q_measured=ctrl.virtual.q + rng.normal(scale=0.05, size=NQ),
+        robot_points=kin.points[rng.integers(0, N_POINTS, size=24)]
+        + rng.normal(scale=0.08, size=(24, 3)),
+        hands=hands, hand_velocities=rng.normal(scale=0.5, size=(2, 21, 3)),
+        tool_table_z=float(kin.tool[2] - rng.uniform(0.0, 0.03)),
+    )
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_kernel_torque_points_goal_and_rho_match_the_reference(ur5: UR5Model, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    params = ControllerParams(
+        human_damper=UnilateralSaturatingDamper(c0=150.0, radius=0.5, f_max=50.0),
+        virtual=VirtualRobotParams(twin_stiffness=30.0),
+    )
+    # beyond the limit dead zone on some joints, so the limit springs are exercised too
+    q = Q_HOME + rng.normal(scale=0.4, size=NQ)
+    q[0] = ur5.q_upper[0] - 0.02
+    ctrl = VMController(ur5, q, params)
+    v0 = rng.normal(scale=0.5, size=NQ)
+    ctrl.virtual.v = v0.copy()
+    kin = ctrl.virtual.kinematics()
+    ctrl.set_target(kin.tool + rng.normal(scale=0.1, size=3), 0.0)
+    obs = _random_scene(ctrl, rng)
+    t = 0.3 * ctrl.moving_goal.duration
+    out = ctrl.step(obs, t, 0.002)
+    np.testing.assert_allclose(out.points, kin.points, atol=1e-12)
+    np.testing.assert_allclose(out.goal, ctrl.moving_goal.position(t), atol=1e-12)
+    assert set(out.forces) == {"goal", "robot_avoidance", "human_avoidance", "human_damper",
+                               "table"}
+    assert out.rho == pytest.approx(float(stall_metric(np.array(list(out.forces.values())))),
+                                    rel=1e-12)
+    assert np.any(q > ur5.q_upper - params.virtual.limit_margin)  # a limit spring is on
+    # the kernel integrated the reference total torque under its point forces
+    twin = VMController(ur5, q, params).virtual
+    twin.v = v0.copy()
+    tau = twin.total_torque(twin.kinematics(), out.point_forces, obs.q_measured)
+    twin.integrate(tau, 0.002)
+    np.testing.assert_allclose(out.q_d, twin.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ctrl.virtual.v, twin.v, rtol=0, atol=1e-9)
+    assert not np.allclose(twin.v, v0)  # the step did something
+
+
+@pytest.mark.parametrize("mode", ["yielding", "prioritised", "nothing_around"])
+def test_kernel_modes_match_reference_torque(ur5: UR5Model, mode: str) -> None:
+    rng = np.random.default_rng(7)
+    ctrl = VMController(ur5, Q_HOME)
+    v0 = rng.normal(scale=0.3, size=NQ)
+    ctrl.virtual.v = v0.copy()
+    kin = ctrl.virtual.kinematics()
+    ctrl.set_target(kin.tool + np.array([0.1, -0.05, -0.1]), 0.0)
+    obs = _random_scene(ctrl, rng)
+    if mode == "yielding":
+        obs = Observation(q_measured=obs.q_measured, robot_points=obs.robot_points,
+                          goal_active=False)
+    elif mode == "prioritised":
+        obs = Observation(q_measured=obs.q_measured, robot_points=obs.robot_points,
+                          robot_avoidance_active=False)
+    else:
+        obs = Observation(q_measured=obs.q_measured)
+    F, groups = ctrl.mechanism(kin, obs, 0.1)
+    F_alone, _ = ctrl.mechanism(kin, Observation(q_measured=obs.q_measured, goal_active=False),
+                                0.1)
+    out = ctrl.step(obs, 0.1, 0.002)
+    np.testing.assert_array_equal(out.point_forces, F)
+    ref = VMController(ur5, Q_HOME).virtual
+    ref.v = v0.copy()
+    ref.integrate(ref.total_torque(ref.kinematics(), F, obs.q_measured), 0.002)
+    np.testing.assert_allclose(out.q_d, ref.q, rtol=0, atol=1e-12)
+    expect = {"yielding": {"robot_avoidance"}, "prioritised": {"goal", "priority_safety"},
+              "nothing_around": {"goal"}}[mode]
+    assert set(groups) - {"table"} == expect
+    if mode == "yielding":  # the tool keeps its damper: a force opposing the tool velocity
+        v_tool = ur5.tool_jacobian(kin) @ v0
+        np.testing.assert_allclose(F_alone[-1, :2], -ctrl.params.goal_damping * v_tool[:2],
+                                   rtol=1e-10)
+
+
+def test_capsule_gaps_match_the_numpy_segment_distances() -> None:
+    from dvmc.kernels import capsule_gaps
+    from dvmc.sim import segment_distances
+
+    rng = np.random.default_rng(11)
+    a0, a1 = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
+    b0, b1 = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    a1[0] = a0[0]  # degenerate segments (points) on both sides
+    b1[2] = b0[2]
+    b1[3] = b0[3] + 1e-3 * (a1[1] - a0[1])  # nearly parallel to a segment
+    ra, rb = rng.uniform(0.01, 0.1, 7), rng.uniform(0.01, 0.1, 5)
+    gaps = np.empty((7, 5))
+    capsule_gaps(a0, a1, ra, b0, b1, rb, gaps)
+    ref = segment_distances(a0[:, None], a1[:, None], b0[None], b1[None]) - ra[:, None] - rb
+    np.testing.assert_allclose(gaps, ref, rtol=0, atol=1e-12)
+    # and a brute-force check of one pair by sampling both segments
+    s = np.linspace(0, 1, 2001)[:, None]
+    pa, pb = a0[1] + s * (a1[1] - a0[1]), b0[4] + s * (b1[4] - b0[4])
+    brute = np.min(np.linalg.norm(pa[:, None] - pb[None], axis=-1))
+    assert gaps[1, 4] + ra[1] + rb[4] == pytest.approx(brute, abs=2e-3)
+
+
+def test_body_points_are_the_kinematics_points(ur5: UR5Model) -> None:
+    rng = np.random.default_rng(12)
+    data = ur5.create_data()
+    for _ in range(5):
+        q = Q_HOME + rng.normal(scale=0.8, size=NQ)
+        np.testing.assert_allclose(ur5.body_points(data, q), ur5.kinematics(data, q).points,
+                                   rtol=0, atol=1e-12)
