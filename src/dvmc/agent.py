@@ -14,6 +14,14 @@ It publishes its own :class:`RobotState` every ``state_period`` cycles and its c
 makes them. The transport is any object with ``publish(topic, msg)`` and ``subscribe(prefix)``
 (see :class:`dvmc.transport.Transport`); this module does not import a transport.
 
+Two rates. The virtual model controller runs every control cycle (500 Hz); the *supervisor* —
+the pick-and-place state machine, claims and the negotiation (stall detection included) — runs
+every ``supervisor_period`` cycles (default 5: 100 Hz), and at once on any cycle that brings a
+negotiation message. Everything the supervisor decides on is slower than 10 ms (claims settle in
+50 ms, bids close after 70 ms, a stall is 0.3 s of ρ > 4 N, a grasp takes 0.5 s), so the slower
+rate changes no decision; it saves the per-cycle Python work the workcell benchmark measures.
+``supervisor_period = 1`` runs everything every cycle.
+
 Stale neighbours: a robot whose state has not been heard for ``neighbour_timeout_s`` is not
 forgotten: its last published body points stay in the avoidance springs (it may still be there);
 after ``lease_s`` its block and cell claims are released in this agent's claim book
@@ -50,6 +58,8 @@ from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequenc
 log = logging.getLogger(__name__)
 
 MAX_STALE_SHIFT_M = 0.15
+_NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
+_NO_HANDS.setflags(write=False)
 
 
 class _Transport(Protocol):  # structural: dvmc.transport.Transport satisfies it
@@ -83,6 +93,7 @@ class AgentConfig:
     task: TaskParams = field(default_factory=TaskParams)
     dt: float = 0.002
     state_period: int = 1
+    supervisor_period: int = 5
     neighbour_timeout_s: float = 0.5
     lease_s: float = 2.0
     hand_timeout_s: float = 0.5
@@ -94,8 +105,10 @@ class AgentConfig:
         if not isinstance(self.robot_id, int) or self.robot_id < 1:
             raise ConfigError("robot_id", self.robot_id, "must be an integer >= 1")
         check_positive("dt", self.dt)
-        if not isinstance(self.state_period, int) or self.state_period < 1:
-            raise ConfigError("state_period", self.state_period, "must be an integer >= 1")
+        for name in ("state_period", "supervisor_period"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(name, v, "must be an integer >= 1")
         for name in ("neighbour_timeout_s", "lease_s", "hand_timeout_s", "hand_forget_s",
                      "workspace_radius_m"):
             check_positive(name, getattr(self, name))
@@ -110,6 +123,7 @@ class AgentConfig:
 class _Neighbour:
     state: RobotState
     t_heard: float
+    agent_id: str = ""
 
 
 @dataclass
@@ -169,6 +183,7 @@ class RobotAgent:
         self._foreign = np.zeros((0, 3))
         self._foreign_dirty = True
         self._goal_was_active = True
+        self._mode = (True, True)
         self._n_logged = 0
         self._state_topic = f"{RobotState.TOPIC}/{self.id}"
 
@@ -182,10 +197,13 @@ class RobotAgent:
             if msg.robot_id == self.id:
                 continue
             nb = self.neighbours.get(msg.robot_id)
-            if nb is not None and msg.seq <= nb.state.seq:
+            if nb is None:
+                self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, f"robot/{msg.robot_id}")
+            elif msg.seq <= nb.state.seq:
                 continue  # late or duplicated: keep the newest
-            self.neighbours[msg.robot_id] = _Neighbour(msg, t)
-            self.heard[f"robot/{msg.robot_id}"] = t
+            nb.state = msg
+            nb.t_heard = t
+            self.heard[nb.agent_id] = t
             changed = True
         for msg in self._subs["claim"].drain():
             try:
@@ -331,7 +349,10 @@ class RobotAgent:
     def foreign_points(self) -> np.ndarray:
         if self._foreign_dirty:
             pts = [nb.state.points for nb in self.neighbours.values()]
-            self._foreign = np.concatenate(pts) if pts else np.zeros((0, 3))
+            if len(pts) == 1:
+                self._foreign = pts[0]  # read-only already: no copy needed
+            else:
+                self._foreign = np.concatenate(pts) if pts else np.zeros((0, 3))
             self._foreign_dirty = False
         return self._foreign
 
@@ -350,6 +371,8 @@ class RobotAgent:
         after ``hand_forget_s``; a hand that vanished inside the workspace is kept, because there
         the silence is a perception failure, not a person leaving.
         """
+        if not self.hands:
+            return _NO_HANDS, None
         cfg = self.config
         for hid, h in list(self.hands.items()):
             if t - h.obs.t_capture > cfg.hand_forget_s:
@@ -358,7 +381,7 @@ class RobotAgent:
                     del self.hands[hid]
                     self.events.append((t, "hand_forgotten", {"human": hid}))
         if not self.hands:
-            return np.zeros((0, N_HAND_KEYPOINTS, 3)), None
+            return _NO_HANDS, None
         kps = np.stack([h.obs.keypoints for h in self.hands.values()])
         vel = np.stack([h.velocity for h in self.hands.values()])
         ages = np.array([t - h.obs.t_capture for h in self.hands.values()])
@@ -379,7 +402,7 @@ class RobotAgent:
         """One control cycle at time ``t`` with the arm at ``q_measured``; returns ``q_d``."""
         q_measured = np.asarray(q_measured, dtype=float)
         # a sum is non-finite iff some entry is (or it overflows: equally unusable)
-        if q_measured.shape != (NQ,) or not math.isfinite(q_measured.sum()):
+        if q_measured.shape != (NQ,) or not math.isfinite(sum(q_measured.tolist())):
             raise ConfigError("q_measured", q_measured, "must be 6 finite joint angles")
         neg_msgs, changed = self._drain(t)
         if changed:
@@ -387,13 +410,18 @@ class RobotAgent:
         if self.cycle % 50 == 0:
             self._expire(t)
         tool = self.ctrl.virtual.kinematics().tool if self.last is None else self.last.tool
-        self._task(t, tool)
-        goal_active, avoid_active = True, True
-        if self.negotiator is not None:
-            goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
-            if goal_active and not self._goal_was_active:
-                self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
-        self._goal_was_active = goal_active
+        if self.cycle % self.config.supervisor_period == 0 or neg_msgs:
+            # the supervisor: task state machine, claims, negotiation (see the module docstring)
+            self._task(t, tool)
+            goal_active, avoid_active = True, True
+            if self.negotiator is not None:
+                goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
+                if goal_active and not self._goal_was_active:
+                    self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
+            self._goal_was_active = goal_active
+            self._mode = (goal_active, avoid_active)
+        else:
+            goal_active, avoid_active = self._mode
         hands, hand_vel = self.hand_arrays(t)
         z_tool = None
         holding = self.holding
@@ -407,7 +435,7 @@ class RobotAgent:
         out = self.ctrl.step(obs, t, self.config.dt)
         # every force, point and q_d stems from q and q̇ of the virtual robot: a non-finite ρ
         # means the virtual robot diverged (or was fed NaN), never published as a state
-        if not math.isfinite(out.rho) or not math.isfinite(out.q_d.sum()):
+        if not math.isfinite(out.rho + sum(out.q_d.tolist())):
             raise DvmcError(f"robot {self.id}: the virtual robot diverged at t={t:.3f} s "
                             f"(rho={out.rho}, q_d={out.q_d.tolist()})")
         self.last = out

@@ -53,7 +53,6 @@ from dvmc.kernels import (
     ROW_GOAL,
     ROW_GROUPS,
     ROW_POINTS,
-    ROW_TAU,
     SP_SIZE,
     integrate_kernel,
     mechanism_kernel,
@@ -149,20 +148,30 @@ class Observation(NamedTuple):
 class ControlOutput(NamedTuple):
     """Result of one cycle: ``q_d`` and the virtual mechanism's state at the cycle start.
 
-    ``forces`` maps component group → net force vector (3,) summed over the points it acts on
-    (``goal``, ``robot_avoidance``, ``human_avoidance``, ``human_damper``, ``table``); ``rho`` the
-    stall metric (eq. 5) over these groups; ``points`` (12, 3) virtual body points;
-    ``nearest_robot_m`` the distance from the tool to the closest foreign robot point.
+    :attr:`forces` maps component group → net force vector (3,) summed over the points it acts
+    on (``goal``, ``robot_avoidance``, ``priority_safety``, ``human_avoidance``, ``human_damper``,
+    ``table``: the active ones); ``rho`` the stall metric (eq. 5) over these groups; ``points``
+    (12, 3) virtual body points; ``nearest_robot_m`` the distance from the tool to the closest
+    foreign robot point; ``group_forces`` (6, 3) all groups in the order of
+    :data:`dvmc.kernels.GROUPS` and ``group_mask`` which of them are active (bit g: group g).
+    All arrays are read-only.
     """
 
     q_d: np.ndarray
     points: np.ndarray
     tool: np.ndarray
     goal: np.ndarray
-    forces: dict[str, np.ndarray]
     rho: float
     point_forces: np.ndarray
+    group_forces: np.ndarray
+    group_mask: int
     nearest_robot_m: float = math.inf
+
+    @property
+    def forces(self) -> dict[str, np.ndarray]:
+        """Net force (3,) of every active component group, by name."""
+        gf, mask = self.group_forces, self.group_mask
+        return {name: gf[g] for g, name in enumerate(GROUPS) if mask >> g & 1}
 
 
 def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
@@ -271,14 +280,16 @@ class VMController:
         tz = math.nan if obs.tool_table_z is None else float(obs.tool_table_z)
         return (qm, Q, hands, hv, bool(obs.goal_active), mode, tz, use_damper, use_twin)
 
-    def _run_kernel(self, poses, J, args: tuple, t: float) -> tuple[np.ndarray, float, int, float]:
+    def _run_kernel(self, poses, J, args: tuple, t: float, tau: np.ndarray
+                    ) -> tuple[np.ndarray, float, int, float]:
         qm, Q, hands, hv, ga, mode, tz, ud, ut = args
         out = np.empty((OUT_ROWS, 3))
         H1, H2, H3, H4, H5, H6 = poses
         vr = self.virtual
         rho, mask, nearest = mechanism_kernel(H1, H2, H3, H4, H5, H6, J, vr.q, vr.v, qm, Q, hands,
                                               hv, self._geo, self._sp, self._goal_vec, t, ga,
-                                              mode, tz, ud, ut, out)
+                                              mode, tz, ud, ut, out, tau)
+        out.setflags(write=False)  # every view handed out below is read-only
         return out, rho, mask, nearest
 
     @staticmethod
@@ -290,7 +301,8 @@ class VMController:
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Point forces (12, 3) of every virtual component and the per-group net forces, for the
         virtual robot's current velocity at the configuration of ``kin``."""
-        out, _, mask, _ = self._run_kernel(kin.poses, kin.J, self._kernel_args(obs), t)
+        out, _, mask, _ = self._run_kernel(kin.poses, kin.J, self._kernel_args(obs), t,
+                                           np.empty(NQ))
         return out[ROW_FORCES:ROW_FORCES + N_POINTS], self._groups(out, mask)
 
     def step(self, obs: Observation, t: float, dt: float) -> ControlOutput:
@@ -309,21 +321,23 @@ class VMController:
         for i in range(n):
             J = pin.computeJointJacobians(model, data, vr.q)
             oMi = data.oMi.tolist()
+            tau = np.empty(NQ)
             res = self._run_kernel(
                 (oMi[1].homogeneous, oMi[2].homogeneous, oMi[3].homogeneous,
-                 oMi[4].homogeneous, oMi[5].homogeneous, oMi[6].homogeneous), J, args, t + i * h)
-            out = res[0]
+                 oMi[4].homogeneous, oMi[5].homogeneous, oMi[6].homogeneous), J, args, t + i * h,
+                tau)
             if first is None:
                 first = res
-            a = pin.aba(model, data, vr.q, vr.v, out[ROW_TAU:ROW_TAU + 2].reshape(NQ))
+            a = pin.aba(model, data, vr.q, vr.v, tau)
             q_new, v_new = np.empty(NQ), np.empty(NQ)
             integrate_kernel(vr.q, vr.v, a, h, q_new, v_new)
             vr.q, vr.v = q_new, v_new
         out, rho, mask, nearest = first
+        q_d = vr.q.copy()
+        q_d.setflags(write=False)
         self.last = ControlOutput(
-            q_d=vr.q.copy(), points=out[ROW_POINTS:ROW_POINTS + N_POINTS],
-            tool=out[ROW_POINTS + TOOL_INDEX], goal=out[ROW_GOAL],
-            forces=self._groups(out, mask), rho=rho,
-            point_forces=out[ROW_FORCES:ROW_FORCES + N_POINTS], nearest_robot_m=nearest,
+            q_d, out[ROW_POINTS:ROW_POINTS + N_POINTS], out[ROW_POINTS + TOOL_INDEX],
+            out[ROW_GOAL], rho, out[ROW_FORCES:ROW_FORCES + N_POINTS],
+            out[ROW_GROUPS:ROW_GROUPS + len(GROUPS)], mask, nearest,
         )
         return self.last

@@ -33,6 +33,8 @@ class MessageError(DvmcError, ValueError):
 
 def check_finite(field: str, value: Any) -> float:
     """Return ``value`` as a float, raising :class:`ConfigError` if it is not a finite number."""
+    if type(value) is float and math.isfinite(value):  # the common case, cheaply
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
         raise ConfigError(field, value, "must be a number")
     v = float(value)

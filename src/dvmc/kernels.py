@@ -30,7 +30,8 @@ Layouts (all float64):
                  (0 linear, 1 minimum jerk);
 ``out`` (OUT_ROWS, 3) receives body points (rows 0-11), point forces (12-23), group forces
                  (24-29, in the order of :data:`GROUPS`), the joint torque (rows 30-31) and the
-                 moving goal's position ``x_g(t)`` (row 32).
+                 moving goal's position ``x_g(t)`` (row 32); ``tau_out`` (6,) the joint torque
+                 again, for Pinocchio's ABA.
 
 Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was active this cycle,
 ``nearest`` the distance from the tool to the closest foreign robot point (inf if none).
@@ -109,7 +110,7 @@ def points_kernel(H1, H2, H3, H4, H5, H6, geo, P):
 @njit(cache=True)
 def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel, geo, sp,
                      goal, t, goal_active, robot_mode, tool_table_z, use_damper, use_twin,
-                     out):
+                     out, tau_out):
     n_pts = geo.shape[0]
     P = out[ROW_POINTS:ROW_POINTS + n_pts]
     F = out[ROW_FORCES:ROW_FORCES + n_pts]
@@ -291,6 +292,7 @@ def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel
         if use_twin:
             tau -= sp[SP_TWIN_K] * (q[k] - q_meas[k])
         out[ROW_TAU + k // 3, k % 3] = tau
+        tau_out[k] = tau
 
     # ---- stall metric ρ = | ‖Σ f_g‖ - Σ ‖f_g‖ | over the active groups   (eq. 5)
     nx = ny = nz = tot = 0.0

@@ -72,6 +72,8 @@ def _arr(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _num(name: str, value: object) -> float:
+    if type(value) is float and math.isfinite(value):  # the common case, cheaply
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
         raise MessageError(f"{name}: not a number ({value!r:.60})")
     v = float(value)
@@ -81,6 +83,8 @@ def _num(name: str, value: object) -> float:
 
 
 def _int(name: str, value: object, minimum: int = 0) -> int:
+    if type(value) is int and value >= minimum:  # the common case, cheaply
+        return value
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise MessageError(f"{name}: not an integer ({value!r:.60})")
     if value < minimum:
@@ -125,12 +129,19 @@ class RobotState:
         The arrays are made read-only, as the validating constructor does. A receiver over a
         network always gets the validating constructor (:mod:`dvmc.transport.codec`)."""
         m = object.__new__(cls)
-        points.setflags(write=False)
-        tool.setflags(write=False)
-        for name, value in (("robot_id", robot_id), ("t", t), ("seq", seq), ("points", points),
-                            ("tool", tool), ("status", status), ("holding", holding),
-                            ("prioritised", prioritised)):
-            object.__setattr__(m, name, value)
+        if points.flags.writeable:
+            points.setflags(write=False)
+        if tool.flags.writeable:
+            tool.setflags(write=False)
+        st = object.__setattr__
+        st(m, "robot_id", robot_id)
+        st(m, "t", t)
+        st(m, "seq", seq)
+        st(m, "points", points)
+        st(m, "tool", tool)
+        st(m, "status", status)
+        st(m, "holding", holding)
+        st(m, "prioritised", prioritised)
         return m
 
 

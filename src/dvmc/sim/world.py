@@ -282,6 +282,7 @@ class World:
         self.collisions: list[CollisionEvent] = []
         self._in_contact: set[tuple[str, str]] = set()
         self.double_takes = 0
+        self.n_placed = 0
         self._last_holding: dict[str, int] = {}
 
         for s in scenario.robots:
@@ -396,6 +397,7 @@ class World:
             else:
                 self.cell_filled_by[cell] = b
                 self.block_cell[b] = cell
+                self.n_placed += 1
                 self.events.append((self.t, who, "placed", info))
                 return
         self.events.append((self.t, who, "dropped", info))
@@ -409,20 +411,23 @@ class World:
         for i in ids:
             a0, a1 = caps[i]
             low = np.minimum(a0[:, 2], a1[:, 2])[:-1] - CAPSULE_RADII[:-1]
-            tip = self._phys_points[i][11][2]
-            for k in np.flatnonzero(low < table_z - 1e-3):
-                self._contact(f"robot/{i}/{CAPSULE_NAMES[k]}", "table", low[k] - table_z,
-                              contacts)
+            tip = float(self._phys_points[i][11][2])
+            if low.min() < table_z - 1e-3:
+                for k in np.flatnonzero(low < table_z - 1e-3):
+                    self._contact(f"robot/{i}/{CAPSULE_NAMES[k]}", "table", low[k] - table_z,
+                                  contacts)
             if tip < table_z:
                 self._contact(f"robot/{i}/tool_tip", "table", tip - table_z, contacts)
         for x, i in enumerate(ids):
             for j in ids[x + 1:]:
                 ti, tj = self._phys_points[i][11], self._phys_points[j][11]
-                self.d_min_rr = min(self.d_min_rr, float(np.linalg.norm(ti - tj)))
+                self.d_min_rr = min(self.d_min_rr, math.dist(ti.tolist(), tj.tolist()))
                 a0, a1 = caps[i]
                 b0, b1 = caps[j]
                 gap = np.empty((len(CAPSULES), len(CAPSULES)))
                 capsule_gaps(a0, a1, CAPSULE_RADII, b0, b1, CAPSULE_RADII, gap)
+                if gap.min() >= 0.0:
+                    continue
                 for ka, kb in zip(*np.nonzero(gap < 0.0), strict=True):
                     self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}",
                                   f"robot/{j}/{CAPSULE_NAMES[kb]}", gap[ka, kb], contacts)
@@ -497,7 +502,7 @@ class World:
                 self._safety(check * self.dt)
             if k % log_every == 0:
                 rec.sample()
-            placed = int((self.block_cell >= 0).sum())
+            placed = self.n_placed
             if placed > n_placed:
                 n_placed = placed
                 last_progress_t = self.t

@@ -285,6 +285,10 @@ class InProcessBus:
 
     def advance_to(self, t: float) -> None:
         """Move the bus clock to ``t`` (non-decreasing) and deliver everything due by then."""
+        if type(t) is float and self._now <= t < math.inf:  # the per-cycle case, cheaply
+            self._now = t
+            self._deliver_due(t)
+            return
         if isinstance(t, bool) or not isinstance(t, int | float | np.floating | np.integer):
             raise ConfigError("t", t, "must be a number")
         t = float(t)
@@ -293,6 +297,9 @@ class InProcessBus:
         if t < self._now:
             raise ConfigError("t", t, f"must be >= the bus clock {self._now!r}")
         self._now = t
+        self._deliver_due(t)
+
+    def _deliver_due(self, t: float) -> None:
         pending = self._pending
         while pending and pending[0][0] <= t:
             _, _, sub, msg = heapq.heappop(pending)
