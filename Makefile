@@ -10,6 +10,7 @@ OUT    ?= results/demo
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev]'
+	$(BIN)/python -c "import dvmc.kernels"  # compile the numba kernels once, into __pycache__
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -20,6 +21,7 @@ lint: $(STAMP)
 	$(BIN)/lint-imports
 
 test: lint
+	$(BIN)/python -c "import dvmc.kernels"  # (re)compile the kernels before workers start
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)

@@ -184,6 +184,12 @@ class RobotAgent:
         self._foreign_dirty = True
         self._goal_was_active = True
         self._mode = (True, True)
+        self._holding = -1
+        self._z_tool: float | None = None
+        self._prioritised = False
+        self._dt = config.dt
+        self._supervisor_period = config.supervisor_period
+        self._state_period = config.state_period
         self._n_logged = 0
         self._state_topic = f"{RobotState.TOPIC}/{self.id}"
 
@@ -398,6 +404,25 @@ class RobotAgent:
                 vel[k] = 0.0
         return kps, vel
 
+    def _supervise(self, t: float, neg_msgs: list) -> None:
+        """The supervisor (every ``supervisor_period`` cycles): task, claims, negotiation, and
+        what the control cycles in between use of them (mode, held block, status)."""
+        tool = self.ctrl.virtual.kinematics().tool if self.last is None else self.last.tool
+        self._task(t, tool)
+        goal_active, avoid_active = True, True
+        if self.negotiator is not None:
+            goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
+            if goal_active and not self._goal_was_active:
+                self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
+        self._goal_was_active = goal_active
+        self._mode = (goal_active, avoid_active)
+        self._holding = holding = self.holding
+        self._z_tool = None
+        if holding >= 0 and (self.sequence is None or self.sequence.step != 5):
+            self._z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
+        self.status = self.current_status()
+        self._prioritised = self.negotiator is not None and self.negotiator.prioritised
+
     def step(self, t: float, q_measured: np.ndarray) -> np.ndarray:
         """One control cycle at time ``t`` with the arm at ``q_measured``; returns ``q_d``."""
         q_measured = np.asarray(q_measured, dtype=float)
@@ -407,45 +432,27 @@ class RobotAgent:
         neg_msgs, changed = self._drain(t)
         if changed:
             self._foreign_dirty = True
-        if self.cycle % 50 == 0:
+        cycle = self.cycle
+        if cycle % 50 == 0:
             self._expire(t)
-        tool = self.ctrl.virtual.kinematics().tool if self.last is None else self.last.tool
-        if self.cycle % self.config.supervisor_period == 0 or neg_msgs:
-            # the supervisor: task state machine, claims, negotiation (see the module docstring)
-            self._task(t, tool)
-            goal_active, avoid_active = True, True
-            if self.negotiator is not None:
-                goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
-                if goal_active and not self._goal_was_active:
-                    self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
-            self._goal_was_active = goal_active
-            self._mode = (goal_active, avoid_active)
-        else:
-            goal_active, avoid_active = self._mode
+        if cycle % self._supervisor_period == 0 or neg_msgs:
+            self._supervise(t, neg_msgs)
+        goal_active, avoid_active = self._mode
         hands, hand_vel = self.hand_arrays(t)
-        z_tool = None
-        holding = self.holding
-        if holding >= 0 and (self.sequence is None or self.sequence.step != 5):
-            z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
-        obs = Observation(
-            q_measured=q_measured, robot_points=self.foreign_points(), hands=hands,
-            hand_velocities=hand_vel, goal_active=goal_active,
-            robot_avoidance_active=avoid_active, tool_table_z=z_tool,
-        )
-        out = self.ctrl.step(obs, t, self.config.dt)
+        obs = Observation(q_measured, self.foreign_points(), hands, hand_vel, goal_active,
+                          avoid_active, self._z_tool)
+        out = self.ctrl.step(obs, t, self._dt)
         # every force, point and q_d stems from q and q̇ of the virtual robot: a non-finite ρ
         # means the virtual robot diverged (or was fed NaN), never published as a state
         if not math.isfinite(out.rho + sum(out.q_d.tolist())):
             raise DvmcError(f"robot {self.id}: the virtual robot diverged at t={t:.3f} s "
                             f"(rho={out.rho}, q_d={out.q_d.tolist()})")
         self.last = out
-        self.status = self.current_status()
-        if self.cycle % self.config.state_period == 0:
+        if cycle % self._state_period == 0:
             self.transport.publish(
                 self._state_topic,
-                RobotState.unchecked(self.id, float(t), self.cycle, out.points, out.tool,
-                                     self.status, holding,
-                                     self.negotiator is not None and self.negotiator.prioritised),
+                RobotState.unchecked(self.id, float(t), cycle, out.points, out.tool,
+                                     self.status, self._holding, self._prioritised),
             )
         self.cycle += 1
         return out.q_d

@@ -216,6 +216,8 @@ class VMController:
         self._geo[TOOL_INDEX, 4] = 0.0
         self._sp = _kernel_params(p, model)
         self._twin = p.virtual.twin_stiffness > 0
+        self._pin_model = model.model
+        self._substeps = p.virtual.substeps
         self._goal_vec = np.zeros(9)
         self._set_goal(MovingGoal(kin.tool, kin.tool, p.goal_speed, 0.0, p.time_law))
         self._target = kin.tool.copy()
@@ -313,26 +315,30 @@ class VMController:
         then semi-implicit Euler ``q̇ += h q̈; q += h q̇``.
         """
         vr = self.virtual
-        model, data = self.model.model, vr.data
-        n = vr.params.substeps
+        model, data = self._pin_model, vr.data
+        n = self._substeps
         h = dt / n
-        args = self._kernel_args(obs)
+        qm, Q, hands, hv, ga, mode, tz, ud, ut = self._kernel_args(obs)
+        geo, sp, goal = self._geo, self._sp, self._goal_vec
         first = None
         for i in range(n):
-            J = pin.computeJointJacobians(model, data, vr.q)
-            oMi = data.oMi.tolist()
+            q, v = vr.q, vr.v
+            J = pin.computeJointJacobians(model, data, q)
+            o = data.oMi.tolist()
+            out = np.empty((OUT_ROWS, 3))
             tau = np.empty(NQ)
-            res = self._run_kernel(
-                (oMi[1].homogeneous, oMi[2].homogeneous, oMi[3].homogeneous,
-                 oMi[4].homogeneous, oMi[5].homogeneous, oMi[6].homogeneous), J, args, t + i * h,
-                tau)
+            rho, mask, nearest = mechanism_kernel(
+                o[1].homogeneous, o[2].homogeneous, o[3].homogeneous, o[4].homogeneous,
+                o[5].homogeneous, o[6].homogeneous, J, q, v, qm, Q, hands, hv, geo, sp, goal,
+                t + i * h, ga, mode, tz, ud, ut, out, tau)
             if first is None:
-                first = res
-            a = pin.aba(model, data, vr.q, vr.v, tau)
+                first = out, rho, mask, nearest
+            a = pin.aba(model, data, q, v, tau)
             q_new, v_new = np.empty(NQ), np.empty(NQ)
-            integrate_kernel(vr.q, vr.v, a, h, q_new, v_new)
+            integrate_kernel(q, v, a, h, q_new, v_new)
             vr.q, vr.v = q_new, v_new
         out, rho, mask, nearest = first
+        out.setflags(write=False)  # every view handed out below is read-only
         q_d = vr.q.copy()
         q_d.setflags(write=False)
         self.last = ControlOutput(

@@ -42,7 +42,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+
+# Every kernel is compiled once, eagerly, for one signature: inputs as read-only arrays of any
+# layout (a writable or a read-only message array converts to it without a copy), outputs as
+# writable C arrays. One signature means no second compilation in the middle of a run (the
+# multi-process runtime's agents would miss cycles); ``cache=True`` keeps the machine code in
+# ``__pycache__`` (``make`` compiles it once after installing).
+_R1 = types.Array(types.float64, 1, "A", readonly=True)
+_R2 = types.Array(types.float64, 2, "A", readonly=True)
+_R3 = types.Array(types.float64, 3, "A", readonly=True)
+_W1 = types.Array(types.float64, 1, "C")
+_W2 = types.Array(types.float64, 2, "C")
+_F = types.float64
+_B = types.boolean
 
 GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
           "table")
@@ -101,13 +114,15 @@ def _body_points(H1, H2, H3, H4, H5, H6, geo, P):
             P[i, a] = Hj[a, 0] * ox + Hj[a, 1] * oy + Hj[a, 2] * oz + Hj[a, 3]
 
 
-@njit(cache=True)
+@njit(types.void(_R2, _R2, _R2, _R2, _R2, _R2, _R2, _W2), cache=True)
 def points_kernel(H1, H2, H3, H4, H5, H6, geo, P):
     """The body points alone (the world's view of a physical arm), into ``P`` (12, 3)."""
     _body_points(H1, H2, H3, H4, H5, H6, geo, P)
 
 
-@njit(cache=True)
+@njit(types.Tuple((_F, types.int64, _F))(
+    _R2, _R2, _R2, _R2, _R2, _R2, _R2, _R1, _R1, _R1, _R2, _R3, _R3, _R2, _R1, _R1, _F, _B,
+    types.int64, _F, _B, _B, _W2, _W1), cache=True)
 def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel, geo, sp,
                      goal, t, goal_active, robot_mode, tool_table_z, use_damper, use_twin,
                      out, tau_out):
@@ -306,7 +321,7 @@ def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel
     return rho, mask, math.sqrt(nearest2)
 
 
-@njit(cache=True)
+@njit(types.void(_R1, _R1, _F, _R1, _R1, _R1, _F, _W1, _W1), cache=True)
 def servo_kernel(q, q_d, gain, v_max, q_lo, q_hi, dt, q_new, dq):
     """One step of :class:`~dvmc.robot.PositionServoArm`:
     ``v = clip(gain (q_d - q), ±v_max)``, ``q' = clip(q + v dt, q_lo, q_hi)``,
@@ -318,7 +333,7 @@ def servo_kernel(q, q_d, gain, v_max, q_lo, q_hi, dt, q_new, dq):
         q_new[k] = qn
 
 
-@njit(cache=True)
+@njit(types.void(_R1, _R1, _R1, _F, _W1, _W1), cache=True)
 def integrate_kernel(q, v, a, h, q_new, v_new):
     """Semi-implicit Euler: ``q̇' = q̇ + h q̈``, ``q' = q + h q̇'`` (into ``q_new``, ``v_new``)."""
     for k in range(q.shape[0]):
@@ -356,7 +371,7 @@ def _segment_distance(a0, a1, b0, b1):
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@njit(cache=True)
+@njit(types.void(_R2, _R2, _R1, _R2, _R2, _R1, _W2), cache=True)
 def capsule_gaps(a0, a1, ra, b0, b1, rb, gaps):
     """Surface gaps ``dist(seg a_i, seg b_j) - ra_i - rb_j`` of two capsule sets into ``gaps``
     (na, nb); negative means penetration. ``a0, a1`` (na, 3) segment ends, ``ra`` (na,)."""

@@ -7,11 +7,12 @@ Each cycle of ``dt`` the world
 2. steps every robot agent with its own arm's measured joints (the only thing it gets from the
    world directly, standing for the arm's hardware interface) and sends the returned ``q_d`` to
    that arm's position servo;
-3. reads the robots' published states to attach a block to a tool that reports holding it (if the
-   physical tool really is at the block) and to drop it where the tool releases it;
-4. every ``collision_check_period`` cycles, checks the physical arms for contact (capsules around
-   the links, between robots and against the table) and records tool-to-tool distances;
-5. logs a sample at ``log_rate_hz``.
+3. every ``collision_check_period`` cycles (the world's physical sampling, 100 Hz by default)
+   reads the robots' latest published states to attach a block to a tool that reports holding it
+   (if the physical tool really is at the block) and to drop it where the tool releases it,
+   checks the physical arms for contact (capsules around the links, between robots and against
+   the table) and records tool-to-tool distances;
+4. logs a sample at ``log_rate_hz``.
 
 Link capsules (segments between consecutive body points of :mod:`dvmc.robot`, radius in m):
 shoulder 0–1 (0.06), upper arm 1–4 (0.055), forearm 4–8 (0.045), wrist 8–9 and 9–10 (0.045),
@@ -493,10 +494,9 @@ class World:
         n_placed = 0
         for k in range(n_max):
             self.step()
-            if k % check == 0:
+            if k % check == 0:  # the world's physical sampling: points, blocks, safety
                 self._update_physical_points()
-            self._blocks()
-            if k % check == 0:
+                self._blocks()
                 for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
                     self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
                 self._safety(check * self.dt)

@@ -38,6 +38,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -224,6 +225,9 @@ class InProcessBus:
             raise ConfigError("start_time", start_time, "must be a finite number")
         self._now = float(start_time)
         self._immediate = self._latency == 0.0 and self._jitter == 0.0 and self._drop == 0.0
+        # a fixed latency delivers in publication order: a FIFO queue does what the heap does
+        self._fixed = self._latency > 0.0 and self._jitter == 0.0 and self._drop == 0.0
+        self._fifo: deque[tuple[float, InProcessSubscription, Message]] = deque()
 
         self._endpoints: dict[str, InProcessEndpoint] = {}
         self._subscriptions: list[InProcessSubscription] = []
@@ -265,7 +269,7 @@ class InProcessBus:
             published=self._published,
             delivered=self._delivered,
             dropped=self._dropped,
-            pending=len(self._pending),
+            pending=len(self._pending) + len(self._fifo),
             discarded=self._discarded,
         )
 
@@ -300,6 +304,14 @@ class InProcessBus:
         self._deliver_due(t)
 
     def _deliver_due(self, t: float) -> None:
+        fifo = self._fifo
+        while fifo and fifo[0][0] <= t:
+            _, sub, msg = fifo.popleft()
+            if sub._closed:
+                self._discarded += 1
+            else:
+                sub._queue.append(msg)
+                self._delivered += 1
         pending = self._pending
         while pending and pending[0][0] <= t:
             _, _, sub, msg = heapq.heappop(pending)
@@ -330,6 +342,13 @@ class InProcessBus:
                     sub._queue.append(msg)
                     n += 1
             self._delivered += n
+            return
+        if self._fixed:
+            due = self._now + self._latency
+            fifo = self._fifo
+            for sub in routes:
+                if sub._endpoint is not source or source._echo:
+                    fifo.append((due, sub, msg))
             return
         targets = [s for s in routes if s._endpoint is not source or source._echo]
         if not targets:
