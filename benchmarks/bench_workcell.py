@@ -2,7 +2,10 @@
 
 Runs the two-robot task (Scenario A, the paper's "Medium" parameters, 500 Hz control, every
 robot an agent on the in-process bus) for a fixed simulated horizon, several times, and prints
-the median and p99 of the real-time factor and of the wall time per 2 ms cycle.
+the median and p99 of the real-time factor and of the wall time per 2 ms cycle. A short warm-up
+run first loads the compiled kernels (numba cache), so the figures are the steady state. The
+real-time factor counts the whole loop (every agent, the arms, blocks, safety checks, logging);
+the per-cycle time only ``World.step`` (every agent's control step and the arms).
 
     .venv/bin/python benchmarks/bench_workcell.py [--robots 2] [--horizon 20] [--repeats 3]
 """
@@ -24,6 +27,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     factors, cycle_us = [], []
+    World(default_scenario(robots=args.robots, seed=99, max_time_s=0.5)).run()  # warm-up
     for k in range(args.repeats):
         sc = default_scenario(robots=args.robots, seed=k, max_time_s=args.horizon)
         world = World(sc)

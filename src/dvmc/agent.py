@@ -165,6 +165,8 @@ class RobotAgent:
             "negotiation": transport.subscribe("negotiation"),
             "hand": transport.subscribe(HandObservation.TOPIC),
         }
+        self._sub_state, self._sub_claim = self._subs["state"], self._subs["claim"]
+        self._sub_negotiation, self._sub_hand = self._subs["negotiation"], self._subs["hand"]
         self.negotiator = negotiator
         self.neighbours: dict[int, _Neighbour] = {}
         self.hands: dict[int, _Hand] = {}
@@ -196,7 +198,7 @@ class RobotAgent:
     # ---------------------------------------------------------------- messages
     def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
         changed = False
-        for msg in self._subs["state"].drain():
+        for msg in self._sub_state.drain():
             if not isinstance(msg, RobotState):
                 self.dropped_messages += 1
                 continue
@@ -211,7 +213,7 @@ class RobotAgent:
             nb.t_heard = t
             self.heard[nb.agent_id] = t
             changed = True
-        for msg in self._subs["claim"].drain():
+        for msg in self._sub_claim.drain():
             try:
                 self.book.ingest(msg)
             except (MessageError, ConfigError) as exc:
@@ -219,7 +221,7 @@ class RobotAgent:
                 log.warning("robot %d dropped a bad claim: %s", self.id, exc)
                 continue
             self.heard[msg.agent_id] = max(self.heard.get(msg.agent_id, t), t)
-        for msg in self._subs["hand"].drain():
+        for msg in self._sub_hand.drain():
             if not isinstance(msg, HandObservation):
                 self.dropped_messages += 1
                 log.warning("robot %d dropped a malformed hand observation: %r", self.id,
@@ -237,8 +239,9 @@ class RobotAgent:
             if old is not None:
                 vel = (msg.keypoints - old.obs.keypoints) / (msg.t_capture - old.obs.t_capture)
             self.hands[msg.human_id] = _Hand(msg, vel, t)
-        neg = [m for m in self._subs["negotiation"].drain()
-               if isinstance(m, NegotiationBid | PriorityRelease)]
+        neg = self._sub_negotiation.drain()
+        if neg:
+            neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
         return neg, changed
 
     def _expire(self, t: float) -> None:
@@ -438,8 +441,9 @@ class RobotAgent:
         if cycle % self._supervisor_period == 0 or neg_msgs:
             self._supervise(t, neg_msgs)
         goal_active, avoid_active = self._mode
-        hands, hand_vel = self.hand_arrays(t)
-        obs = Observation(q_measured, self.foreign_points(), hands, hand_vel, goal_active,
+        hands, hand_vel = self.hand_arrays(t) if self.hands else (_NO_HANDS, None)
+        obs = Observation(q_measured, self._foreign if not self._foreign_dirty
+                          else self.foreign_points(), hands, hand_vel, goal_active,
                           avoid_active, self._z_tool)
         out = self.ctrl.step(obs, t, self._dt)
         # every force, point and q_d stems from q and q̇ of the virtual robot: a non-finite ρ

@@ -339,7 +339,7 @@ class VMController:
             vr.q, vr.v = q_new, v_new
         out, rho, mask, nearest = first
         out.setflags(write=False)  # every view handed out below is read-only
-        q_d = vr.q.copy()
+        q_d = vr.q  # a fresh array every step (never changed in place): shared, read-only
         q_d.setflags(write=False)
         self.last = ControlOutput(
             q_d, out[ROW_POINTS:ROW_POINTS + N_POINTS], out[ROW_POINTS + TOOL_INDEX],

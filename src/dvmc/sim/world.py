@@ -37,7 +37,7 @@ import numpy as np
 from dvmc.agent import AgentConfig, RobotAgent
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
-from dvmc.kernels import capsule_gaps
+from dvmc.kernels import GROUPS, capsule_gaps
 from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
 from dvmc.metrics import protective_separation_distance
 from dvmc.negotiation import Negotiator
@@ -51,6 +51,7 @@ log = logging.getLogger(__name__)
 
 CAPSULES = np.array([[0, 1], [1, 4], [4, 8], [8, 9], [9, 10], [10, 11]])
 CAPSULE_RADII = np.array([0.06, 0.055, 0.045, 0.045, 0.045, 0.03])
+_CAP0, _CAP1 = CAPSULES[:, 0].copy(), CAPSULES[:, 1].copy()
 CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool")
 GRASP_TOLERANCE_M = 0.025
 HAND_KEYPOINT_RADIUS = 0.01  # a hand keypoint is a 1 cm sphere for contact checks
@@ -163,6 +164,12 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
                       rest_position=rest_position(spec, lay), negotiator=negotiator)
 
 
+_NO_FORCES = np.zeros((len(GROUPS), 3))
+#: _ACTIVE[mask] (6, 1): 1 for the groups whose bit is set in a ControlOutput.group_mask
+_ACTIVE = np.array([[[float(m >> g & 1)] for g in range(len(GROUPS))]
+                    for m in range(1 << len(GROUPS))])
+
+
 class InProcessDriver:
     """Drives an arm from an agent running in this process (the agent's hardware interface)."""
 
@@ -183,7 +190,8 @@ class InProcessDriver:
             "target": a.ctrl.target,
             "q_d": None if out is None else out.q_d,
             "rho": 0.0 if out is None else out.rho,
-            "forces": {} if out is None else out.forces,
+            # (6, 3) in the order of _Recorder.GROUPS (= dvmc.kernels.GROUPS), inactive ones 0
+            "forces": _NO_FORCES if out is None else _ACTIVE[out.group_mask] * out.group_forces,
             "status": a.status.value,
             "prioritised": bool(neg is not None and neg.prioritised),
             "yielding": bool(neg is not None and neg.yielding),
@@ -245,7 +253,7 @@ class RemoteDriver:
         return {
             "goal": None, "target": None if st is None else st.tool,
             "q_d": None if self.target is None else self.target.q_d,
-            "rho": math.nan, "forces": {},
+            "rho": math.nan, "forces": _NO_FORCES,
             "status": "idle" if st is None else st.status.value,
             "prioritised": bool(st is not None and st.prioritised), "yielding": False,
         }
@@ -405,7 +413,7 @@ class World:
 
     def _safety(self, dt_check: float) -> None:
         ids = list(self.models)
-        caps = {i: (self._phys_points[i][CAPSULES[:, 0]], self._phys_points[i][CAPSULES[:, 1]])
+        caps = {i: (self._phys_points[i][_CAP0], self._phys_points[i][_CAP1])
                 for i in ids}  # capsule gaps: dvmc.kernels.capsule_gaps (= segment_distances)
         table_z = self.layout.grid.center[2]
         contacts: set[tuple[str, str]] = set()
@@ -550,8 +558,7 @@ class World:
 class _Recorder:
     """Time series sampled at the log rate (see :mod:`dvmc.sim.output` for the format)."""
 
-    GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
-              "table")
+    GROUPS = GROUPS  # the controller's component groups, in its order
 
     def __init__(self, world: World) -> None:
         self.w = world
@@ -574,7 +581,7 @@ class _Recorder:
             targets.append(nan3 if v["target"] is None else v["target"])
             qds.append(w.arms[rid].q.copy() if v["q_d"] is None else v["q_d"])
             rho.append(v["rho"])
-            forces.append(np.array([v["forces"].get(g, np.zeros(3)) for g in self.GROUPS]))
+            forces.append(v["forces"])
             st.append(_STATUS_CODES[v["status"]])
             pri.append(v["prioritised"])
             yld.append(v["yielding"])
