@@ -294,8 +294,11 @@ def test_garbage_on_every_key_keeps_every_process_running(tmp_path):
     run_id = f"tg{uuid.uuid4().hex[:10]}"
     listen = resolve_listen_endpoint("tcp/127.0.0.1:0")
     out = tmp_path / "out"
-    p = _dvmc("launch", "--robots", "2", "--max-time", "6", "--out", str(out), "--run-id",
-              run_id, "--listen", listen, "--timeout", str(LAUNCH_TIMEOUT_S - 30))
+    # real-time mode: the run lasts 6 s of wall time however fast lockstep would be, so the
+    # garbage below arrives while every process is running
+    p = _dvmc("launch", "--robots", "2", "--mode", "realtime", "--max-time", "6", "--out",
+              str(out), "--run-id", run_id, "--listen", listen, "--timeout",
+              str(LAUNCH_TIMEOUT_S - 30))
     rng = np.random.default_rng(7)
     try:
         with ZenohTransport("garbage", zenoh_config(run_id=run_id, connect=[listen])) as g:
