@@ -105,7 +105,7 @@ class StallDetector:
 
 
 class OwnInfo(NamedTuple):
-    """A robot's own situation, given to its negotiator each cycle."""
+    """A robot's own situation, given to its negotiator at each supervisor tick."""
 
     rho: float
     resting: bool
