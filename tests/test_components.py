@@ -25,9 +25,7 @@ from dvmc.components import (
     PlaneBarrier,
     TanhSpring,
     UnilateralSaturatingDamper,
-    cross3,
     stall_metric,
-    stall_metric_unchecked,
 )
 from dvmc.errors import ConfigError
 
@@ -470,8 +468,6 @@ def test_stall_metric_closed_forms() -> None:
     rho = stall_metric(batch)
     assert rho.shape == (3,)
     np.testing.assert_allclose(rho, [40.0, 2.0, 0.0])
-    for forces, r in zip(batch, rho, strict=True):
-        assert stall_metric_unchecked(forces) == pytest.approx(r)
 
 
 def test_stall_metric_random_properties() -> None:
@@ -486,8 +482,6 @@ def test_stall_metric_random_properties() -> None:
     c, s = math.cos(0.7), math.sin(0.7)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(stall_metric(f @ R.T), rho)
-    for i in range(7):
-        assert stall_metric_unchecked(f[i]) == pytest.approx(rho[i], rel=1e-12)
     # 2-D batches (robots × time samples)
     assert stall_metric(f.reshape(7, 1, 5, 3)).shape == (7, 1)
 
@@ -502,12 +496,6 @@ def test_stall_metric_bad_input() -> None:
     with pytest.raises(ConfigError) as exc:
         stall_metric(np.array([[1.0, NAN, 0.0]]))
     _assert_config_error(exc, "forces", None)
-
-
-def test_cross3_matches_numpy() -> None:
-    rng = _rng(17)
-    for a, b in rng.normal(size=(10, 2, 3)):
-        np.testing.assert_allclose(cross3(a, b), np.cross(a, b), rtol=1e-12, atol=1e-15)
 
 
 # --------------------------------------------------------------------------- ConfigError

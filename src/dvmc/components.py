@@ -280,8 +280,6 @@ class MovingGoal:
         delta.setflags(write=False)
         object.__setattr__(self, "_delta", delta)
         object.__setattr__(self, "_T", math.sqrt(float(delta @ delta)) / self.speed)
-        object.__setattr__(self, "_start_l", tuple(start.tolist()))
-        object.__setattr__(self, "_delta_l", tuple(delta.tolist()))
 
     @property
     def duration(self) -> float:
@@ -330,12 +328,6 @@ class MovingGoal:
         """``ẋ_g(t) = ṡ(t)·(x_goal - x_EE(0))`` (3,)."""
         return self._s_sdot(t)[1] * self._delta
 
-    def state_floats(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """:meth:`state` as plain float triples (hot path)."""
-        s, sd = self._s_sdot(t)
-        (x0, y0, z0), (dx, dy, dz) = self._start_l, self._delta_l
-        return (x0 + s * dx, y0 + s * dy, z0 + s * dz), (sd * dx, sd * dy, sd * dz)
-
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity of the moving goal at ``t``."""
         s, sd = self._s_sdot(t)
@@ -344,26 +336,6 @@ class MovingGoal:
     def settled(self, t: float) -> bool:
         """True once ``t ≥ t0 + T`` (the filtered goal has reached ``x_goal``)."""
         return t >= self.t0 + self._T
-
-
-def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors (cheaper than ``np.cross`` for one pair)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def stall_metric_unchecked(forces) -> float:
-    """:func:`stall_metric` of one robot's few component forces (an iterable of (3,) vectors),
-    without validation, in plain floats (hot path)."""
-    nx = ny = nz = tot = 0.0
-    for f in forces:
-        x, y, z = f.tolist()
-        nx += x
-        ny += y
-        nz += z
-        tot += math.sqrt(x * x + y * y + z * z)
-    return abs(math.sqrt(nx * nx + ny * ny + nz * nz) - tot)
 
 
 def stall_metric(forces: np.ndarray) -> np.ndarray:
