@@ -134,3 +134,39 @@ def test_body_points_are_the_kinematics_points(ur5: UR5Model) -> None:
         q = Q_HOME + rng.normal(scale=0.8, size=NQ)
         np.testing.assert_allclose(ur5.body_points(data, q), ur5.kinematics(data, q).points,
                                    rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("kw", "field"),
+    [
+        ({"robot_points": np.zeros((4, 2))}, "robot_points"),
+        ({"robot_points": np.zeros(3)}, "robot_points"),
+        ({"hands": np.zeros((1, 0, 3))}, "hands"),
+        ({"hands": np.zeros((1, 21, 2))}, "hands"),
+        ({"hands": np.zeros((1, 21, 3)), "hand_velocities": np.zeros((1, 20, 3))},
+         "hand_velocities"),
+        ({"robot_points": np.array([[0.4, np.nan, 0.2]])}, "robot_points"),
+        ({"hands": np.full((1, 21, 3), np.inf)}, "hands"),
+        ({"tool_table_z": float("nan")}, "tool_table_z"),
+    ],
+)
+def test_malformed_observations_are_refused_naming_the_field(ur5: UR5Model, kw, field) -> None:
+    """The compiled kernel does no bounds checks: shapes are checked before it runs, and a
+    non-finite result is traced back to the observation field that caused it."""
+    from dvmc.errors import ConfigError
+
+    ctrl = VMController(ur5, Q_HOME)
+    q_before = ctrl.virtual.q.copy()
+    with pytest.raises(ConfigError) as exc:
+        ctrl.step(Observation(q_measured=Q_HOME.copy(), **kw), 0.0, 0.002)
+    assert exc.value.field == field and field in str(exc.value)
+    if "nan" not in repr(kw) and "inf" not in repr(kw):
+        np.testing.assert_array_equal(ctrl.virtual.q, q_before)  # refused before any step
+
+
+def test_integer_points_are_accepted_as_floats(ur5: UR5Model) -> None:
+    ctrl = VMController(ur5, Q_HOME)
+    far = np.array([[3, 3, 3]])  # an int array, far away
+    out = ctrl.step(Observation(q_measured=Q_HOME.copy(), robot_points=far), 0.0, 0.002)
+    assert "robot_avoidance" in out.forces
+    assert out.nearest_robot_m == pytest.approx(float(np.linalg.norm(far[0] - out.tool)))

@@ -42,7 +42,14 @@ from dvmc.components import (
     TanhSpring,
     UnilateralSaturatingDamper,
 )
-from dvmc.errors import ConfigError, as_points, as_vector, check_finite, check_positive
+from dvmc.errors import (
+    ConfigError,
+    DvmcError,
+    as_points,
+    as_vector,
+    check_finite,
+    check_positive,
+)
 from dvmc.kernels import (
     GROUPS,
     OUT_ROWS,
@@ -174,6 +181,19 @@ class ControlOutput(NamedTuple):
         return {name: gf[g] for g, name in enumerate(GROUPS) if mask >> g & 1}
 
 
+def _f64(name: str, a, ndim: int) -> np.ndarray:
+    """``a`` as a float64 array of ``ndim`` dimensions whose last axis is 3 (no copy if it is)."""
+    if type(a) is not np.ndarray or a.dtype != np.float64:
+        try:
+            a = np.asarray(a, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(name, repr(a)[:60], "must be a numeric array") from exc
+    if a.ndim != ndim or (ndim > 1 and a.shape[-1] != 3):
+        want = {1: "(6,)", 2: "(M, 3)", 3: "(H, K, 3)"}[ndim]
+        raise ConfigError(name, a.shape, f"must be shaped {want}")
+    return a
+
+
 def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
     """The constant parameter vector of :func:`dvmc.kernels.mechanism_kernel` (``SP_*``)."""
     sp = np.zeros(SP_SIZE)
@@ -261,17 +281,26 @@ class VMController:
 
     # ------------------------------------------------------------------ the mechanism
     def _kernel_args(self, obs: Observation) -> tuple:
-        """The observation-dependent arguments of :func:`dvmc.kernels.mechanism_kernel`."""
+        """The observation-dependent arguments of :func:`dvmc.kernels.mechanism_kernel`.
+
+        Shapes and dtypes are checked here (the compiled kernel does no bounds checking); NaN is
+        caught after the kernel, by :meth:`_refuse_non_finite`."""
         p = self.params
-        Q = obs.robot_points
+        Q = _f64("robot_points", obs.robot_points, 2)
         mode = ROBOT_OFF
         if p.robot_avoidance is not None and len(Q):
             if obs.robot_avoidance_active:
                 mode = ROBOT_FULL
             elif p.priority_safety is not None:
                 mode = ROBOT_SAFETY
-        hands = obs.hands
+        hands = _f64("hands", obs.hands, 3)
+        if len(hands) and hands.shape[1] == 0:
+            raise ConfigError("hands", hands.shape, "must have at least one keypoint per hand")
         hv = obs.hand_velocities
+        if hv is not None:
+            hv = _f64("hand_velocities", hv, 3)
+            if hv.shape != hands.shape:
+                raise ConfigError("hand_velocities", hv.shape, f"must match hands {hands.shape}")
         use_damper = p.human_damper is not None and hv is not None and len(hands) > 0
         if not use_damper:
             hv = hands
@@ -279,8 +308,24 @@ class VMController:
         use_twin = self._twin and qm is not None
         if qm is None:
             qm = self.virtual.q
-        tz = math.nan if obs.tool_table_z is None else float(obs.tool_table_z)
+        else:
+            qm = _f64("q_measured", qm, 1)
+            if qm.shape != (NQ,):
+                raise ConfigError("q_measured", qm.shape, f"must be ({NQ},)")
+        tz = math.nan  # the kernel's "no override"
+        if obs.tool_table_z is not None:
+            tz = check_finite("tool_table_z", obs.tool_table_z)
         return (qm, Q, hands, hv, bool(obs.goal_active), mode, tz, use_damper, use_twin)
+
+    def _refuse_non_finite(self, obs: Observation) -> None:
+        """A non-finite ρ: name the observation field that caused it (or the virtual state)."""
+        for name in ("q_measured", "robot_points", "hands", "hand_velocities", "tool_table_z"):
+            value = getattr(obs, name)
+            if value is not None and not np.all(np.isfinite(np.asarray(value, dtype=float))):
+                raise ConfigError(name, "array" if np.ndim(value) else value,
+                                  "must be finite (NaN or inf in the observation)")
+        raise DvmcError(f"the virtual robot's state is not finite (q={self.virtual.q.tolist()}, "
+                        f"q̇={self.virtual.v.tolist()}): the virtual mechanism diverged")
 
     def _run_kernel(self, poses, J, args: tuple, t: float, tau: np.ndarray
                     ) -> tuple[np.ndarray, float, int, float]:
@@ -338,6 +383,8 @@ class VMController:
             integrate_kernel(q, v, a, h, q_new, v_new)
             vr.q, vr.v = q_new, v_new
         out, rho, mask, nearest = first
+        if not math.isfinite(rho):
+            self._refuse_non_finite(obs)
         out.setflags(write=False)  # every view handed out below is read-only
         q_d = vr.q  # a fresh array every step (never changed in place): shared, read-only
         q_d.setflags(write=False)
