@@ -181,8 +181,14 @@ class ControlOutput(NamedTuple):
         return {name: gf[g] for g, name in enumerate(GROUPS) if mask >> g & 1}
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _f64(name: str, a, ndim: int) -> np.ndarray:
     """``a`` as a float64 array of ``ndim`` dimensions whose last axis is 3 (no copy if it is)."""
+    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == ndim and (
+            ndim == 1 or a.shape[-1] == 3):
+        return a  # the per-cycle case
     if type(a) is not np.ndarray or a.dtype != np.float64:
         try:
             a = np.asarray(a, dtype=float)
