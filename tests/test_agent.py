@@ -38,3 +38,50 @@ def test_silent_neighbour_claims_released_but_held_block_stays_used():
     assert "lease_expired" in kinds and "block_stranded" in kinds
     # and its last known body points are still avoided (not forgotten)
     assert len(agent.foreign_points()) == 12
+
+
+# ------------------------------------------------------------------ the two rates
+
+
+def test_supervisor_period_must_be_a_positive_integer() -> None:
+    import pytest
+
+    from dvmc.agent import AgentConfig
+    from dvmc.errors import ConfigError
+
+    for bad in (0, -2, 1.5, True, "5"):
+        with pytest.raises(ConfigError) as exc:
+            AgentConfig(robot_id=1, supervisor_period=bad)
+        assert exc.value.field == "supervisor_period"
+
+
+def test_supervisor_every_cycle_or_at_100_hz_gives_the_same_task_outcome() -> None:
+    """The supervisor's rate (task, claims, negotiation) changes timings by a few ms, never the
+    outcome: both place all blocks without collision, in nearly the same time; and the slower
+    supervisor really runs less often."""
+    import dataclasses
+
+    from dvmc.sim import World, default_scenario
+
+    results = {}
+    for period in (1, 5):
+        world = World(default_scenario(robots=2, seed=3, max_time_s=120.0))
+        calls = {"n": 0}
+        for agent in world.agents.values():
+            agent.config = dataclasses.replace(agent.config, supervisor_period=period)
+            agent._supervisor_period = period
+            task = agent._task
+
+            def counted(t, tool, task=task):
+                calls["n"] += 1
+                return task(t, tool)
+
+            agent._task = counted
+        res = world.run()
+        results[period] = (res, calls["n"] / (2 * round(res.t_end / world.dt)))
+    for res, _ in results.values():
+        assert res.blocks_placed == 16 and not res.collisions and res.double_takes == 0
+    t1, t5 = results[1][0].completion_time_s, results[5][0].completion_time_s
+    assert abs(t1 - t5) < 0.1 * t1
+    assert abs(results[1][1] - 1.0) < 1e-3  # every cycle
+    assert 0.2 <= results[5][1] < 0.25  # every 5th cycle (plus negotiation messages)
