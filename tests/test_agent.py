@@ -72,7 +72,7 @@ def test_supervisor_every_cycle_or_at_100_hz_gives_the_same_task_outcome() -> No
             agent._supervisor_period = period
             task = agent._task
 
-            def counted(t, tool, task=task):
+            def counted(t, tool, task=task, calls=calls):
                 calls["n"] += 1
                 return task(t, tool)
 
