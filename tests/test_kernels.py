@@ -160,8 +160,7 @@ def test_malformed_observations_are_refused_naming_the_field(ur5: UR5Model, kw, 
     with pytest.raises(ConfigError) as exc:
         ctrl.step(Observation(q_measured=Q_HOME.copy(), **kw), 0.0, 0.002)
     assert exc.value.field == field and field in str(exc.value)
-    if "nan" not in repr(kw) and "inf" not in repr(kw):
-        np.testing.assert_array_equal(ctrl.virtual.q, q_before)  # refused before any step
+    np.testing.assert_array_equal(ctrl.virtual.q, q_before)  # refused before the state moved
 
 
 def test_integer_points_are_accepted_as_floats(ur5: UR5Model) -> None:

@@ -159,14 +159,10 @@ class RobotAgent:
         self.book = ClaimBook(settle_s=claim_settle_s)
         self.selector = TaskSelector(self.agent_id, assignment, order)
         self.transport = transport
-        self._subs = {
-            "state": transport.subscribe(RobotState.TOPIC),
-            "claim": transport.subscribe(Claim.TOPIC),
-            "negotiation": transport.subscribe("negotiation"),
-            "hand": transport.subscribe(HandObservation.TOPIC),
-        }
-        self._sub_state, self._sub_claim = self._subs["state"], self._subs["claim"]
-        self._sub_negotiation, self._sub_hand = self._subs["negotiation"], self._subs["hand"]
+        self._sub_state = transport.subscribe(RobotState.TOPIC)
+        self._sub_claim = transport.subscribe(Claim.TOPIC)
+        self._sub_negotiation = transport.subscribe("negotiation")
+        self._sub_hand = transport.subscribe(HandObservation.TOPIC)
         self.negotiator = negotiator
         self.neighbours: dict[int, _Neighbour] = {}
         self.hands: dict[int, _Hand] = {}
@@ -441,9 +437,8 @@ class RobotAgent:
         if cycle % self._supervisor_period == 0 or neg_msgs:
             self._supervise(t, neg_msgs)
         goal_active, avoid_active = self._mode
-        hands, hand_vel = self.hand_arrays(t) if self.hands else (_NO_HANDS, None)
-        obs = Observation(q_measured, self._foreign if not self._foreign_dirty
-                          else self.foreign_points(), hands, hand_vel, goal_active,
+        hands, hand_vel = self.hand_arrays(t)
+        obs = Observation(q_measured, self.foreign_points(), hands, hand_vel, goal_active,
                           avoid_active, self._z_tool)
         out = self.ctrl.step(obs, t, self._dt)
         # every force, point and q_d stems from q and q̇ of the virtual robot: a non-finite ρ

@@ -177,8 +177,11 @@ class ControlOutput(NamedTuple):
     @property
     def forces(self) -> dict[str, np.ndarray]:
         """Net force (3,) of every active component group, by name."""
-        gf, mask = self.group_forces, self.group_mask
-        return {name: gf[g] for g, name in enumerate(GROUPS) if mask >> g & 1}
+        return _active_groups(self.group_forces, self.group_mask)
+
+
+def _active_groups(group_forces: np.ndarray, mask: int) -> dict[str, np.ndarray]:
+    return {name: group_forces[g] for g, name in enumerate(GROUPS) if mask >> g & 1}
 
 
 _F64 = np.dtype(np.float64)
@@ -345,10 +348,6 @@ class VMController:
         out.setflags(write=False)  # every view handed out below is read-only
         return out, rho, mask, nearest
 
-    @staticmethod
-    def _groups(out: np.ndarray, mask: int) -> dict[str, np.ndarray]:
-        return {name: out[ROW_GROUPS + g] for g, name in enumerate(GROUPS) if mask >> g & 1}
-
     def mechanism(
         self, kin, obs: Observation, t: float
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -356,7 +355,8 @@ class VMController:
         virtual robot's current velocity at the configuration of ``kin``."""
         out, _, mask, _ = self._run_kernel(kin.poses, kin.J, self._kernel_args(obs), t,
                                            np.empty(NQ))
-        return out[ROW_FORCES:ROW_FORCES + N_POINTS], self._groups(out, mask)
+        return (out[ROW_FORCES:ROW_FORCES + N_POINTS],
+                _active_groups(out[ROW_GROUPS:ROW_GROUPS + len(GROUPS)], mask))
 
     def step(self, obs: Observation, t: float, dt: float) -> ControlOutput:
         """Simulate the virtual robot under its mechanism for one cycle ``dt``; return ``q_d``.
@@ -369,29 +369,25 @@ class VMController:
         model, data = self._pin_model, vr.data
         n = self._substeps
         h = dt / n
-        qm, Q, hands, hv, ga, mode, tz, ud, ut = self._kernel_args(obs)
-        geo, sp, goal = self._geo, self._sp, self._goal_vec
+        args = self._kernel_args(obs)
         first = None
         for i in range(n):
             q, v = vr.q, vr.v
             J = pin.computeJointJacobians(model, data, q)
             o = data.oMi.tolist()
-            out = np.empty((OUT_ROWS, 3))
             tau = np.empty(NQ)
-            rho, mask, nearest = mechanism_kernel(
-                o[1].homogeneous, o[2].homogeneous, o[3].homogeneous, o[4].homogeneous,
-                o[5].homogeneous, o[6].homogeneous, J, q, v, qm, Q, hands, hv, geo, sp, goal,
-                t + i * h, ga, mode, tz, ud, ut, out, tau)
+            res = self._run_kernel((o[1].homogeneous, o[2].homogeneous, o[3].homogeneous,
+                                    o[4].homogeneous, o[5].homogeneous, o[6].homogeneous),
+                                   J, args, t + i * h, tau)
+            if not math.isfinite(res[1]):  # before the state is touched
+                self._refuse_non_finite(obs)
             if first is None:
-                first = out, rho, mask, nearest
+                first = res
             a = pin.aba(model, data, q, v, tau)
             q_new, v_new = np.empty(NQ), np.empty(NQ)
             integrate_kernel(q, v, a, h, q_new, v_new)
             vr.q, vr.v = q_new, v_new
         out, rho, mask, nearest = first
-        if not math.isfinite(rho):
-            self._refuse_non_finite(obs)
-        out.setflags(write=False)  # every view handed out below is read-only
         q_d = vr.q  # a fresh array every step (never changed in place): shared, read-only
         q_d.setflags(write=False)
         self.last = ControlOutput(

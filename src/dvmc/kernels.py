@@ -29,9 +29,8 @@ Layouts (all float64):
 ``goal`` (9,)    the moving goal: start (3), delta = goal - start (3), t0, duration T, law
                  (0 linear, 1 minimum jerk);
 ``out`` (OUT_ROWS, 3) receives body points (rows 0-11), point forces (12-23), group forces
-                 (24-29, in the order of :data:`GROUPS`), the joint torque (rows 30-31) and the
-                 moving goal's position ``x_g(t)`` (row 32); ``tau_out`` (6,) the joint torque
-                 again, for Pinocchio's ABA.
+                 (24-29, in the order of :data:`GROUPS`) and the moving goal's position
+                 ``x_g(t)`` (row 30); ``tau_out`` (6,) receives the joint torque, for ABA.
 
 Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was active this cycle,
 ``nearest`` the distance from the tool to the closest foreign robot point (inf if none).
@@ -60,8 +59,8 @@ _B = types.boolean
 GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
           "table")
 G_GOAL, G_ROBOT, G_SAFETY, G_HUMAN, G_DAMPER, G_TABLE = range(6)
-ROW_POINTS, ROW_FORCES, ROW_GROUPS, ROW_TAU, ROW_GOAL = 0, 12, 24, 30, 32
-OUT_ROWS = 33
+ROW_POINTS, ROW_FORCES, ROW_GROUPS, ROW_GOAL = 0, 12, 24, 30
+OUT_ROWS = 31
 
 (SP_GOAL_K, SP_GOAL_FMAX, SP_GOAL_C, SP_ROB_K, SP_ROB_SIGMA, SP_SAFE_K, SP_SAFE_SIGMA,
  SP_HUM_K, SP_HUM_SIGMA, SP_DAMP_C0, SP_DAMP_R, SP_DAMP_FMAX, SP_TABLE_FMAX, SP_TABLE_SIGMA,
@@ -306,7 +305,6 @@ def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel
             tau -= sp[SP_LIMIT_K] * (q[k] - lo)
         if use_twin:
             tau -= sp[SP_TWIN_K] * (q[k] - q_meas[k])
-        out[ROW_TAU + k // 3, k % 3] = tau
         tau_out[k] = tau
 
     # ---- stall metric ρ = | ‖Σ f_g‖ - Σ ‖f_g‖ | over the active groups   (eq. 5)

@@ -183,7 +183,6 @@ class Negotiator:
         self.holder: int | None = None        # robot currently prioritised (maybe self)
         self.holder_since = 0.0
         self.holder_target: np.ndarray | None = None
-        self._holder_target_l: list[float] | None = None
         self.holder_position: np.ndarray | None = None
         self._rounds: dict[int, _Round] = {}
         self._bid_sent: int | None = None
@@ -197,8 +196,7 @@ class Negotiator:
 
     @property
     def yielding(self) -> bool:
-        return self.holder is not None and self.holder != self.id and (
-            self.params.local_radius_m is None or self._local())
+        return self.holder is not None and self.holder != self.id and self._local()
 
     def _local(self) -> bool:
         r = self.params.local_radius_m
@@ -230,7 +228,6 @@ class Negotiator:
         self.epoch = epoch
         self.holder = None
         self.holder_target = None
-        self._holder_target_l = None
         self._rounds = {k: v for k, v in self._rounds.items() if k >= epoch}
         self._bid_sent = None
 
@@ -250,11 +247,10 @@ class Negotiator:
 
         if self.holder is not None:
             if self.holder == self.id:
-                ht = self._holder_target_l
-                tgt = own.target.tolist() if ht is not None else None
+                ht = None if self.holder_target is None else self.holder_target.tolist()
                 reached = (ht is not None and not own.handling
                            and math.dist(own.position.tolist(), ht) <= p.reach_tolerance_m)
-                changed = ht is not None and tgt != ht
+                changed = ht is not None and own.target.tolist() != ht
                 timeout = t - self.holder_since >= p.max_priority_s
                 if reached or changed or timeout:
                     out.append(PriorityRelease(self.id, self.epoch, t))
@@ -287,7 +283,6 @@ class Negotiator:
                 self._apply(d, t, bids)
                 if self.prioritised:
                     self.holder_target = np.asarray(own.target, dtype=float).copy()
-                    self._holder_target_l = self.holder_target.tolist()
 
         if self.holder == self.id:
             return (True, False), out
@@ -311,7 +306,6 @@ class Negotiator:
         if d.winner == self.id:
             self.count += 1
         self.holder_target = None
-        self._holder_target_l = None
         self.log.append(entry)
 
     def summary(self) -> dict:
