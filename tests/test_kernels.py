@@ -169,3 +169,26 @@ def test_integer_points_are_accepted_as_floats(ur5: UR5Model) -> None:
     out = ctrl.step(Observation(q_measured=Q_HOME.copy(), robot_points=far), 0.0, 0.002)
     assert "robot_avoidance" in out.forces
     assert out.nearest_robot_m == pytest.approx(float(np.linalg.norm(far[0] - out.tool)))
+
+
+def test_arm_clearances_match_capsule_gaps_pair_by_pair() -> None:
+    from dvmc.kernels import arm_clearances, capsule_gaps
+
+    rng = np.random.default_rng(13)
+    P = rng.normal(scale=0.3, size=(3, 12, 3))
+    cap0, cap1 = np.array([0, 1, 4, 8, 9, 10]), np.array([1, 4, 8, 9, 10, 11])
+    radii = rng.uniform(0.02, 0.06, 6)
+    gaps, low = np.empty((3, 3, 6, 6)), np.empty((3, 6))
+    worst, d_tools = arm_clearances(P, cap0, cap1, radii, 0.05, 11, gaps, low)
+    expect_worst = min(low[:, :-1].min() + 1e-3, (P[:, 11, 2] - 0.05).min(),
+                       min(gaps[i, j].min() for i in range(3) for j in range(i + 1, 3)))
+    assert worst == pytest.approx(expect_worst, abs=1e-15)
+    assert d_tools == pytest.approx(min(np.linalg.norm(P[i, 11] - P[j, 11])
+                                        for i in range(3) for j in range(i + 1, 3)))
+    for i in range(3):
+        np.testing.assert_allclose(
+            low[i], np.minimum(P[i, cap0, 2], P[i, cap1, 2]) - radii - 0.05, atol=1e-15)
+        for j in range(i + 1, 3):
+            ref = np.empty((6, 6))
+            capsule_gaps(P[i, cap0], P[i, cap1], radii, P[j, cap0], P[j, cap1], radii, ref)
+            np.testing.assert_allclose(gaps[i, j], ref, atol=1e-15)

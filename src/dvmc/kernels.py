@@ -376,3 +376,43 @@ def capsule_gaps(a0, a1, ra, b0, b1, rb, gaps):
     for i in range(a0.shape[0]):
         for j in range(b0.shape[0]):
             gaps[i, j] = _segment_distance(a0[i], a1[i], b0[j], b1[j]) - ra[i] - rb[j]
+
+
+_I1 = types.Array(types.int64, 1, "A", readonly=True)
+
+
+@njit(types.UniTuple(_F, 2)(_R3, _I1, _I1, _R1, _F, types.int64,
+                             types.Array(types.float64, 4, "C"), _W2), cache=True)
+def arm_clearances(P, cap0, cap1, radii, table_z, tool, gaps, low):
+    """Clearances of R arms' link capsules, for the world's safety check.
+
+    ``P`` (R, 12, 3) body points; capsule ``c`` of an arm is the segment ``P[cap0[c]]``–
+    ``P[cap1[c]]`` with radius ``radii[c]``. Writes ``gaps[i, j, a, b]`` (i < j) the surface gap
+    between capsule ``a`` of arm ``i`` and capsule ``b`` of arm ``j`` (negative: penetration) and
+    ``low[i, c]`` the height of capsule ``c``'s lowest surface point above ``table_z``.
+
+    Returns ``(worst, d_tools)``: the smallest of every gap, every ``low`` but the last capsule's
+    (the tool may touch the table: it grasps there) plus 1 mm, and every tool tip's height above
+    the table — negative iff something is in contact — and the smallest tool-to-tool distance
+    (point ``tool``; inf with one arm)."""
+    n_arms, n_caps = P.shape[0], cap0.shape[0]
+    worst = np.inf
+    d_tools = np.inf
+    for i in range(n_arms):
+        for c in range(n_caps):
+            low[i, c] = min(P[i, cap0[c], 2], P[i, cap1[c], 2]) - radii[c] - table_z
+            if c < n_caps - 1:
+                worst = min(worst, low[i, c] + 1e-3)
+        worst = min(worst, P[i, tool, 2] - table_z)
+        for j in range(i + 1, n_arms):
+            dx = P[i, tool, 0] - P[j, tool, 0]
+            dy = P[i, tool, 1] - P[j, tool, 1]
+            dz = P[i, tool, 2] - P[j, tool, 2]
+            d_tools = min(d_tools, math.sqrt(dx * dx + dy * dy + dz * dz))
+            for a in range(n_caps):
+                for b in range(n_caps):
+                    g = (_segment_distance(P[i, cap0[a]], P[i, cap1[a]], P[j, cap0[b]],
+                                           P[j, cap1[b]]) - radii[a] - radii[b])
+                    gaps[i, j, a, b] = g
+                    worst = min(worst, g)
+    return worst, d_tools

@@ -37,7 +37,7 @@ import numpy as np
 from dvmc.agent import AgentConfig, RobotAgent
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
-from dvmc.kernels import GROUPS, capsule_gaps
+from dvmc.kernels import GROUPS, arm_clearances, capsule_gaps
 from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
 from dvmc.metrics import protective_separation_distance
 from dvmc.negotiation import Negotiator
@@ -52,6 +52,7 @@ log = logging.getLogger(__name__)
 CAPSULES = np.array([[0, 1], [1, 4], [4, 8], [8, 9], [9, 10], [10, 11]])
 CAPSULE_RADII = np.array([0.06, 0.055, 0.045, 0.045, 0.045, 0.03])
 _CAP0, _CAP1 = CAPSULES[:, 0].copy(), CAPSULES[:, 1].copy()
+TOOL = 11  # the tool centre point's body-point index
 CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool")
 GRASP_TOLERANCE_M = 0.025
 HAND_KEYPOINT_RADIUS = 0.01  # a hand keypoint is a 1 cm sphere for contact checks
@@ -413,33 +414,28 @@ class World:
 
     def _safety(self, dt_check: float) -> None:
         ids = list(self.models)
-        caps = {i: (self._phys_points[i][_CAP0], self._phys_points[i][_CAP1])
-                for i in ids}  # capsule gaps: dvmc.kernels.capsule_gaps (= segment_distances)
-        table_z = self.layout.grid.center[2]
+        P = np.stack([self._phys_points[i] for i in ids])
+        n, n_caps = len(ids), len(CAPSULES)
+        gaps = np.empty((n, n, n_caps, n_caps))
+        low = np.empty((n, n_caps))
+        table_z = float(self.layout.grid.center[2])
+        worst, d_tools = arm_clearances(P, _CAP0, _CAP1, CAPSULE_RADII, table_z, TOOL, gaps, low)
+        self.d_min_rr = min(self.d_min_rr, d_tools)
         contacts: set[tuple[str, str]] = set()
-        for i in ids:
-            a0, a1 = caps[i]
-            low = np.minimum(a0[:, 2], a1[:, 2])[:-1] - CAPSULE_RADII[:-1]
-            tip = float(self._phys_points[i][11][2])
-            if low.min() < table_z - 1e-3:
-                for k in np.flatnonzero(low < table_z - 1e-3):
-                    self._contact(f"robot/{i}/{CAPSULE_NAMES[k]}", "table", low[k] - table_z,
+        if worst < 0.0:  # something touches: find and name it
+            for x, i in enumerate(ids):
+                # the tool capsule may touch the table (grasping happens there), its tip may not
+                for k in np.flatnonzero(low[x, :-1] < -1e-3):
+                    self._contact(f"robot/{i}/{CAPSULE_NAMES[k]}", "table", float(low[x, k]),
                                   contacts)
-            if tip < table_z:
-                self._contact(f"robot/{i}/tool_tip", "table", tip - table_z, contacts)
-        for x, i in enumerate(ids):
-            for j in ids[x + 1:]:
-                ti, tj = self._phys_points[i][11], self._phys_points[j][11]
-                self.d_min_rr = min(self.d_min_rr, math.dist(ti.tolist(), tj.tolist()))
-                a0, a1 = caps[i]
-                b0, b1 = caps[j]
-                gap = np.empty((len(CAPSULES), len(CAPSULES)))
-                capsule_gaps(a0, a1, CAPSULE_RADII, b0, b1, CAPSULE_RADII, gap)
-                if gap.min() >= 0.0:
-                    continue
-                for ka, kb in zip(*np.nonzero(gap < 0.0), strict=True):
-                    self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}",
-                                  f"robot/{j}/{CAPSULE_NAMES[kb]}", gap[ka, kb], contacts)
+                tip = float(P[x, TOOL, 2])
+                if tip < table_z:
+                    self._contact(f"robot/{i}/tool_tip", "table", tip - table_z, contacts)
+                for y in range(x + 1, n):
+                    for ka, kb in zip(*np.nonzero(gaps[x, y] < 0.0), strict=True):
+                        self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}",
+                                      f"robot/{ids[y]}/{CAPSULE_NAMES[kb]}",
+                                      float(gaps[x, y, ka, kb]), contacts)
         # robot-human: separation of the tool to the closest tracked keypoint, S_p, contacts
         below = False
         for hid, h in self.humans.items():
@@ -450,7 +446,7 @@ class World:
                 d_tool = float(np.sqrt(((kp - self._phys_points[i][11]) ** 2).sum(axis=1)).min())
                 self.d_min_rh = min(self.d_min_rh, d_tool)
                 below = below or d_tool < self.s_p
-                a0, a1 = caps[i]
+                a0, a1 = self._phys_points[i][_CAP0], self._phys_points[i][_CAP1]
                 gap = np.empty((len(CAPSULES), len(kp)))
                 capsule_gaps(a0, a1, CAPSULE_RADII, kp, kp, np.full(len(kp), HAND_KEYPOINT_RADIUS),
                              gap)
