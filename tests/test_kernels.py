@@ -192,3 +192,15 @@ def test_arm_clearances_match_capsule_gaps_pair_by_pair() -> None:
             ref = np.empty((6, 6))
             capsule_gaps(P[i, cap0], P[i, cap1], radii, P[j, cap0], P[j, cap1], radii, ref)
             np.testing.assert_allclose(gaps[i, j], ref, atol=1e-15)
+
+
+def test_a_diverging_virtual_robot_is_refused_and_its_state_kept(ur5: UR5Model) -> None:
+    from dvmc.errors import DvmcError
+
+    ctrl = VMController(ur5, Q_HOME)
+    ctrl.virtual.v = np.array([0.0, 0.0, 1e308, 0.0, 0.0, 0.0])  # q + h q̇ overflows
+    q0, v0 = ctrl.virtual.q.copy(), ctrl.virtual.v.copy()
+    with pytest.raises(DvmcError, match="diverged"):
+        ctrl.step(Observation(q_measured=Q_HOME.copy()), 0.0, 0.002)
+    np.testing.assert_array_equal(ctrl.virtual.q, q0)
+    np.testing.assert_array_equal(ctrl.virtual.v, v0)

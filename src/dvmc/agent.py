@@ -39,7 +39,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
-from dvmc.errors import ConfigError, DvmcError, MessageError, check_positive
+from dvmc.errors import ConfigError, MessageError, check_positive
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
     Claim,
@@ -440,12 +440,9 @@ class RobotAgent:
         hands, hand_vel = self.hand_arrays(t)
         obs = Observation(q_measured, self.foreign_points(), hands, hand_vel, goal_active,
                           avoid_active, self._z_tool)
+        # the controller refuses a non-finite observation or a diverging virtual robot (its
+        # output is finite), so nothing non-finite is ever published as a state
         out = self.ctrl.step(obs, t, self._dt)
-        # every force, point and q_d stems from q and q̇ of the virtual robot: a non-finite ρ
-        # means the virtual robot diverged (or was fed NaN), never published as a state
-        if not math.isfinite(out.rho + sum(out.q_d.tolist())):
-            raise DvmcError(f"robot {self.id}: the virtual robot diverged at t={t:.3f} s "
-                            f"(rho={out.rho}, q_d={out.q_d.tolist()})")
         self.last = out
         if cycle % self._state_period == 0:
             self.transport.publish(

@@ -385,7 +385,9 @@ class VMController:
                 first = res
             a = pin.aba(model, data, q, v, tau)
             q_new, v_new = np.empty(NQ), np.empty(NQ)
-            integrate_kernel(q, v, a, h, q_new, v_new)
+            if not integrate_kernel(q, v, a, h, q_new, v_new):
+                raise DvmcError(f"the virtual robot diverged at t={t:.3f} s (q={q.tolist()}, "
+                                f"q̇={v.tolist()}, q̈={a.tolist()}); its state is kept")
             vr.q, vr.v = q_new, v_new
         out, rho, mask, nearest = first
         q_d = vr.q  # a fresh array every step (never changed in place): shared, read-only

@@ -331,12 +331,16 @@ def servo_kernel(q, q_d, gain, v_max, q_lo, q_hi, dt, q_new, dq):
         q_new[k] = qn
 
 
-@njit(types.void(_R1, _R1, _R1, _F, _W1, _W1), cache=True)
+@njit(types.boolean(_R1, _R1, _R1, _F, _W1, _W1), cache=True)
 def integrate_kernel(q, v, a, h, q_new, v_new):
-    """Semi-implicit Euler: ``q̇' = q̇ + h q̈``, ``q' = q + h q̇'`` (into ``q_new``, ``v_new``)."""
+    """Semi-implicit Euler: ``q̇' = q̇ + h q̈``, ``q' = q + h q̇'`` (into ``q_new``, ``v_new``).
+    Returns whether the new state is finite."""
+    finite = True
     for k in range(q.shape[0]):
         v_new[k] = v[k] + h * a[k]
         q_new[k] = q[k] + h * v_new[k]
+        finite = finite and math.isfinite(q_new[k]) and math.isfinite(v_new[k])
+    return finite
 
 
 @njit(cache=True)
