@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import assert_config_error
 
 from dvmc.components import (
     SQRT_E,
@@ -53,16 +54,6 @@ def _grad_wrt_ee(energy, anchor: np.ndarray, x_ee: np.ndarray, h: float = 1e-6) 
         e[k] = h
         g[:, k] = (energy(anchor - (x_ee + e)) - energy(anchor - (x_ee - e))) / (2 * h)
     return g
-
-
-def _assert_config_error(exc: pytest.ExceptionInfo, field: str, value_text: str | None) -> None:
-    err = exc.value
-    assert isinstance(err, ConfigError)
-    assert err.field == field
-    msg = str(err)
-    assert field in msg
-    if value_text is not None:
-        assert value_text in msg, msg
 
 
 # --------------------------------------------------------------------------- force = -∇E
@@ -249,7 +240,7 @@ def test_gaussian_any_two_of_three_agree() -> None:
 def test_gaussian_inconsistent_three_raises() -> None:
     with pytest.raises(ConfigError) as exc:
         GaussianSpring(stiffness=-900.0, f_max=-40.0, sigma=0.09)
-    _assert_config_error(exc, "sigma", "0.09")
+    assert_config_error(exc, "sigma", "0.09")
 
 
 def test_gaussian_repulsive_force_points_away_from_obstacle() -> None:
@@ -489,13 +480,13 @@ def test_stall_metric_random_properties() -> None:
 def test_stall_metric_bad_input() -> None:
     with pytest.raises(ConfigError) as exc:
         stall_metric(np.zeros((4, 2)))
-    _assert_config_error(exc, "forces", "(4, 2)")
+    assert_config_error(exc, "forces", "(4, 2)")
     with pytest.raises(ConfigError) as exc:
         stall_metric(np.zeros(3))
-    _assert_config_error(exc, "forces", None)
+    assert_config_error(exc, "forces", None)
     with pytest.raises(ConfigError) as exc:
         stall_metric(np.array([[1.0, NAN, 0.0]]))
-    _assert_config_error(exc, "forces", None)
+    assert_config_error(exc, "forces", None)
 
 
 # --------------------------------------------------------------------------- ConfigError
@@ -523,7 +514,7 @@ def test_stall_metric_bad_input() -> None:
 def test_gaussian_spring_config_errors(kwargs: dict, field: str, value_text: str | None) -> None:
     with pytest.raises(ConfigError) as exc:
         GaussianSpring(**kwargs)
-    _assert_config_error(exc, field, value_text)
+    assert_config_error(exc, field, value_text)
 
 
 @pytest.mark.parametrize(
@@ -540,7 +531,7 @@ def test_gaussian_spring_config_errors(kwargs: dict, field: str, value_text: str
 def test_tanh_spring_config_errors(args: tuple, field: str, value_text: str) -> None:
     with pytest.raises(ConfigError) as exc:
         TanhSpring(*args)
-    _assert_config_error(exc, field, value_text)
+    assert_config_error(exc, field, value_text)
 
 
 @pytest.mark.parametrize(
@@ -565,7 +556,7 @@ def test_tanh_spring_config_errors(args: tuple, field: str, value_text: str) -> 
 def test_other_component_config_errors(make, field: str, value_text: str) -> None:
     with pytest.raises(ConfigError) as exc:
         make()
-    _assert_config_error(exc, field, value_text)
+    assert_config_error(exc, field, value_text)
 
 
 @pytest.mark.parametrize(
@@ -582,30 +573,30 @@ def test_other_component_config_errors(make, field: str, value_text: str) -> Non
 def test_spring_input_validation(call) -> None:
     with pytest.raises(ConfigError) as exc:
         call(np.zeros((5, 2)))
-    _assert_config_error(exc, "x", "(5, 2)")
+    assert_config_error(exc, "x", "(5, 2)")
     with pytest.raises(ConfigError) as exc:
         call(np.zeros(()))
-    _assert_config_error(exc, "x", None)
+    assert_config_error(exc, "x", None)
     bad = np.zeros((3, 3))
     bad[1, 2] = NAN
     with pytest.raises(ConfigError) as exc:
         call(bad)
-    _assert_config_error(exc, "x", "nan")
+    assert_config_error(exc, "x", "nan")
     with pytest.raises(ConfigError) as exc:
         call(np.full((10, 3), INF))  # > 12 values: the message summarises the array
-    _assert_config_error(exc, "x", "30 values")
+    assert_config_error(exc, "x", "30 values")
 
 
 def test_damper_and_barrier_input_validation() -> None:
     with pytest.raises(ConfigError) as exc:
         DAMPER.force(np.zeros((2, 2)), np.zeros((2, 3)))
-    _assert_config_error(exc, "d", "(2, 2)")
+    assert_config_error(exc, "d", "(2, 2)")
     with pytest.raises(ConfigError) as exc:
         DAMPER.force(np.ones(3), [0.0, NAN, 0.0])
-    _assert_config_error(exc, "d_dot", "nan")
+    assert_config_error(exc, "d_dot", "nan")
     with pytest.raises(ConfigError) as exc:
         PlaneBarrier(15.0, 0.01).force(np.zeros((4, 4)), 0.0)
-    _assert_config_error(exc, "points", "(4, 4)")
+    assert_config_error(exc, "points", "(4, 4)")
 
 
 def test_parameters_are_frozen() -> None:

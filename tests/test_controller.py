@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import assert_config_error
 
 from dvmc.components import (
     GaussianSpring,
@@ -25,20 +26,6 @@ from dvmc.robot import N_POINTS, NQ, Q_HOME, TOOL_INDEX, PositionServoArm, UR5Mo
 
 NAN = math.nan
 DT = 0.002
-
-
-@pytest.fixture(scope="module")
-def ur5() -> UR5Model:
-    return UR5Model()
-
-
-def _assert_config_error(exc: pytest.ExceptionInfo, field: str, value_text: str | None) -> None:
-    err = exc.value
-    assert isinstance(err, ConfigError)
-    assert err.field == field
-    assert field in str(err)
-    if value_text is not None:
-        assert value_text in str(err), str(err)
 
 
 def _obs(ctrl: VMController, **kw) -> Observation:
@@ -85,20 +72,20 @@ def test_default_parameters_are_the_papers_medium_set() -> None:
 def test_controller_params_config_errors(kwargs: dict, field: str, value_text) -> None:
     with pytest.raises(ConfigError) as exc:
         ControllerParams(**kwargs)
-    _assert_config_error(exc, field, value_text)
+    assert_config_error(exc, field, value_text)
 
 
 def test_controller_input_validation(ur5: UR5Model) -> None:
     with pytest.raises(ConfigError) as exc:
         VMController(ur5, np.zeros(5))
-    _assert_config_error(exc, "q0", None)
+    assert_config_error(exc, "q0", None)
     ctrl = VMController(ur5, Q_HOME)
     with pytest.raises(ConfigError) as exc:
         ctrl.set_target(np.array([0.4, NAN, 0.1]), 0.0)
-    _assert_config_error(exc, "target", "nan")
+    assert_config_error(exc, "target", "nan")
     with pytest.raises(ConfigError) as exc:
         ctrl.set_target(np.array([0.4, 0.1]), 0.0)
-    _assert_config_error(exc, "target", "(2,)")
+    assert_config_error(exc, "target", "(2,)")
 
 
 # --------------------------------------------------------------------------- goal spring

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from helpers import assert_config_error
 
 from dvmc.components import TanhSpring
 from dvmc.errors import ConfigError
@@ -30,11 +31,6 @@ NAN = math.nan
 DOWN = np.array([0.0, 0.0, -1.0])
 
 
-@pytest.fixture(scope="module")
-def ur5() -> UR5Model:
-    return UR5Model()
-
-
 def _random_q(rng: np.random.Generator) -> np.ndarray:
     return Q_HOME + rng.uniform(-1.2, 1.2, size=NQ)
 
@@ -48,15 +44,6 @@ def _fd_point_jacobians(model: UR5Model, data, q: np.ndarray, h: float = 1e-6) -
         pm = model.kinematics(data, q - e).points
         J[:, :, k] = (pp - pm) / (2 * h)
     return J
-
-
-def _assert_config_error(exc: pytest.ExceptionInfo, field: str, value_text: str | None) -> None:
-    err = exc.value
-    assert isinstance(err, ConfigError)
-    assert err.field == field
-    assert field in str(err)
-    if value_text is not None:
-        assert value_text in str(err), str(err)
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -210,16 +197,16 @@ def test_inverse_kinematics_with_a_placed_base() -> None:
 def test_inverse_kinematics_unreachable_raises(ur5: UR5Model, target) -> None:
     with pytest.raises(ConfigError) as exc:
         ur5.inverse_kinematics(np.array(target))
-    _assert_config_error(exc, "target", str(target[0]))
+    assert_config_error(exc, "target", str(target[0]))
 
 
 def test_inverse_kinematics_bad_input(ur5: UR5Model) -> None:
     with pytest.raises(ConfigError) as exc:
         ur5.inverse_kinematics(np.array([0.4, NAN, 0.1]))
-    _assert_config_error(exc, "target", "nan")
+    assert_config_error(exc, "target", "nan")
     with pytest.raises(ConfigError) as exc:
         ur5.inverse_kinematics(np.array([0.4, 0.0, 0.1]), q0=np.zeros(5))
-    _assert_config_error(exc, "q0", None)
+    assert_config_error(exc, "q0", None)
 
 
 # --------------------------------------------------------------------------- config errors
@@ -253,7 +240,7 @@ def test_inverse_kinematics_bad_input(ur5: UR5Model) -> None:
 def test_ur5_model_config_errors(kwargs: dict, field: str, value_text: str | None) -> None:
     with pytest.raises(ConfigError) as exc:
         UR5Model(**kwargs)
-    _assert_config_error(exc, field, value_text)
+    assert_config_error(exc, field, value_text)
 
 
 @pytest.mark.parametrize(
@@ -274,25 +261,25 @@ def test_ur5_model_config_errors(kwargs: dict, field: str, value_text: str | Non
 def test_virtual_robot_params_config_errors(kwargs: dict, field: str, value_text) -> None:
     with pytest.raises(ConfigError) as exc:
         VirtualRobotParams(**kwargs)
-    _assert_config_error(exc, field, value_text)
+    assert_config_error(exc, field, value_text)
 
 
 def test_virtual_robot_and_servo_state_validation(ur5: UR5Model) -> None:
     with pytest.raises(ConfigError) as exc:
         VirtualUR5(ur5, np.zeros(5))
-    _assert_config_error(exc, "q", None)
+    assert_config_error(exc, "q", None)
     with pytest.raises(ConfigError) as exc:
         VirtualUR5(ur5, Q_HOME, v=np.full(NQ, NAN))
-    _assert_config_error(exc, "v", None)
+    assert_config_error(exc, "v", None)
     with pytest.raises(ConfigError) as exc:
         PositionServoArm(ur5, Q_HOME, gain=0.0)
-    _assert_config_error(exc, "gain", "0.0")
+    assert_config_error(exc, "gain", "0.0")
     with pytest.raises(ConfigError) as exc:
         PositionServoArm(ur5, Q_HOME, speed_scale=1.5)
-    _assert_config_error(exc, "speed_scale", "1.5")
+    assert_config_error(exc, "speed_scale", "1.5")
     with pytest.raises(ConfigError) as exc:
         PositionServoArm(ur5, [0.0, NAN, 0.0, 0.0, 0.0, 0.0])
-    _assert_config_error(exc, "q", None)
+    assert_config_error(exc, "q", None)
 
 
 # --------------------------------------------------------------------------- virtual robot
