@@ -192,12 +192,14 @@ def _f64(name: str, a, ndim: int) -> np.ndarray:
     if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == ndim and (
             ndim == 1 or a.shape[-1] == 3):
         return a  # the per-cycle case
-    if type(a) is not np.ndarray or a.dtype != np.float64:
+    if ndim == 1:  # q_measured: its length is checked by the caller
         try:
             a = np.asarray(a, dtype=float)
         except (TypeError, ValueError) as exc:
-            raise ConfigError(name, repr(a)[:60], "must be a numeric array") from exc
-    if a.ndim != ndim or (ndim > 1 and a.shape[-1] != 3):
+            raise ConfigError(name, repr(a)[:60], "must be numbers") from exc
+    else:
+        a = as_points(name, a, allow_nonfinite=True)  # NaN is traced after the kernel
+    if a.ndim != ndim:
         want = {1: "(6,)", 2: "(M, 3)", 3: "(H, K, 3)"}[ndim]
         raise ConfigError(name, a.shape, f"must be shaped {want}")
     return a
@@ -238,11 +240,9 @@ class VMController:
         kin = self.virtual.kinematics()
         p = self.params
         # per body point: joint, offset, table clearance (the tool's is 0: it grasps there)
-        self._geo = np.zeros((N_POINTS, 5))
-        self._geo[:, 0] = model.point_joints
-        self._geo[:, 1:4] = model.point_offsets
-        self._geo[:, 4] = p.table_clearance
-        self._geo[TOOL_INDEX, 4] = 0.0
+        lift = np.full((N_POINTS, 1), p.table_clearance)
+        lift[TOOL_INDEX] = 0.0
+        self._geo = np.column_stack([model.point_geometry, lift])
         self._sp = _kernel_params(p, model)
         self._twin = p.virtual.twin_stiffness > 0
         self._pin_model = model.model

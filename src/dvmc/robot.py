@@ -181,8 +181,8 @@ class UR5Model:
         self.base_rotation = _rotz(base_yaw)
         self.tool_length = tool_length
         self.point_offsets = offsets
-        self.point_joints = joints.copy()
-        self._geo = np.column_stack([joints.astype(float), offsets])  # for the compiled kernels
+        # (12, 4) per point: joint index 1..6 (as float) and offset, the compiled kernels' layout
+        self.point_geometry = np.column_stack([joints.astype(float), offsets])
         # support[i, k] = 1 if joint k moves point i (serial chain: k < joint of point i)
         self.support = (np.arange(NQ)[None, :] < joints[:, None]).astype(float)
         self._support_t = np.ascontiguousarray(self.support.T)
@@ -223,7 +223,7 @@ class UR5Model:
         o = data.oMi.tolist()
         P = np.empty((N_POINTS, 3))
         points_kernel(o[1].homogeneous, o[2].homogeneous, o[3].homogeneous, o[4].homogeneous,
-                      o[5].homogeneous, o[6].homogeneous, self._geo, P)
+                      o[5].homogeneous, o[6].homogeneous, self.point_geometry, P)
         return P
 
     def point_jacobians(self, kin: Kinematics) -> np.ndarray:
