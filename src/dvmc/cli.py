@@ -60,20 +60,26 @@ def summary_table(summary: dict[str, Any]) -> str:
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _simulate(sc, desc: str, out: Path):
+    """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``.
+    Returns the run result and its summary dict."""
     from dvmc.sim import World, summary_dict, write_outputs
 
-    sc = _scenario_from_args(args)
-    out = Path(args.out)
     world = World(sc)
-    desc = f"{sc.n_robots} robot(s), scenario {sc.scenario}"
     bar, update = _progress_bar(sc.run.max_time_s, desc, world)
     try:
         res = world.run(progress=update)
     finally:
         bar.close()
     write_outputs(res, out)
-    summary = summary_dict(res)
+    return res, summary_dict(res)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+
+    sc = _scenario_from_args(args)
+    out = Path(args.out)
+    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}", out)
     if args.figures:
         _figures(out)
     print(f"run finished: {res.blocks_placed}/{sc.layout.n_blocks} blocks placed"
@@ -93,20 +99,13 @@ def _figures(run_dir: Path) -> list[Path]:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: two robots place all 16 blocks; figures, animation and a report page."""
-    from dvmc.sim import World, default_scenario, summary_dict, write_outputs
+    from dvmc.sim import default_scenario
 
     sc = default_scenario(robots=2, scenario="A", seed=args.seed)
     out = Path(args.out)
     print(f"dvmc demo: {sc.n_robots} UR5s place {sc.layout.n_blocks} blocks (scenario A, "
           f"'{sc.preset}' parameters of the paper's Table II, seed {sc.seed})")
-    world = World(sc)
-    bar, update = _progress_bar(sc.run.max_time_s, "simulating", world)
-    try:
-        res = world.run(progress=update)
-    finally:
-        bar.close()
-    write_outputs(res, out)
-    summary = summary_dict(res)
+    res, summary = _simulate(sc, "simulating", out)
     print(summary_table(summary))
     try:
         from dvmc import plots, report
