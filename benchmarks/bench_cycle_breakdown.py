@@ -44,8 +44,8 @@ def _time(fn, n: int = 20000) -> list[int]:
 
 
 @njit(K.mechanism_kernel.nopython_signatures[0], cache=False)  # the kernel's very signature
-def _noop(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel, geo, sp, goal, t,
-          goal_active, robot_mode, tool_table_z, use_damper, use_twin, out, tau_out):
+def _noop(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel, goal_active, robot_mode,
+          tool_table_z, use_damper, use_twin, geo, sp, goal, t, out, tau_out):
     return 0.0, 0, 0.0
 
 
@@ -60,11 +60,10 @@ def part1() -> None:
     q, v = ctrl.virtual.q, ctrl.virtual.v
     J = pin.computeJointJacobians(M, data, q)
     o = data.oMi.tolist()
-    H = [x.homogeneous for x in o[1:]]
-    qm, Q, hands, hv, ga, mode, tz, ud, ut = ctrl._kernel_args(obs)
+    H = tuple(x.homogeneous for x in o[1:])
     out, tau = np.empty((K.OUT_ROWS, 3)), np.empty(NQ)
-    args = (*H, J, q, v, qm, Q, hands, hv, ctrl._geo, ctrl._sp, ctrl._goal_vec, 0.1, ga, mode,
-            tz, ud, ut, out, tau)
+    args = (*H, J, q, v, *ctrl._kernel_args(obs), ctrl._geo, ctrl._sp, ctrl._goal_vec, 0.1,
+            out, tau)
     print("part 1: the pieces of one controller step (one robot vs 12 foreign points)")
     rows = [
         ("pin.computeJointJacobians", lambda: pin.computeJointJacobians(M, data, q)),

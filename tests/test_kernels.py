@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import assert_config_error
 
 from dvmc.components import UnilateralSaturatingDamper, stall_metric
 from dvmc.controller import ControllerParams, Observation, VMController
+from dvmc.errors import ConfigError
 from dvmc.robot import N_POINTS, NQ, Q_HOME, UR5Model, VirtualRobotParams
 
 
@@ -204,3 +206,81 @@ def test_a_diverging_virtual_robot_is_refused_and_its_state_kept(ur5: UR5Model) 
         ctrl.step(Observation(q_measured=Q_HOME.copy()), 0.0, 0.002)
     np.testing.assert_array_equal(ctrl.virtual.q, q0)
     np.testing.assert_array_equal(ctrl.virtual.v, v0)
+
+
+# --------------------------------------------------------------------------- the paper's switches
+
+
+def _individual_forces(ctrl: VMController, kin, obs: Observation, t: float) -> np.ndarray:
+    """Every individual component force on the robot (N, 3), from the component classes one by
+    one: the goal spring + damper (eq. 1, robot at rest so ẋ_EE = 0), each robot-avoidance pair
+    (eq. 3), each body point's spring to the nearest keypoint of each hand, the damper (eq. 4)
+    and each body point's table barrier."""
+    p = ctrl.params
+    x_g, v_g = ctrl.moving_goal.state(t)
+    f_damp = p.goal_damping * v_g
+    if p.goal_damper_saturates:
+        f_damp *= min(1.0, p.goal_spring.f_max / np.linalg.norm(f_damp))
+    forces = [p.goal_spring.force(x_g - kin.tool) + f_damp]
+    forces += [p.robot_avoidance.force(q - x) for x in kin.points for q in obs.robot_points]
+    for i, x in enumerate(kin.points):
+        for h, hand in enumerate(obs.hands):
+            k = int(np.argmin(np.linalg.norm(hand - x, axis=1)))
+            forces.append(p.human_avoidance.force(hand[k] - x))
+            if i == N_POINTS - 1:
+                forces.append(p.human_damper.force(hand[k] - x, obs.hand_velocities[h, k]))
+    z_eff = p.table_z + ctrl.table_lift
+    forces += list(p.table.force(kin.points, z_eff))
+    return np.array(forces)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_rho_over_individual_components_is_the_papers_sum(ur5: UR5Model, seed: int) -> None:
+    """ρ with ``rho_over="components"`` is eq. 5 over every spring and damper, each built from
+    its component class, and differs from the default group ρ on the same scene."""
+    rng = np.random.default_rng(100 + seed)
+    damper = UnilateralSaturatingDamper(c0=150.0, radius=0.5, f_max=50.0)
+    q = Q_HOME + rng.normal(scale=0.2, size=NQ)
+    out = {}
+    for rho_over in ("groups", "components"):
+        ctrl = VMController(ur5, q, ControllerParams(human_damper=damper, rho_over=rho_over,
+                                                     goal_damper_saturates=False))
+        kin = ctrl.virtual.kinematics()
+        ctrl.set_target(kin.tool + np.array([0.15, -0.1, 0.05]), 0.0)
+        obs = _random_scene(ctrl, np.random.default_rng(seed))._replace(tool_table_z=None)
+        t = 0.4 * ctrl.moving_goal.duration
+        out[rho_over] = ctrl.step(obs, t, 0.002)
+    f = _individual_forces(ctrl, kin, obs, t)
+    assert out["components"].rho == pytest.approx(float(stall_metric(f)), rel=1e-9)
+    np.testing.assert_allclose(out["components"].point_forces, out["groups"].point_forces,
+                               rtol=0, atol=1e-12)  # the same forces, only ρ is summed otherwise
+    groups = np.array(list(out["groups"].forces.values()))
+    assert out["groups"].rho == pytest.approx(float(stall_metric(groups)), rel=1e-12)
+    assert out["components"].rho > out["groups"].rho + 1.0  # opposing pairs inside a group count
+
+
+def test_goal_damper_saturates_only_in_dvmcs_default(ur5: UR5Model) -> None:
+    """Mid-motion at 0.4 m/s the damper term c ẋ_g (89 N s/m × up to 0.75 m/s) exceeds the
+    spring's f_max (20 N): dvmc caps it there, the paper's eq. 1 does not."""
+    got = {}
+    for saturates in (True, False):
+        ctrl = VMController(ur5, Q_HOME, ControllerParams(goal_damper_saturates=saturates))
+        kin = ctrl.virtual.kinematics()
+        ctrl.set_target(kin.tool + np.array([0.0, 0.3, -0.1]), 0.0)
+        t = 0.5 * ctrl.moving_goal.duration
+        x_g, v_g = ctrl.moving_goal.state(t)
+        _, groups = ctrl.mechanism(kin, Observation(q_measured=ctrl.virtual.q), t)
+        got[saturates] = groups["goal"] - ctrl.params.goal_spring.force(x_g - kin.tool)
+        c = ctrl.params.goal_damping
+    assert np.linalg.norm(c * v_g) > 2 * 20.0
+    np.testing.assert_allclose(got[False], c * v_g, rtol=1e-12)
+    np.testing.assert_allclose(got[True], c * v_g * 20.0 / np.linalg.norm(c * v_g), rtol=1e-12)
+
+
+def test_rho_and_damper_switches_are_validated() -> None:
+    with pytest.raises(ConfigError) as exc:
+        ControllerParams(rho_over="pairs")
+    assert_config_error(exc, "rho_over", "pairs")
+    with pytest.raises(ConfigError) as exc:
+        ControllerParams(goal_damper_saturates="no")
+    assert_config_error(exc, "goal_damper_saturates", "no")

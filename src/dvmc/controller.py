@@ -51,7 +51,15 @@ from dvmc.errors import (
     check_positive,
 )
 from dvmc.kernels import (
+    GOAL_DELTA,
+    GOAL_LAW,
+    GOAL_SIZE,
+    GOAL_START,
+    GOAL_T,
+    GOAL_T0,
     GROUPS,
+    LAW_LINEAR,
+    LAW_MINIMUM_JERK,
     OUT_ROWS,
     ROBOT_FULL,
     ROBOT_OFF,
@@ -61,10 +69,14 @@ from dvmc.kernels import (
     ROW_GROUPS,
     ROW_POINTS,
     SP_SIZE,
+    CycleInputs,
     integrate_kernel,
     mechanism_kernel,
 )
 from dvmc.robot import N_POINTS, NQ, TOOL_INDEX, UR5Model, VirtualRobotParams, VirtualUR5
+
+#: what ρ (eq. 5) sums over: the component groups (dvmc) or every individual component (paper)
+RHO_OVER = ("groups", "components")
 
 _EMPTY_POINTS = np.zeros((0, 3))
 _EMPTY_POINTS.setflags(write=False)
@@ -88,6 +100,12 @@ class ControllerParams:
     strict rule, no robot avoidance at all while prioritised); ``table`` barrier and the body's
     clearance above the table ``table_clearance`` [m] (0.07: more than the thickest link
     capsule, 0.06 m); ``table_z`` table top height.
+
+    Two switches choose between the paper's rule and dvmc's default (``docs/paper-map.md``):
+    ``goal_damper_saturates`` (default True: the goal damper's force is capped at the goal
+    spring's ``f_max``; the paper's eq. 1 has no cap) and ``rho_over`` (``"groups"``, the
+    default: ρ of eq. 5 sums the norms of the six component groups' net forces; ``"components"``:
+    the paper's sum over every individual spring and damper).
     """
 
     goal_spring: TanhSpring = field(default_factory=lambda: TanhSpring(2000.0, 20.0))
@@ -108,6 +126,8 @@ class ControllerParams:
     table_clearance: float = 0.07
     table_z: float = 0.0
     virtual: VirtualRobotParams = field(default_factory=VirtualRobotParams)
+    goal_damper_saturates: bool = True
+    rho_over: str = "groups"
 
     def __post_init__(self) -> None:
         if not isinstance(self.goal_spring, TanhSpring):
@@ -130,6 +150,11 @@ class ControllerParams:
                 raise ConfigError(f"{name}.stiffness", s.stiffness, "must be < 0 (repulsive)")
         check_positive("table_clearance", self.table_clearance, allow_zero=True)
         check_finite("table_z", self.table_z)
+        if not isinstance(self.goal_damper_saturates, bool):
+            raise ConfigError("goal_damper_saturates", self.goal_damper_saturates,
+                              "must be true or false")
+        if self.rho_over not in RHO_OVER:
+            raise ConfigError("rho_over", self.rho_over, f"must be one of {', '.join(RHO_OVER)}")
 
 
 class Observation(NamedTuple):
@@ -185,6 +210,7 @@ def _active_groups(group_forces: np.ndarray, mask: int) -> dict[str, np.ndarray]
 
 
 _F64 = np.dtype(np.float64)
+_new_tuple = tuple.__new__  # CycleInputs without the NamedTuple constructor's Python frame
 
 
 def _f64(name: str, a, ndim: int) -> np.ndarray:
@@ -227,6 +253,8 @@ def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
     sp[K.SP_D:K.SP_D + NQ] = v.joint_damping
     sp[K.SP_LO:K.SP_LO + NQ] = model.q_lower + v.limit_margin
     sp[K.SP_HI:K.SP_HI + NQ] = model.q_upper - v.limit_margin
+    sp[K.SP_GOAL_DAMPER_SATURATES] = 1.0 if p.goal_damper_saturates else 0.0
+    sp[K.SP_RHO_COMPONENTS] = 1.0 if p.rho_over == "components" else 0.0
     return sp
 
 
@@ -247,7 +275,7 @@ class VMController:
         self._twin = p.virtual.twin_stiffness > 0
         self._pin_model = model.model
         self._substeps = p.virtual.substeps
-        self._goal_vec = np.zeros(9)
+        self._goal_vec = np.zeros(GOAL_SIZE)
         self._set_goal(MovingGoal(kin.tool, kin.tool, p.goal_speed, 0.0, p.time_law))
         self._target = kin.tool.copy()
         self.last: ControlOutput | None = None
@@ -259,8 +287,12 @@ class VMController:
 
     def _set_goal(self, goal: MovingGoal) -> None:
         self._goal = goal
-        self._goal_vec = np.concatenate([goal.start, goal.goal - goal.start, [
-            goal.t0, goal.duration, 0.0 if goal.time_law == "linear" else 1.0]])
+        g = np.empty(GOAL_SIZE)
+        g[GOAL_START:GOAL_START + 3] = goal.start
+        g[GOAL_DELTA:GOAL_DELTA + 3] = goal.goal - goal.start
+        g[GOAL_T0], g[GOAL_T] = goal.t0, goal.duration
+        g[GOAL_LAW] = LAW_LINEAR if goal.time_law == "linear" else LAW_MINIMUM_JERK
+        self._goal_vec = g
 
     # ------------------------------------------------------------------ goal management
     @property
@@ -289,8 +321,8 @@ class VMController:
         return self._goal.settled(t)
 
     # ------------------------------------------------------------------ the mechanism
-    def _kernel_args(self, obs: Observation) -> tuple:
-        """The observation-dependent arguments of :func:`dvmc.kernels.mechanism_kernel`.
+    def _kernel_args(self, obs: Observation) -> CycleInputs:
+        """The observation-dependent input of :func:`dvmc.kernels.mechanism_kernel`.
 
         Shapes and dtypes are checked here (the compiled kernel does no bounds checking); NaN is
         caught after the kernel, by :meth:`_refuse_non_finite`."""
@@ -324,7 +356,8 @@ class VMController:
         tz = math.nan  # the kernel's "no override"
         if obs.tool_table_z is not None:
             tz = check_finite("tool_table_z", obs.tool_table_z)
-        return (qm, Q, hands, hv, bool(obs.goal_active), mode, tz, use_damper, use_twin)
+        return _new_tuple(CycleInputs, (qm, Q, hands, hv, bool(obs.goal_active), mode, tz,
+                                        use_damper, use_twin))
 
     def _refuse_non_finite(self, obs: Observation) -> None:
         """A non-finite ρ: name the observation field that caused it (or the virtual state)."""
@@ -336,15 +369,12 @@ class VMController:
         raise DvmcError(f"the virtual robot's state is not finite (q={self.virtual.q.tolist()}, "
                         f"q̇={self.virtual.v.tolist()}): the virtual mechanism diverged")
 
-    def _run_kernel(self, poses, J, args: tuple, t: float, tau: np.ndarray
+    def _run_kernel(self, poses, J, inputs: CycleInputs, t: float, tau: np.ndarray
                     ) -> tuple[np.ndarray, float, int, float]:
-        qm, Q, hands, hv, ga, mode, tz, ud, ut = args
         out = np.empty((OUT_ROWS, 3))
-        H1, H2, H3, H4, H5, H6 = poses
         vr = self.virtual
-        rho, mask, nearest = mechanism_kernel(H1, H2, H3, H4, H5, H6, J, vr.q, vr.v, qm, Q, hands,
-                                              hv, self._geo, self._sp, self._goal_vec, t, ga,
-                                              mode, tz, ud, ut, out, tau)
+        rho, mask, nearest = mechanism_kernel(*poses, J, vr.q, vr.v, *inputs, self._geo,
+                                              self._sp, self._goal_vec, t, out, tau)
         out.setflags(write=False)  # every view handed out below is read-only
         return out, rho, mask, nearest
 

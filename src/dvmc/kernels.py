@@ -1,36 +1,48 @@
 """Compiled per-cycle kernel of one robot's virtual mechanism (numba).
 
-The formulas are those of :mod:`dvmc.components` and :mod:`dvmc.robot`; this module only fuses
-them into one compiled pass so that a control cycle costs a few microseconds instead of a hundred
-numpy calls (issue "core", section 5). Nothing here is new physics: every term is checked against
-the component classes in ``tests/test_kernels.py`` and ``tests/test_controller.py``.
+The formulas are those of :mod:`dvmc.components` and :mod:`dvmc.robot`, which are the documented
+reference: this module only fuses them into one compiled pass so that a control cycle costs a few
+microseconds instead of a hundred numpy calls. Nothing here is new physics: every section is
+checked against the component classes in ``tests/test_kernels.py`` and ``tests/test_controller.py``
+(paper equations as numbered in ``docs/paper-map.md``).
 
 One call of :func:`mechanism_kernel` computes, from the Pinocchio joint placements ``oMi[1..6]``
-and the WORLD joint Jacobian ``J`` (both from ``pin.computeJointJacobians``):
+and the WORLD joint Jacobian ``J`` (both from ``pin.computeJointJacobians``), in the order of its
+compiled helpers:
 
-* the 12 body points ``p_i = oMi[j_i]·offset_i``;
-* the goal spring + damper on the tool (eqs. 1-2; :class:`~dvmc.components.TanhSpring`, the
-  moving goal :class:`~dvmc.components.MovingGoal`), or while yielding the tool damper alone;
-* Gaussian springs (eq. 3) between every body point and every foreign robot point
-  (:class:`~dvmc.components.GaussianSpring`), the full one or the prioritised safety one;
-* Gaussian springs to the nearest keypoint of each hand, and the unilateral saturating damper
-  (eq. 4, repulsive reading; :class:`~dvmc.components.UnilateralSaturatingDamper`) on the tool;
-* the table barrier (:class:`~dvmc.components.PlaneBarrier`);
-* the virtual robot's joint torque ``τ = Σ_k v_k·F_k + ω_k·M_k`` (= ``Σ_i J_iᵀ f_i + J_ωᵀ m``),
-  joint damping, limit dead zones, twin spring and the attitude moment
-  (:meth:`dvmc.robot.VirtualUR5.total_torque`);
-* the stall metric ρ (eq. 5) over the active component groups.
+* :func:`_body_points` — the 12 body points ``p_i = oMi[j_i]·offset_i``;
+* :func:`_tool_twist` — the last joint's twist ``J q̇`` and the tool velocity;
+* :func:`_goal_section` — the goal spring + damper on the tool (eqs. 1-2;
+  :class:`~dvmc.components.TanhSpring`, :class:`~dvmc.components.LinearDamper`, the moving goal
+  :class:`~dvmc.components.MovingGoal`), or while yielding the tool brake alone;
+* :func:`_robot_field` — Gaussian springs (eq. 3, :class:`~dvmc.components.GaussianSpring`)
+  between every body point and every foreign robot point, the full one or the prioritised safety
+  one;
+* :func:`_hands_section` — Gaussian springs to the nearest keypoint of each hand, and the
+  unilateral saturating damper (eqs. 4a-c, repulsive reading;
+  :class:`~dvmc.components.UnilateralSaturatingDamper`) on the tool;
+* :func:`_table_section` — the table barrier (:class:`~dvmc.components.PlaneBarrier`);
+* :func:`_joint_torque` — the virtual robot's joint torque ``τ = Σ_k v_k·F_k + ω_k·M_k``
+  (= ``Σ_i J_iᵀ f_i + J_ωᵀ m``), joint damping, limit dead zones, twin spring and the attitude
+  moment (:meth:`dvmc.robot.VirtualUR5.total_torque`);
+* :func:`_rho` — the stall metric ρ (eq. 5, :func:`~dvmc.components.stall_metric`) over the
+  active component groups, or over every individual component (``SP_RHO_COMPONENTS``).
 
-Layouts (all float64):
+Inputs (all float64):
 
-``geo`` (12, 5)  per body point: joint index 1..6, offset in that joint's frame (3), table
-                 clearance above ``table_z`` (its effective table height is ``table_z + lift``);
+``H1..H6``  the six joint placements ``oMi[1..6]`` as 4×4 homogeneous matrices;
+``geo`` (12, 5) per body point: joint index 1..6, offset in that joint's frame (3), table
+           clearance above ``table_z`` (its effective table height is ``table_z + lift``);
 ``sp`` (SP_SIZE,) the constant parameters, indices ``SP_*`` below;
-``goal`` (9,)    the moving goal: start (3), delta = goal - start (3), t0, duration T, law
-                 (0 linear, 1 minimum jerk);
-``out`` (OUT_ROWS, 3) receives body points (rows 0-11), point forces (12-23), group forces
-                 (24-29, in the order of :data:`GROUPS`) and the moving goal's position
-                 ``x_g(t)`` (row 30); ``tau_out`` (6,) receives the joint torque, for ABA.
+``goal`` (GOAL_SIZE,) the moving goal, indices ``GOAL_*``: start (3), delta = goal - start (3),
+           t0, duration T, time law (``LAW_LINEAR`` or ``LAW_MINIMUM_JERK``);
+``q_meas`` (6,), ``Q`` (M, 3), ``hands`` (H, K, 3), ``hand_vel`` (H, K, 3), then the flags
+           ``goal_active`` .. ``use_twin``: the fields of :class:`CycleInputs`, this cycle's
+           observation and priority mode.
+
+Outputs: ``out`` (OUT_ROWS, 3) receives body points (rows ``ROW_POINTS``..), point forces
+(``ROW_FORCES``..), group forces (``ROW_GROUPS``.., in the order of :data:`GROUPS`) and the moving
+goal's position ``x_g(t)`` (row ``ROW_GOAL``); ``tau_out`` (6,) receives the joint torque, for ABA.
 
 Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was active this cycle,
 ``nearest`` the distance from the tool to the closest foreign robot point (inf if none).
@@ -39,6 +51,7 @@ Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was ac
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, types
@@ -55,18 +68,36 @@ _W1 = types.Array(types.float64, 1, "C")
 _W2 = types.Array(types.float64, 2, "C")
 _F = types.float64
 _B = types.boolean
+_I = types.int64
+
+#: number of body points per robot and the tool centre point's index among them (paper Sec. III-A:
+#: "twelve virtual points are distributed over each robot body"); :mod:`dvmc.robot` re-exports them
+N_POINTS = 12
+TOOL_INDEX = N_POINTS - 1
 
 GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
           "table")
 G_GOAL, G_ROBOT, G_SAFETY, G_HUMAN, G_DAMPER, G_TABLE = range(6)
-ROW_POINTS, ROW_FORCES, ROW_GROUPS, ROW_GOAL = 0, 12, 24, 30
-OUT_ROWS = 31
+N_GROUPS = len(GROUPS)
+ROW_POINTS = 0
+ROW_FORCES = ROW_POINTS + N_POINTS
+ROW_GROUPS = ROW_FORCES + N_POINTS
+ROW_GOAL = ROW_GROUPS + N_GROUPS
+OUT_ROWS = ROW_GOAL + 1
 
+# the constant parameter vector ``sp``
 (SP_GOAL_K, SP_GOAL_FMAX, SP_GOAL_C, SP_ROB_K, SP_ROB_SIGMA, SP_SAFE_K, SP_SAFE_SIGMA,
  SP_HUM_K, SP_HUM_SIGMA, SP_DAMP_C0, SP_DAMP_R, SP_DAMP_FMAX, SP_TABLE_FMAX, SP_TABLE_SIGMA,
  SP_TABLE_Z, SP_LIMIT_K, SP_TWIN_K, SP_ATT_K, SP_ATT_C) = range(19)
-SP_D, SP_LO, SP_HI = 19, 25, 31
-SP_SIZE = 37
+SP_D, SP_LO, SP_HI = 19, 25, 31          # joint damping, lower and upper limits (6 each)
+SP_GOAL_DAMPER_SATURATES = 37            # 1.0: the goal damper is capped at the spring's f_max
+SP_RHO_COMPONENTS = 38                   # 1.0: ρ over every individual component, 0.0: groups
+SP_SIZE = 39
+
+# the moving-goal vector ``goal``
+GOAL_START, GOAL_DELTA, GOAL_T0, GOAL_T, GOAL_LAW = 0, 3, 6, 7, 8
+GOAL_SIZE = 9
+LAW_LINEAR, LAW_MINIMUM_JERK = 0.0, 1.0
 
 #: robot-avoidance modes of the kernel
 ROBOT_OFF, ROBOT_FULL, ROBOT_SAFETY = 0, 1, 2
@@ -74,18 +105,46 @@ ROBOT_OFF, ROBOT_FULL, ROBOT_SAFETY = 0, 1, 2
 _EPS = 1e-12
 
 
+class CycleInputs(NamedTuple):
+    """What changes from one cycle to the next, besides the virtual robot's own state: the named
+    inputs of :func:`mechanism_kernel` (which takes them spread, ``*inputs``, in this order).
+
+    ``q_measured`` (6,) the physical arm's joints (the twin spring's anchor); ``robot_points``
+    (M, 3) every foreign robot body point; ``hands`` (H, K, 3) perceived keypoints and
+    ``hand_velocities`` (H, K, 3) their velocities (any array of that shape when the damper is
+    off); ``goal_active`` False while yielding; ``robot_mode`` one of ``ROBOT_OFF``,
+    ``ROBOT_FULL``, ``ROBOT_SAFETY``; ``tool_table_z`` the effective table height under the tool
+    (NaN: no override); ``use_damper`` and ``use_twin`` switch those components on.
+
+    Spread rather than passed as one tuple: numba converts a read-only or strided array to the
+    kernel's one signature only outside a tuple, and unboxing a tuple costs about 0.7 µs per call
+    more than flat arguments (measured with ``benchmarks/bench_cycle_breakdown.py``).
+    """
+
+    q_measured: np.ndarray
+    robot_points: np.ndarray
+    hands: np.ndarray
+    hand_velocities: np.ndarray
+    goal_active: bool
+    robot_mode: int
+    tool_table_z: float
+    use_damper: bool
+    use_twin: bool
+
+
 @njit(cache=True)
 def _time_law(goal: np.ndarray, t: float) -> tuple[float, float]:
-    """``s(t)``, ``ṡ(t)`` of :class:`~dvmc.components.MovingGoal` (linear or minimum jerk)."""
-    T = goal[7]
+    """``s(t)``, ``ṡ(t)`` of :class:`~dvmc.components.MovingGoal` (eq. 2; linear or minimum
+    jerk ``s = 10τ³ - 15τ⁴ + 6τ⁵``, ``τ = (t - t0)/T``)."""
+    T = goal[GOAL_T]
     if T <= 0.0:
         return 1.0, 0.0
-    tau = (t - goal[6]) / T
+    tau = (t - goal[GOAL_T0]) / T
     if tau <= 0.0:
         return 0.0, 0.0
     if tau >= 1.0:
         return 1.0, 0.0
-    if goal[8] == 0.0:
+    if goal[GOAL_LAW] == LAW_LINEAR:
         return tau, 1.0 / T
     return (tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2),
             30.0 * tau**2 * (1.0 - tau) ** 2 / T)
@@ -115,173 +174,205 @@ def _body_points(H1, H2, H3, H4, H5, H6, geo, P):
 
 @njit(types.void(_R2, _R2, _R2, _R2, _R2, _R2, _R2, _W2), cache=True)
 def points_kernel(H1, H2, H3, H4, H5, H6, geo, P):
-    """The body points alone (the world's view of a physical arm), into ``P`` (12, 3)."""
+    """The body points alone (the world's view of a physical arm), into ``P`` (12, 3), from the
+    six joint placements ``oMi[1..6]`` (4×4 homogeneous)."""
     _body_points(H1, H2, H3, H4, H5, H6, geo, P)
 
 
-@njit(types.Tuple((_F, types.int64, _F))(
-    _R2, _R2, _R2, _R2, _R2, _R2, _R2, _R1, _R1, _R1, _R2, _R3, _R3, _R2, _R1, _R1, _F, _B,
-    types.int64, _F, _B, _B, _W2, _W1), cache=True)
-def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel, geo, sp,
-                     goal, t, goal_active, robot_mode, tool_table_z, use_damper, use_twin,
-                     out, tau_out):
-    n_pts = geo.shape[0]
-    P = out[ROW_POINTS:ROW_POINTS + n_pts]
-    F = out[ROW_FORCES:ROW_FORCES + n_pts]
-    G = out[ROW_GROUPS:ROW_GROUPS + 6]
-    out[:, :] = 0.0
-    mask = 0
-    tool = n_pts - 1
-
-    _body_points(H1, H2, H3, H4, H5, H6, geo, P)
-
-    # ---- twist of the last joint J q̇ and the tool velocity ẋ = v_o + ω × p
-    tw = np.zeros(6)
+@njit(cache=True)
+def _tool_twist(J, v, P, tool, tw):
+    """The last joint's twist ``tw = J q̇`` (6,) and the tool velocity ``ẋ = v_o + ω × p``."""
     for r in range(6):
         acc = 0.0
         for k in range(6):
             acc += J[r, k] * v[k]
         tw[r] = acc
     px, py, pz = P[tool, 0], P[tool, 1], P[tool, 2]
-    vtx = tw[0] + tw[4] * pz - tw[5] * py
-    vty = tw[1] + tw[5] * px - tw[3] * pz
-    vtz = tw[2] + tw[3] * py - tw[4] * px
+    return (tw[0] + tw[4] * pz - tw[5] * py,
+            tw[1] + tw[5] * px - tw[3] * pz,
+            tw[2] + tw[3] * py - tw[4] * px)
 
-    # ---- goal spring and damper (eqs. 1-2), or the tool damper alone while yielding
+
+@njit(cache=True)
+def _goal_section(goal, t, sp, p, vt, active, f_tool, g_goal, x_goal):
+    """Goal spring and damper on the tool, eq. (1) with the moving goal of eq. (2)::
+
+        f_goal = f_max tanh(k‖x‖/f_max) x/‖x‖ + c ẋ,   x = x_g(t) - x_EE,  ẋ = ẋ_g(t) - ẋ_EE
+
+    the damper term capped at ``f_max`` when ``SP_GOAL_DAMPER_SATURATES`` is set. While yielding
+    (``active`` False) only the tool brake ``-c ẋ_EE`` acts (not a component of ρ). Writes the
+    goal's position into ``x_goal``, adds the force to ``f_tool`` and ``g_goal``; returns ``‖f‖``.
+    """
     c = sp[SP_GOAL_C]
     s, sd = _time_law(goal, t)
-    gx = goal[0] + s * goal[3]
-    gy = goal[1] + s * goal[4]
-    gz = goal[2] + s * goal[5]
-    out[ROW_GOAL, 0], out[ROW_GOAL, 1], out[ROW_GOAL, 2] = gx, gy, gz
-    if goal_active:
-        dx = c * (sd * goal[3] - vtx)
-        dy = c * (sd * goal[4] - vty)
-        dz = c * (sd * goal[5] - vtz)
-        f_lim = sp[SP_GOAL_FMAX]
-        n2 = dx * dx + dy * dy + dz * dz
-        if n2 > f_lim * f_lim:  # the damper saturates at the spring's f_max too
-            sc = f_lim / math.sqrt(n2)
-            dx, dy, dz = dx * sc, dy * sc, dz * sc
-        ex, ey, ez = gx - px, gy - py, gz - pz
-        n = math.sqrt(ex * ex + ey * ey + ez * ez)
-        k = sp[SP_GOAL_K]
-        gain = f_lim * math.tanh(k * n / f_lim) / n if n > 1e-9 else k
-        G[G_GOAL, 0] = gain * ex + dx
-        G[G_GOAL, 1] = gain * ey + dy
-        G[G_GOAL, 2] = gain * ez + dz
+    d = GOAL_DELTA
+    gx = goal[GOAL_START] + s * goal[d]
+    gy = goal[GOAL_START + 1] + s * goal[d + 1]
+    gz = goal[GOAL_START + 2] + s * goal[d + 2]
+    x_goal[0], x_goal[1], x_goal[2] = gx, gy, gz
+    if not active:
         for a in range(3):
-            F[tool, a] += G[G_GOAL, a]
-        mask |= 1 << G_GOAL
-    elif c > 0.0:
-        F[tool, 0] -= c * vtx
-        F[tool, 1] -= c * vty
-        F[tool, 2] -= c * vtz
+            f_tool[a] -= c * vt[a]
+        return 0.0
+    dx = c * (sd * goal[d] - vt[0])
+    dy = c * (sd * goal[d + 1] - vt[1])
+    dz = c * (sd * goal[d + 2] - vt[2])
+    f_lim = sp[SP_GOAL_FMAX]
+    n2 = dx * dx + dy * dy + dz * dz
+    if sp[SP_GOAL_DAMPER_SATURATES] != 0.0 and n2 > f_lim * f_lim:
+        sc = f_lim / math.sqrt(n2)
+        dx, dy, dz = dx * sc, dy * sc, dz * sc
+    ex, ey, ez = gx - p[0], gy - p[1], gz - p[2]
+    n = math.sqrt(ex * ex + ey * ey + ez * ez)
+    k = sp[SP_GOAL_K]
+    gain = f_lim * math.tanh(k * n / f_lim) / n if n > 1e-9 else k
+    g_goal[0] = gain * ex + dx
+    g_goal[1] = gain * ey + dy
+    g_goal[2] = gain * ez + dz
+    for a in range(3):
+        f_tool[a] += g_goal[a]
+    return math.sqrt(g_goal[0] ** 2 + g_goal[1] ** 2 + g_goal[2] ** 2)
 
-    # ---- distance from the tool to the closest foreign robot point (for the negotiation)
-    m = Q.shape[0]
+
+@njit(cache=True)
+def _nearest(Q, p):
+    """``min_j ‖q_j - p‖`` over the foreign robot points (inf if none)."""
     nearest2 = np.inf
-    for jq in range(m):
-        dx = Q[jq, 0] - px
-        dy = Q[jq, 1] - py
-        dz = Q[jq, 2] - pz
+    for jq in range(Q.shape[0]):
+        dx = Q[jq, 0] - p[0]
+        dy = Q[jq, 1] - p[1]
+        dz = Q[jq, 2] - p[2]
         nearest2 = min(nearest2, dx * dx + dy * dy + dz * dz)
+    return math.sqrt(nearest2)
 
-    # ---- robot avoidance: f_i = k Σ_j exp(-‖q_j - p_i‖²/2σ²)(q_j - p_i)   (eq. 3)
-    if robot_mode != ROBOT_OFF and m > 0:
-        if robot_mode == ROBOT_FULL:
-            ks, sig, g = sp[SP_ROB_K], sp[SP_ROB_SIGMA], G_ROBOT
-        else:
-            ks, sig, g = sp[SP_SAFE_K], sp[SP_SAFE_SIGMA], G_SAFETY
-        inv = -0.5 / (sig * sig)
-        for i in range(n_pts):
-            fx = fy = fz = 0.0
-            for jq in range(m):
-                dx = Q[jq, 0] - P[i, 0]
-                dy = Q[jq, 1] - P[i, 1]
-                dz = Q[jq, 2] - P[i, 2]
-                w = math.exp((dx * dx + dy * dy + dz * dz) * inv)
-                fx += w * dx
-                fy += w * dy
-                fz += w * dz
-            F[i, 0] += ks * fx
-            F[i, 1] += ks * fy
-            F[i, 2] += ks * fz
-            G[g, 0] += ks * fx
-            G[g, 1] += ks * fy
-            G[g, 2] += ks * fz
-        mask |= 1 << g
 
-    # ---- human hands: nearest keypoint per hand and body point; damper on the tool
-    nh = hands.shape[0]
-    if nh > 0:
-        kh = sp[SP_HUM_K]
-        inv = -0.5 / (sp[SP_HUM_SIGMA] * sp[SP_HUM_SIGMA])
-        for i in range(n_pts):
-            for h in range(nh):
-                best = 0
-                best_r2 = np.inf
-                for kp in range(hands.shape[1]):
-                    dx = hands[h, kp, 0] - P[i, 0]
-                    dy = hands[h, kp, 1] - P[i, 1]
-                    dz = hands[h, kp, 2] - P[i, 2]
-                    r2 = dx * dx + dy * dy + dz * dz
-                    if r2 < best_r2:
-                        best_r2 = r2
-                        best = kp
-                w = kh * math.exp(best_r2 * inv)
-                for a in range(3):
-                    f = w * (hands[h, best, a] - P[i, a])
-                    F[i, a] += f
-                    G[G_HUMAN, a] += f
-                if use_damper and i == tool:
-                    ddx = hands[h, best, 0] - px
-                    ddy = hands[h, best, 1] - py
-                    ddz = hands[h, best, 2] - pz
-                    dist = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
-                    safe = max(dist, _EPS)
-                    ux, uy, uz = ddx / safe, ddy / safe, ddz / safe
-                    r_dot = (ux * (hand_vel[h, best, 0] - vtx) + uy * (hand_vel[h, best, 1] - vty)
-                             + uz * (hand_vel[h, best, 2] - vtz))
-                    R = sp[SP_DAMP_R]
-                    coef = sp[SP_DAMP_C0] * (1.0 - dist / R) if dist < R else 0.0
-                    mag = 0.0
-                    if r_dot < 0.0:
-                        mag = max(min(-coef * r_dot, sp[SP_DAMP_FMAX]), 0.0)
-                    G[G_DAMPER, 0] -= mag * ux
-                    G[G_DAMPER, 1] -= mag * uy
-                    G[G_DAMPER, 2] -= mag * uz
-        mask |= 1 << G_HUMAN
-        if use_damper:
+@njit(cache=True)
+def _robot_field(P, Q, ks, sig, per_component, F, g):
+    """Robot avoidance, eq. (3) for every pair of a body point and a foreign point::
+
+        f_i = k Σ_j exp(-‖q_j - p_i‖²/2σ²)(q_j - p_i)
+
+    Adds ``f_i`` to ``F[i]`` and their sum to ``g``; returns ``Σ_ij ‖f_ij‖`` when
+    ``per_component`` (for ρ over individual components), else 0."""
+    inv = -0.5 / (sig * sig)
+    tot = 0.0
+    for i in range(P.shape[0]):
+        fx = fy = fz = 0.0
+        for jq in range(Q.shape[0]):
+            dx = Q[jq, 0] - P[i, 0]
+            dy = Q[jq, 1] - P[i, 1]
+            dz = Q[jq, 2] - P[i, 2]
+            r2 = dx * dx + dy * dy + dz * dz
+            w = math.exp(r2 * inv)
+            fx += w * dx
+            fy += w * dy
+            fz += w * dz
+            if per_component:
+                tot += w * math.sqrt(r2)
+        F[i, 0] += ks * fx
+        F[i, 1] += ks * fy
+        F[i, 2] += ks * fz
+        g[0] += ks * fx
+        g[1] += ks * fy
+        g[2] += ks * fz
+    return abs(ks) * tot
+
+
+@njit(cache=True)
+def _hands_section(P, hands, hand_vel, sp, vt, tool, use_damper, per_component, F, g_hum,
+                   g_damp):
+    """Human avoidance: one Gaussian spring (eq. 3) from every body point to the nearest
+    keypoint of each hand, and on the tool the unilateral saturating damper (eqs. 4a-c)::
+
+        ṙ = d̂ᵀḋ,  c(‖d‖) = c0 (1 - ‖d‖/R)⁺,  f_brake = -min(-c ṙ, f_max)⁺ d̂  if ṙ < 0
+
+    with ``d = x_hand - x_EE`` to that keypoint (the repulsive reading, see
+    :class:`~dvmc.components.UnilateralSaturatingDamper`). Adds the springs to ``F`` and
+    ``g_hum``, the damper to ``g_damp`` (the caller adds it to the tool); returns
+    ``Σ ‖f_c‖`` over these components when ``per_component``, else 0."""
+    kh = sp[SP_HUM_K]
+    inv = -0.5 / (sp[SP_HUM_SIGMA] * sp[SP_HUM_SIGMA])
+    tot = 0.0
+    px, py, pz = P[tool, 0], P[tool, 1], P[tool, 2]
+    for i in range(P.shape[0]):
+        for h in range(hands.shape[0]):
+            best = 0
+            best_r2 = np.inf
+            for kp in range(hands.shape[1]):
+                dx = hands[h, kp, 0] - P[i, 0]
+                dy = hands[h, kp, 1] - P[i, 1]
+                dz = hands[h, kp, 2] - P[i, 2]
+                r2 = dx * dx + dy * dy + dz * dz
+                if r2 < best_r2:
+                    best_r2 = r2
+                    best = kp
+            w = kh * math.exp(best_r2 * inv)
             for a in range(3):
-                F[tool, a] += G[G_DAMPER, a]
-            mask |= 1 << G_DAMPER
+                f = w * (hands[h, best, a] - P[i, a])
+                F[i, a] += f
+                g_hum[a] += f
+            if per_component:
+                tot += abs(w) * math.sqrt(best_r2)
+            if use_damper and i == tool:
+                ddx = hands[h, best, 0] - px
+                ddy = hands[h, best, 1] - py
+                ddz = hands[h, best, 2] - pz
+                dist = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
+                safe = max(dist, _EPS)
+                ux, uy, uz = ddx / safe, ddy / safe, ddz / safe
+                r_dot = (ux * (hand_vel[h, best, 0] - vt[0]) + uy * (hand_vel[h, best, 1] - vt[1])
+                         + uz * (hand_vel[h, best, 2] - vt[2]))
+                R = sp[SP_DAMP_R]
+                coef = sp[SP_DAMP_C0] * (1.0 - dist / R) if dist < R else 0.0
+                mag = 0.0
+                if r_dot < 0.0:
+                    mag = max(min(-coef * r_dot, sp[SP_DAMP_FMAX]), 0.0)
+                g_damp[0] -= mag * ux
+                g_damp[1] -= mag * uy
+                g_damp[2] -= mag * uz
+                if per_component:
+                    tot += mag
+    return tot
 
-    # ---- table barrier: F_z = |f_max| ψ(h), ψ = r exp(½ - r²/2), r = max(h, 0)/σ + 1
+
+@njit(cache=True)
+def _table_section(P, geo, sp, tool, tool_table_z, F, g):
+    """Table barrier on every body point (:class:`~dvmc.components.PlaneBarrier`)::
+
+        F_z = |f_max| ψ(h),  ψ = r exp(½ - r²/2),  r = max(h, 0)/σ + 1,  h = z - z_eff
+
+    ``z_eff = table_z + lift_i`` (``tool_table_z`` for the tool unless NaN). Returns whether it
+    acted (beyond 6σ everywhere it is below 1e-6 |f_max| and is skipped) and ``Σ_i |F_z,i|``."""
     sig_t = sp[SP_TABLE_SIGMA]
+    override = not math.isnan(tool_table_z)
     h_min = np.inf
-    for i in range(n_pts):
-        z_eff = sp[SP_TABLE_Z] + geo[i, 4]
-        if i == tool and not math.isnan(tool_table_z):
-            z_eff = tool_table_z
+    for i in range(P.shape[0]):
+        z_eff = tool_table_z if (i == tool and override) else sp[SP_TABLE_Z] + geo[i, 4]
         h_min = min(h_min, P[i, 2] - z_eff)
-    if h_min < 6.0 * sig_t:  # beyond 6σ the barrier is below 1e-6 |f_max|
-        for i in range(n_pts):
-            z_eff = sp[SP_TABLE_Z] + geo[i, 4]
-            if i == tool and not math.isnan(tool_table_z):
-                z_eff = tool_table_z
-            r = max(P[i, 2] - z_eff, 0.0) / sig_t + 1.0
-            fz = sp[SP_TABLE_FMAX] * r * math.exp(0.5 - 0.5 * r * r)
-            F[i, 2] += fz
-            G[G_TABLE, 2] += fz
-        mask |= 1 << G_TABLE
+    if h_min >= 6.0 * sig_t:
+        return False, 0.0
+    tot = 0.0
+    for i in range(P.shape[0]):
+        z_eff = tool_table_z if (i == tool and override) else sp[SP_TABLE_Z] + geo[i, 4]
+        r = max(P[i, 2] - z_eff, 0.0) / sig_t + 1.0
+        fz = sp[SP_TABLE_FMAX] * r * math.exp(0.5 - 0.5 * r * r)
+        F[i, 2] += fz
+        g[2] += fz
+        tot += abs(fz)
+    return True, tot
 
-    # ---- joint torque: τ_k = v_k·F_k + ω_k·M_k over the points joint k moves, + m_att
-    # attitude moment m = k_att a × (-ẑ) - c_att ω,  a = tool axis (wrist_3 y axis)
+
+@njit(cache=True)
+def _joint_torque(J, H6, P, F, geo, sp, q, v, q_meas, use_twin, tw, tau_out):
+    """``τ_k = v_k·F_k + ω_k·M_k`` over the points joint ``k`` moves (= ``Σ_i J_iᵀ f_i``), plus
+    the attitude moment ``m = k_att a × (-ẑ) - c_att ω`` (``a`` the tool axis, wrist_3's y axis),
+    joint damping ``-d_k q̇_k``, limit dead zones and the twin spring ``-k_twin (q - q_meas)``
+    (:meth:`dvmc.robot.VirtualUR5.total_torque`). Writes ``tau_out`` (6,)."""
     ka, ca = sp[SP_ATT_K], sp[SP_ATT_C]
     mx = -ka * H6[1, 1] - ca * tw[3]
     my = ka * H6[0, 1] - ca * tw[4]
     mz = -ca * tw[5]
+    n_pts = P.shape[0]
     for k in range(6):
         Fx = Fy = Fz = 0.0
         Mx, My, Mz = mx, my, mz
@@ -296,7 +387,6 @@ def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel
                 Mz += P[i, 0] * fy - P[i, 1] * fx
         tau = (J[0, k] * Fx + J[1, k] * Fy + J[2, k] * Fz
                + J[3, k] * Mx + J[4, k] * My + J[5, k] * Mz)
-        # joint damping, limit dead zones, twin spring
         tau -= sp[SP_D + k] * v[k]
         lo, hi = sp[SP_LO + k], sp[SP_HI + k]
         if q[k] > hi:
@@ -307,16 +397,79 @@ def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel
             tau -= sp[SP_TWIN_K] * (q[k] - q_meas[k])
         tau_out[k] = tau
 
-    # ---- stall metric ρ = | ‖Σ f_g‖ - Σ ‖f_g‖ | over the active groups   (eq. 5)
+
+@njit(cache=True)
+def _rho(G, mask, per_component, tot_components):
+    """Stall metric, eq. (5): ``ρ = | ‖Σ_i f_i‖ - Σ_i ‖f_i‖ |``. The net force is the same
+    either way (the sum of the active groups); the total is ``Σ_g ‖f_g‖`` over the active
+    groups, or ``tot_components`` = ``Σ ‖f_c‖`` over every individual component."""
     nx = ny = nz = tot = 0.0
-    for g in range(6):
+    for g in range(G.shape[0]):
         if mask & (1 << g):
             nx += G[g, 0]
             ny += G[g, 1]
             nz += G[g, 2]
             tot += math.sqrt(G[g, 0] ** 2 + G[g, 1] ** 2 + G[g, 2] ** 2)
-    rho = abs(math.sqrt(nx * nx + ny * ny + nz * nz) - tot)
-    return rho, mask, math.sqrt(nearest2)
+    if per_component:
+        tot = tot_components
+    return abs(math.sqrt(nx * nx + ny * ny + nz * nz) - tot)
+
+
+@njit(types.Tuple((_F, _I, _F))(_R2, _R2, _R2, _R2, _R2, _R2, _R2, _R1, _R1, _R1, _R2, _R3, _R3,
+                                _B, _I, _F, _B, _B, _R2, _R1, _R1, _F, _W2, _W1), cache=True)
+def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel, goal_active,
+                     robot_mode, tool_table_z, use_damper, use_twin, geo, sp, goal, t, out,
+                     tau_out):
+    """One robot's whole virtual mechanism at time ``t`` (module docstring): body points,
+    component forces, joint torque and ρ. ``H1..H6`` the joint placements, ``J`` the WORLD
+    Jacobian of joint 6, ``q``, ``v`` the virtual robot's state, then the fields of
+    :class:`CycleInputs`."""
+    n_pts = geo.shape[0]
+    P = out[ROW_POINTS:ROW_POINTS + n_pts]
+    F = out[ROW_FORCES:ROW_FORCES + n_pts]
+    G = out[ROW_GROUPS:ROW_GROUPS + N_GROUPS]
+    out[:, :] = 0.0
+    mask = 0
+    tool = n_pts - 1
+    per_c = sp[SP_RHO_COMPONENTS] != 0.0
+    tot = 0.0
+
+    _body_points(H1, H2, H3, H4, H5, H6, geo, P)
+    tw = np.zeros(6)
+    vt = _tool_twist(J, v, P, tool, tw)
+
+    tot += _goal_section(goal, t, sp, P[tool], vt, goal_active, F[tool], G[G_GOAL],
+                         out[ROW_GOAL])
+    if goal_active:
+        mask |= 1 << G_GOAL
+
+    nearest = _nearest(Q, P[tool])
+    mode = robot_mode
+    if mode != ROBOT_OFF and Q.shape[0] > 0:
+        if mode == ROBOT_FULL:
+            tot += _robot_field(P, Q, sp[SP_ROB_K], sp[SP_ROB_SIGMA], per_c, F, G[G_ROBOT])
+            mask |= 1 << G_ROBOT
+        else:
+            tot += _robot_field(P, Q, sp[SP_SAFE_K], sp[SP_SAFE_SIGMA], per_c, F, G[G_SAFETY])
+            mask |= 1 << G_SAFETY
+
+    if hands.shape[0] > 0:
+        ud = use_damper
+        tot += _hands_section(P, hands, hand_vel, sp, vt, tool, ud, per_c, F, G[G_HUMAN],
+                              G[G_DAMPER])
+        mask |= 1 << G_HUMAN
+        if ud:
+            for a in range(3):
+                F[tool, a] += G[G_DAMPER, a]
+            mask |= 1 << G_DAMPER
+
+    acted, tot_t = _table_section(P, geo, sp, tool, tool_table_z, F, G[G_TABLE])
+    if acted:
+        tot += tot_t
+        mask |= 1 << G_TABLE
+
+    _joint_torque(J, H6, P, F, geo, sp, q, v, q_meas, use_twin, tw, tau_out)
+    return _rho(G, mask, per_c, tot), mask, nearest
 
 
 @njit(types.void(_R1, _R1, _F, _R1, _R1, _R1, _F, _W1, _W1), cache=True)

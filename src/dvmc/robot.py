@@ -44,11 +44,9 @@ import numpy as np
 import pinocchio as pin
 
 from dvmc.errors import ConfigError, DvmcError, as_points, as_vector, check_finite, check_positive
-from dvmc.kernels import points_kernel, servo_kernel
+from dvmc.kernels import N_POINTS, TOOL_INDEX, points_kernel, servo_kernel
 
 NQ = 6
-N_POINTS = 12
-TOOL_INDEX = 11
 _URDF_REL = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
 
 #: (joint index 1..6, offset in that joint's frame); index 11's offset gets the tool length added.
