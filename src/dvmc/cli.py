@@ -1,7 +1,7 @@
 """The ``dvmc`` command.
 
     dvmc run [SCENARIO.toml] [--robots N] [--scenario A|B|checkerboard] [--seed S] [--out DIR]
-             [--no-negotiation] [--preset slow|medium|fast] [--max-time S]
+             [--no-negotiation] [--preset slow|medium|fast] [--max-time S] [--profile dvmc|paper]
     dvmc demo [--out DIR]             the two-robot task, its figures and its report page
     dvmc experiment NAME [...]        a paper experiment (see ``dvmc experiment --help``)
     dvmc report DIR                   one HTML page with every table and figure of DIR
@@ -47,7 +47,7 @@ def _scenario_from_args(args: argparse.Namespace):
     return scenario_from_options(
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
-        max_time_s=args.max_time,
+        max_time_s=args.max_time, profile=args.profile,
     )
 
 
@@ -150,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--humans", type=int, default=0, help="number of simulated humans")
     r.add_argument("--no-negotiation", action="store_true", help="turn stall negotiation off")
     r.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
+    r.add_argument("--profile", default=None, choices=("dvmc", "paper"),
+                   help="dvmc's defaults or the paper's rules where they differ (default: the "
+                        "scenario file's, else dvmc; see docs/paper-map.md)")
     r.add_argument("--out", default="results/run", help="output folder")
     r.add_argument("--no-figures", dest="figures", action="store_false")
     r.set_defaults(func=cmd_run)

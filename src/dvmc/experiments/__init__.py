@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=0, help="parallel processes (0: all cores)")
     p.add_argument("--horizon", type=float, default=None,
                    help="cap on simulated seconds per trial (smoke runs)")
+    p.add_argument("--profile", default="paper", choices=("paper", "dvmc"),
+                   help="the paper's rules (default) or dvmc's defaults where they differ "
+                        "(docs/paper-map.md); every table states which")
     p.add_argument("--no-progress", dest="progress", action="store_false")
 
 
@@ -49,11 +52,12 @@ def main(args: argparse.Namespace) -> int:
         out = Path(args.out or "results") / name if (args.name == "all" or not args.out) \
             else Path(args.out)
         opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
-                       horizon_s=args.horizon, progress=args.progress)
+                       horizon_s=args.horizon, progress=args.progress, profile=args.profile)
         print(f"experiment {name} -> {out}/", file=sys.stderr)
         summary = run_one(name, opts)
         (out / "experiment.json").write_text(json.dumps(
-            {"experiment": name, "trials": opts.trials, "seed": opts.seed, "summary": summary},
+            {"experiment": name, "profile": opts.profile, "trials": opts.trials,
+             "seed": opts.seed, "summary": summary},
             indent=2, default=str) + "\n")
         for md in sorted(out.glob("*.md")):
             print(md.read_text())

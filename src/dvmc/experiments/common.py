@@ -28,6 +28,15 @@ class Options:
     jobs: int = 0            # 0: all cores
     horizon_s: float | None = None   # cap on simulated time per trial (smoke runs)
     progress: bool = True
+    profile: str = "paper"   # the paper's rules, or "dvmc" (dvmc.sim.scenario.PROFILES)
+
+    def scenario(self, **data: Any) -> dict[str, Any]:
+        """A scenario dict under this profile (a ``profile`` key in ``data`` wins)."""
+        return {"profile": self.profile, **data}
+
+    def heading(self, title: str) -> str:
+        """The Markdown title of an experiment's table, naming the profile that produced it."""
+        return f"# {title}\n\nProfile: `{self.profile}` (docs/paper-map.md).\n\n"
 
     @property
     def n_jobs(self) -> int:

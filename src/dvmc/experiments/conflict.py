@@ -16,20 +16,22 @@ from typing import Any
 import numpy as np
 
 from dvmc.experiments.common import Options, markdown_table, write_text
-from dvmc.sim import World, load_scenario, write_outputs
+from dvmc.sim import World, write_outputs
+from dvmc.sim.scenario import scenario_from_options
 
 
-def conflict_scenario():
+def conflict_scenario(profile: str | None = None):
+    """``dvmc/configs/conflict.toml``, under ``profile`` if given (else the file's)."""
     path = resources.files("dvmc").joinpath("configs/conflict.toml")
     with resources.as_file(path) as p:
-        return load_scenario(p)
+        return scenario_from_options(p, profile=profile)
 
 
 def run(opts: Options) -> dict[str, Any]:
     from dvmc import plots
 
     opts.out.mkdir(parents=True, exist_ok=True)
-    base = conflict_scenario()
+    base = conflict_scenario(opts.profile)
     if opts.horizon_s:
         base = replace(base, run=replace(base.run, max_time_s=opts.horizon_s,
                                          no_progress_timeout_s=opts.horizon_s))
@@ -43,7 +45,7 @@ def run(opts: Options) -> dict[str, Any]:
         s = json.loads((d / "summary.json").read_text())
         rho = res.series["rho"]
         stall_t = None
-        above = np.all(rho > 4.0, axis=1)
+        above = np.all(rho > sc.negotiation_params.rho_threshold, axis=1)
         if above.any():
             stall_t = float(res.series["t"][int(np.argmax(above))])
         neg_events = [e for e in res.events if e[2] == "agent_negotiation"]
@@ -60,10 +62,10 @@ def run(opts: Options) -> dict[str, Any]:
         t_forces = res.t_end - 0.1 if not neg else (first["t"] if first else res.t_end / 2)
         plots.plot_forces_at(d, t_forces)
         plots.plot_top_view(d)
-    md = ("# Conflict resolution (paper Fig. 5/6)\n\n"
-          "Two robots carry blocks along crossing straight-line paths. Paper: without negotiation "
-          "the motion stalls after ~25 s and the task is not done after 150 s; with negotiation "
-          "the stall is detected and resolved (robot 1 prioritised at ~10 s).\n\n"
+    md = (opts.heading("Conflict resolution (paper Fig. 5/6)")
+          + "Two robots carry blocks along crossing straight-line paths. Paper: without "
+          "negotiation the motion stalls after ~25 s and the task is not done after 150 s; with "
+          "negotiation the stall is detected and resolved (robot 1 prioritised at ~10 s).\n\n"
           + markdown_table(["negotiation", "blocks placed", "completion [s]", "run length [s]",
                             "both robots ρ > 4 N from [s]", "first priority at [s]",
                             "collisions"], rows))

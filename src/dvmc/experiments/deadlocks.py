@@ -5,11 +5,19 @@ task is not finished within the time cap (no block placed for ``no_progress_time
 simulated-time cap). Each trial jitters the block layout by up to ±1 cm (seeded) and draws its own
 placement-order tie-breaks. Paper: conflicts arise in up to 61.2 % of task pairings; with
 negotiation no deadlock was left unresolved.
+
+Two different measures stand side by side in the table (``docs/paper-map.md``): the paper's is
+the probability that the straight transfer paths of n robots taking random blocks to random cells
+intersect (:func:`dvmc.metrics.intersection_probability`, a property of the layout, "assuming
+that every intersection leads to a deadlock"); dvmc's is the fraction of whole simulated tasks
+(16 blocks) that end deadlocked.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+import numpy as np
 
 from dvmc.experiments.common import (
     Options,
@@ -19,6 +27,8 @@ from dvmc.experiments.common import (
     write_text,
 )
 from dvmc.experiments.trials import run_trial
+from dvmc.metrics import intersection_probability
+from dvmc.task import Layout
 
 TEAM_SIZES = (2, 3, 4)
 
@@ -33,9 +43,9 @@ def tasks(opts: Options, team_sizes=TEAM_SIZES) -> list[dict[str, Any]]:
                     run["max_time_s"] = opts.horizon_s
                     run["no_progress_timeout_s"] = min(30.0, opts.horizon_s)
                 out.append({
-                    "scenario": {"robots": n, "scenario": "A", "seed": opts.seed + k,
-                                 "negotiation": neg, "run": run,
-                                 "layout": {"jitter_m": 0.01}},
+                    "scenario": opts.scenario(robots=n, scenario="A", seed=opts.seed + k,
+                                              negotiation=neg, run=run,
+                                              layout={"jitter_m": 0.01}),
                     "label": {"robots": n, "negotiation": neg, "trial": k},
                 })
     return out
@@ -47,8 +57,13 @@ def run(opts: Options) -> dict[str, Any]:
     write_csv(rows, opts.out / "trials.csv")
     table = []
     summary: dict[str, Any] = {}
+    lay = Layout.paper_default()
+    rng = np.random.default_rng(opts.seed)
     for n in sorted({r["robots"] for r in rows}):
-        line = [n]
+        p = intersection_probability(lay.blocks, lay.cell_centers(), n, rng=rng)
+        summary[f"{n}_robots_path_intersection_probability"] = p.probability
+        line = [n, f"{100 * p.probability:.1f} %" + (" (paper 28.4 %)" if n == 2 else
+                                                      " (paper 61.2 %)" if n == 3 else "")]
         for neg in (False, True):
             sel = [r for r in rows if r["robots"] == n and r["negotiation"] == neg]
             dead = sum(bool(r["deadlocked"]) for r in sel)
@@ -58,12 +73,19 @@ def run(opts: Options) -> dict[str, Any]:
         collisions = sum(int(r["collisions"]) for r in rows if r["robots"] == n)
         line.append(collisions)
         table.append(line)
-    md = ("# Deadlocks with and without negotiation (Scenario A)\n\n"
-          f"{opts.trials} seeded trials per cell; a trial deadlocks when the 16 blocks are not all "
-          "placed (no placement for 30 s, or the time cap).\n"
-          "Paper (Sec. V-B): conflicts in up to 61.2 % of task pairings without resolution; "
-          "no unresolved deadlock with negotiation.\n\n"
-          + markdown_table(["robots", "deadlocked without negotiation",
+    md = (opts.heading("Deadlocks with and without negotiation (Scenario A)")
+          + "Two measures (docs/paper-map.md):\n\n"
+          "* **P(paths intersect)** — the paper's measure: the probability that the straight "
+          "block-to-cell paths of n robots, each taking a random block to a random cell, "
+          "intersect (enumerated over every ordered choice for 2 robots, 200 000 Monte Carlo "
+          "draws otherwise; our layout, not the paper's). The paper assumes every intersection "
+          "would be a deadlock.\n"
+          "* **deadlocked** — dvmc's measure: the fraction of whole simulated tasks (all 16 "
+          f"blocks, {opts.trials} seeded trials per cell) that do not finish (no placement for "
+          "30 s, or the time cap).\n\n"
+          "Paper (Sec. V-B): up to 61.2 % without resolution; no unresolved deadlock with "
+          "negotiation.\n\n"
+          + markdown_table(["robots", "P(paths intersect)", "deadlocked without negotiation",
                             "deadlocked with negotiation", "collisions (all trials)"], table))
     write_text(opts.out / "deadlocks.md", md)
     return summary

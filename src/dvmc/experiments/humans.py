@@ -25,6 +25,21 @@ def _robot1(**extra: Any) -> dict[str, Any]:
     return {"id": 1, "hold": HOLD, **t, **extra}
 
 
+def _robot1_with_human(**extra: Any) -> dict[str, Any]:
+    """Robot 1 of Sec. V-A facing a human: its hand spring is spring profile 1 (f_max -40 N,
+    σ 0.09 m), not the σ 0.18 m / -60 N of the appendix table (that is profile 4). The paper's
+    V-A human result, d_min^RH = 21.8 cm over five participants, is Table I's profile-1 baseline
+    (21.8 ± 2.0 cm) and V-B says its task "is the same as the last section": the V-A human trials
+    are the profile-1 trials (docs/paper-map.md, "Sec. V-A hand spring")."""
+    return _robot1(**{**profile_settings()["profile 1"], **extra})
+
+
+#: the participant of Sec. V-A/V-B: places all 16 blocks (the V-A task) and rests after
+#: placements 1, 3, 5, 7, ... (HumanStyle's default schedule): at least four rests and
+#: re-entries within the first eight placements
+RUN_S = 90.0  # each Table I run lasts this long ("experiments each lasting above one minute")
+
+
 # ------------------------------------------------------------------ Sec. V-A
 def run_agent_agnostic(opts: Options) -> dict[str, Any]:
     """Robot 1 holds the grid centre (1000 N/m, 10 N) and avoids, with the *same* springs, either
@@ -38,14 +53,15 @@ def run_agent_agnostic(opts: Options) -> dict[str, Any]:
     tasks = []
     for k in range(opts.trials):
         run_d = {"max_time_s": cap}
-        tasks.append({"scenario": {"seed": opts.seed + k, "negotiation": False, "run": run_d,
-                                   "robot": [_robot1(), {"id": 2, **r2, "avoids_robots": False}]},
+        tasks.append({"scenario": opts.scenario(
+            seed=opts.seed + k, negotiation=False, run=run_d,
+            robot=[_robot1(), {"id": 2, **r2, "avoids_robots": False}]),
                       "label": {"other": "robot", "trial": k},
                       "out": str(opts.out / f"robot_{k}") if k == 0 else None})
         style = "brisk" if k % 2 == 0 else "cautious"
-        tasks.append({"scenario": {"seed": opts.seed + k, "negotiation": False, "run": run_d,
-                                   "robot": [_robot1()],
-                                   "human": [{"id": 1, "style": style}]},
+        tasks.append({"scenario": opts.scenario(seed=opts.seed + k, negotiation=False, run=run_d,
+                                                robot=[_robot1_with_human()],
+                                                human=[{"id": 1, "style": style}]),
                       "label": {"other": "human", "style": style, "trial": k},
                       "out": str(opts.out / f"human_{k}") if k == 0 else None})
     rows = run_parallel(run_trial, tasks, opts, "agent-agnostic trials")
@@ -53,9 +69,10 @@ def run_agent_agnostic(opts: Options) -> dict[str, Any]:
     rr = mean_std(r["d_min_rr_m"] for r in rows if r["other"] == "robot")
     rh = mean_std(r["d_min_rh_m"] for r in rows if r["other"] == "human")
     coll = sum(int(r["collisions"]) for r in rows)
-    md = ("# Agent-agnostic avoidance (paper Sec. V-A)\n\n"
-          "Robot 1 holds the grid centre with its goal spring (1000 N/m, 10 N) and avoids the "
-          "other agent with the same Gaussian springs; the other agent places all 16 blocks.\n\n"
+    md = (opts.heading("Agent-agnostic avoidance (paper Sec. V-A)")
+          + "Robot 1 holds the grid centre with its goal spring (1000 N/m, 10 N) and avoids the "
+          "other agent with Gaussian springs (robots: -1000 N/m, -40 N; the hand: spring "
+          "profile 1, see docs/paper-map.md); the other agent places all 16 blocks.\n\n"
           + markdown_table(["other agent", "ours d_min [cm]", "paper d_min [cm]",
                             "blocks placed (mean)"], [
               ["aggressive Robot 2 (no avoidance)", fmt_ms(*rr, scale=100), "16.6",
@@ -87,44 +104,52 @@ def profile_settings() -> dict[str, dict[str, Any]]:
 
 
 def run_spring_profiles(opts: Options) -> dict[str, Any]:
-    """A human reaches in and out around Robot 1 holding its position; d_min^RH and T_<Sp per
-    avoidance profile (Table I). Paper: T_<Sp falls as f_max and σ grow; profile 4 has the
+    """Table I with the paper's protocol: Robot 1 holds the grid centre (Sec. V-A parameters,
+    the hand spring of each profile) while a simulated participant does the V-A block task —
+    places all 16 blocks — resting and re-entering after placements 1, 3, 5, 7, ... (at least
+    four times) in runs of ``RUN_S`` = 90 s ("each lasting above one minute"); d_min^RH and
+    T_<Sp per avoidance profile. Paper: T_<Sp falls as f_max and σ grow; profile 4 has the
     largest d_min^RH; the damper lowers both d_min and T_<Sp slightly vs profile 1."""
     from dvmc import plots
 
     opts.out.mkdir(parents=True, exist_ok=True)
-    horizon = opts.horizon_s or 60.0
+    horizon = opts.horizon_s or RUN_S
     tasks = []
     for name, prof in profile_settings().items():
         for k in range(opts.trials):
             style = "brisk" if k % 2 == 0 else "cautious"
-            tasks.append({"scenario": {
-                "seed": opts.seed + k, "negotiation": False,
-                "run": {"max_time_s": horizon, "no_progress_timeout_s": horizon + 1.0},
-                "layout": {"blocks": [[0.19, 0.19, 0.015]]},
-                "robot": [_robot1(**prof)],
-                "human": [{"id": 1, "kind": "reaching", "style": style, "target": HOLD,
-                           "reach_distance_m": 0.0}]},
-                "label": {"profile": name, "style": style, "trial": k}})
+            tasks.append({"scenario": opts.scenario(
+                seed=opts.seed + k, negotiation=False,
+                run={"max_time_s": horizon, "no_progress_timeout_s": horizon + 1.0},
+                robot=[_robot1(**prof)], human=[{"id": 1, "style": style}]),
+                "label": {"spring": name, "style": style, "trial": k}})
     rows = run_parallel(run_trial, tasks, opts, "spring-profile trials")
     write_csv(rows, opts.out / "trials.csv")
     table, summary = [], {}
     for name, (pd, pds, pt, pts) in PAPER_TABLE1.items():
-        sel = [r for r in rows if r["profile"] == name]
+        sel = [r for r in rows if r["spring"] == name]
         d = mean_std(r["d_min_rh_m"] for r in sel)
         t = mean_std(r["t_below_sp_s"] for r in sel)
+        rests = [int(r.get("human_rests", 0)) for r in sel]
+        length = mean_std(r["sim_time_s"] for r in sel)
         table.append([name, fmt_ms(*d, scale=100), f"{pd} ± {pds}", fmt_ms(*t),
-                      f"{pt} ± {pts}", sum(int(r["collisions"]) for r in sel)])
-        summary[name] = {"d_min_rh_cm": 100 * d[0], "t_below_sp_s": t[0]}
-    md = ("# Spring profiles (paper Sec. V-B, Table I)\n\n"
-          f"A simulated participant reaches toward Robot 1's tool and withdraws for {horizon:g} s "
-          "(alternating brisk / cautious styles across trials). S_p = 0.35 m (ISO/TS 15066 with "
-          "the paper's values).\n\n"
+                      f"{pt} ± {pts}", f"{min(rests, default=0)}–{max(rests, default=0)}",
+                      fmt_ms(*length, digits=0), sum(int(r["collisions"]) for r in sel)])
+        summary[name] = {"d_min_rh_cm": 100 * d[0], "t_below_sp_s": t[0],
+                         "min_rests": min(rests, default=0)}
+    md = (opts.heading("Spring profiles (paper Sec. V-B, Table I)")
+          + "Robot 1 holds the grid centre (Sec. V-A parameters, the hand spring of each "
+          "profile); a simulated participant does the V-A block task (places the 16 blocks), "
+          "resting out of view and re-entering after placements 1, 3, 5, 7, ... , in runs of "
+          f"{horizon:g} s (alternating brisk / cautious styles across trials). d_min RH and T<Sp "
+          "are measured to the " + ("tracked (perceived)" if opts.profile == "paper" else "true")
+          + " hand keypoints; S_p = 0.35 m (ISO/TS 15066 with the paper's values).\n\n"
           + markdown_table(["profile", "ours d_min RH [cm]", "paper [cm]", "ours T<Sp [s]",
-                            "paper [s]", "contacts"], table))
+                            "paper [s]", "rests per run", "run length [s]", "contacts"],
+                           table))
     write_text(opts.out / "spring_profiles.md", md)
     plots.plot_spring_profiles(None, opts.out / "spring_profiles.png")
-    plots.bar_chart(rows, "profile", ["d_min_rh_m", "t_below_sp_s"],
+    plots.bar_chart(rows, "spring", ["d_min_rh_m", "t_below_sp_s"],
                     opts.out / "spring_profiles_bars.png", panels=True,
                     paper={k: {"d_min_rh_m": v[0] / 100, "t_below_sp_s": v[2]}
                            for k, v in PAPER_TABLE1.items()},
@@ -144,9 +169,9 @@ def run_mixed(opts: Options) -> dict[str, Any]:
     for n in (1, 2):
         for m in (1, 2):
             for k in range(opts.trials):
-                tasks.append({"scenario": {
-                    "robots": n, "humans": m, "scenario": "checkerboard", "preset": "scalability",
-                    "seed": opts.seed + k, "run": {"max_time_s": opts.horizon_s or 600.0}},
+                tasks.append({"scenario": opts.scenario(
+                    robots=n, humans=m, scenario="checkerboard", preset="scalability",
+                    seed=opts.seed + k, run={"max_time_s": opts.horizon_s or 600.0}),
                     "label": {"team": f"{n}R-{m}H", "trial": k}})
     rows = run_parallel(run_trial, tasks, opts, "mixed-team trials")
     write_csv(rows, opts.out / "trials.csv")
@@ -160,8 +185,8 @@ def run_mixed(opts: Options) -> dict[str, Any]:
         table.append([team, fmt_ms(*ct), fmt_ms(*rh, scale=100), fmt_ms(*rr, scale=100),
                       f"{done}/{len(sel)}", sum(int(r["collisions"]) for r in sel)])
         summary[team] = {"completion_s": ct[0], "d_min_rh_cm": 100 * rh[0], "completed": done}
-    md = ("# Mixed human-robot teams (paper Sec. V-C, Fig. 7b)\n\n"
-          "Checkerboard split; simulated participants. Paper: every team completes, separations "
+    md = (opts.heading("Mixed human-robot teams (paper Sec. V-C, Fig. 7b)")
+          + "Checkerboard split; simulated participants. Paper: every team completes, separations "
           "around 20 cm.\n\n"
           + markdown_table(["team", "completion [s]", "d_min RH [cm]", "d_min RR [cm]",
                             "completed", "contacts"], table))

@@ -32,8 +32,8 @@ def run(opts: Options) -> dict[str, Any]:
         err = f" ± {100 * r.stderr:.2f}" if r.stderr else ""
         table.append([n, f"{100 * r.probability:.1f} %{err}", r.method, paper])
     write_csv(rows, opts.out / "intersections.csv")
-    md = ("# Probability that straight transfer paths intersect (Sec. V-B)\n\n"
-          "Our layout: 16 blocks on a ring 0.19 m from the grid centre, 4 per side; 4×4 grid of "
+    md = (opts.heading("Probability that straight transfer paths intersect (Sec. V-B)")
+          + "Our layout: 16 blocks on a ring 0.19 m from the grid centre, 4 per side; 4×4 grid of "
           "6 cm cells. The paper's layout (its Fig. 1) is not given numerically, so the values "
           "differ; the growth with team size is the point.\n\n"
           + markdown_table(["robots", "ours", "method", "paper"], table))

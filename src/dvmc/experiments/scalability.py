@@ -31,9 +31,9 @@ def run(opts: Options) -> dict[str, Any]:
     for n in (1, 2, 3, 4):
         for sc in ("A", "B"):
             for k in range(opts.trials):
-                tasks.append({"scenario": {"robots": n, "scenario": sc, "preset": "scalability",
-                                           "seed": opts.seed + k,
-                                           "run": {"max_time_s": opts.horizon_s or 600.0}},
+                tasks.append({"scenario": opts.scenario(
+                    robots=n, scenario=sc, preset="scalability", seed=opts.seed + k,
+                    run={"max_time_s": opts.horizon_s or 600.0}),
                               "label": {"setting": f"{n}R-{sc}", "trial": k}})
     rows = run_parallel(run_trial, tasks, opts, "scalability trials")
     write_csv(rows, opts.out / "trials.csv")
@@ -55,8 +55,8 @@ def run(opts: Options) -> dict[str, Any]:
                       or "—", f"{done}/{len(sel)}", sum(int(r["collisions"]) for r in sel)])
         summary[setting] = {"completion_s": ct[0], "t_cross_s": tc[0], "t_nm_s": tn[0],
                             "completed": done, "trials": len(sel), "priority_counts": counts}
-    md = ("# Scalability (paper Fig. 7a)\n\n"
-          "Table III parameters; mean ± std over trials. Paper: no deadlock in any setting, "
+    md = (opts.heading("Scalability (paper Fig. 7a)")
+          + "Table III parameters; mean ± std over trials. Paper: no deadlock in any setting, "
           "separation around 20 cm, Scenario A more interaction than B.\n\n"
           + markdown_table(["setting", "completion [s]", "T_cross [s]", "T_nm [s]",
                             "d_min RR [cm]", "mean sep. RR [cm]", "priority counts (sum)",

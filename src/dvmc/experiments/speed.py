@@ -32,8 +32,8 @@ def run(opts: Options) -> dict[str, Any]:
     for preset in PAPER:
         for k in range(opts.trials):
             run_d: dict[str, Any] = {"max_time_s": opts.horizon_s or 600.0}
-            tasks.append({"scenario": {"robots": 2, "scenario": "A", "preset": preset,
-                                       "seed": opts.seed + k, "run": run_d},
+            tasks.append({"scenario": opts.scenario(robots=2, scenario="A", preset=preset,
+                                                    seed=opts.seed + k, run=run_d),
                           "label": {"preset": preset, "trial": k}})
     rows = run_parallel(run_trial, tasks, opts, "speed trials")
     write_csv(rows, opts.out / "trials.csv")
@@ -45,8 +45,8 @@ def run(opts: Options) -> dict[str, Any]:
         table.append([preset, fmt_ms(m, s, n), f"{pm} ± {ps}", f"{done}/{len(sel)}",
                       sum(int(r["collisions"]) for r in sel)])
         summary[preset] = {"mean_s": m, "std_s": s, "completed": done, "trials": len(sel)}
-    md = ("# Completion time vs parameters (paper Table II)\n\n"
-          "Two robots, Scenario A, all 16 blocks.\n\n"
+    md = (opts.heading("Completion time vs parameters (paper Table II)")
+          + "Two robots, Scenario A, all 16 blocks.\n\n"
           + markdown_table(["preset", "ours [s]", "paper [s]", "completed", "collisions"], table))
     write_text(opts.out / "speed.md", md)
     plots.bar_chart(rows, "preset", ["completion_time_s"], opts.out / "speed.png",

@@ -24,7 +24,7 @@ def run_trial(task: dict[str, Any]) -> dict[str, Any]:
               "blocks_placed", "blocks_total", "deadlocked", "deadlock_reason", "collisions",
               "d_min_rr_m", "d_min_rh_m", "t_below_sp_s", "mean_sep_rr_m", "t_cross_s",
               "t_nm_s", "negotiations", "priority_counts", "double_takes", "sim_time_s",
-              "wall_time_s"):
+              "wall_time_s", "profile", "human_rests", "d_min_rh_true_m", "d_min_rh_tracked_m"):
         if k in s:
             row[k] = s[k]
     return row

@@ -58,7 +58,8 @@ def transfers(res: RunResult) -> list[Transfer]:
 
 
 def interaction_metrics(res: RunResult) -> dict[str, float | None]:
-    """Mean robot-robot separation, T_cross and T_nm of a run."""
+    """Mean robot-robot separation, T_cross and T_nm of a run (T_cross, T_nm combined over the
+    pairs as the scenario's profile says: ``union`` for dvmc, ``sum`` for the paper)."""
     s = res.series
     out: dict[str, float | None] = {"mean_sep_rr_m": None, "t_cross_s": 0.0, "t_nm_s": 0.0}
     tools = s.get("tool")
@@ -67,7 +68,7 @@ def interaction_metrics(res: RunResult) -> dict[str, float | None]:
         out["mean_sep_rr_m"] = _r(mean_separation(s["t"], d))
     tr = transfers(res)
     if len(tr) >= 2:
-        ct = crossing_times(tr)
+        ct = crossing_times(tr, combine=res.scenario.profile.crossing_combine)
         out["t_cross_s"], out["t_nm_s"] = _r(ct.t_cross), _r(ct.t_nm)
     return out
 
@@ -89,13 +90,14 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "d_min_rr_m": _r(res.d_min_rr_m),
         **interaction_metrics(res),
         "humans": len(sc.humans),
-        "d_min_rh_m": _r(res.d_min_rh_m),
-        "t_below_sp_s": _r(res.t_below_sp_s) if sc.humans else None,
+        **_rh_metrics(res),
         "s_p_m": _r(res.s_p_m),
         "blocks_placed_by_humans": sum(1 for e in res.events
                                        if e[2] == "placed" and e[1].startswith("human/")),
+        "human_rests": sum(1 for e in res.events if e[2] == "human_rest_end"),  # re-entries
         "double_takes": res.double_takes,
         "seed": sc.seed,
+        "profile": sc.profile.name,
         "robots": sc.n_robots,
         "scenario": sc.scenario,
         "preset": sc.preset,
@@ -110,6 +112,18 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "source": sc.source,
     }
     return d
+
+
+def _rh_metrics(res: RunResult) -> dict[str, float | None]:
+    """d_min^RH and T_<Sp to the keypoints the profile names (``d_min_rh_m``, ``t_below_sp_s``),
+    and both variants under their own names."""
+    humans = bool(res.scenario.humans)
+    true = (_r(res.d_min_rh_m), _r(res.t_below_sp_s) if humans else None)
+    seen = (_r(res.d_min_rh_tracked_m), _r(res.t_below_sp_tracked_s) if humans else None)
+    d, t = seen if res.scenario.profile.rh_points == "tracked" else true
+    return {"d_min_rh_m": d, "t_below_sp_s": t, "d_min_rh_true_m": true[0],
+            "d_min_rh_tracked_m": seen[0], "t_below_sp_true_s": true[1],
+            "t_below_sp_tracked_s": seen[1]}
 
 
 def _r(x: float | None) -> float | None:

@@ -3,6 +3,8 @@
 A scenario file (TOML) — every key optional, unknown keys refused::
 
     seed = 0
+    profile = "dvmc"          # "dvmc" (dvmc's defaults) or "paper" (the paper's rules where
+                              # dvmc departs from them; see PROFILES and docs/paper-map.md)
     scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
     preset = "medium"         # controller parameter set of the paper's Table II/III
     robots = 2                # number of robots when no [[robot]] tables are given (1-4)
@@ -79,6 +81,49 @@ PRESET_KEYS = (
 )
 
 
+@dataclass(frozen=True)
+class Profile:
+    """Which rule a run follows wherever dvmc's defaults depart from the paper.
+
+    ``priority_safety``: a prioritised robot keeps a short-range safety spring against the others
+    (dvmc) or drops all robot avoidance (paper, Sec. III-B); ``rho_over``: ρ (eq. 5) over the
+    six component groups (dvmc) or every individual spring and damper (paper);
+    ``goal_damper_saturates``: the goal damper capped at the spring's f_max (dvmc) or not (eq. 1);
+    ``stall_hold_s``: ρ above the threshold for this long before a stall (dvmc 0.3 s debounce;
+    paper: at once); ``rh_points``: d_min^RH and T_<Sp measured to the ``"true"`` hand keypoints
+    (dvmc) or to the ``"tracked"`` ones the robots perceive (paper, Sec. V-A: "the closest
+    tracked point of the human hand"); ``crossing_combine``: T_cross and T_nm as the ``"union"``
+    of the pairs' intervals (dvmc) or their ``"sum"`` over pairs (paper, Sec. V-C: "for every
+    pair ... total crossing time"). Explicit scenario keys (e.g. ``negotiation.stall_hold_s``)
+    override the profile.
+    """
+
+    name: str
+    priority_safety: bool
+    rho_over: str
+    goal_damper_saturates: bool
+    stall_hold_s: float
+    rh_points: str
+    crossing_combine: str
+
+
+PROFILES: dict[str, Profile] = {
+    "dvmc": Profile("dvmc", priority_safety=True, rho_over="groups", goal_damper_saturates=True,
+                    stall_hold_s=0.3, rh_points="true", crossing_combine="union"),
+    "paper": Profile("paper", priority_safety=False, rho_over="components",
+                     goal_damper_saturates=False, stall_hold_s=0.0, rh_points="tracked",
+                     crossing_combine="sum"),
+}
+DEFAULT_PROFILE = "dvmc"
+
+
+def profile_named(name: Any, field_name: str = "profile") -> Profile:
+    """The :data:`PROFILES` entry ``name``; a :class:`ConfigError` naming ``field_name``."""
+    if not isinstance(name, str) or name not in PROFILES:
+        raise ConfigError(field_name, name, f"must be one of {', '.join(PROFILES)}")
+    return PROFILES[name]
+
+
 @lru_cache(maxsize=1)
 def paper_tables() -> dict[str, Any]:
     """The parameter tables of the paper's appendix (``dvmc/configs/paper_tables.toml``)."""
@@ -86,8 +131,11 @@ def paper_tables() -> dict[str, Any]:
     return tomllib.loads(text)
 
 
-def controller_params(values: dict[str, Any], field_prefix: str = "") -> ControllerParams:
-    """Build :class:`ControllerParams` from preset-style keys (see ``paper_tables.toml``)."""
+def controller_params(values: dict[str, Any], field_prefix: str = "",
+                      profile: Profile | None = None) -> ControllerParams:
+    """Build :class:`ControllerParams` from preset-style keys (see ``paper_tables.toml``) under
+    ``profile`` (default: dvmc's)."""
+    prof = profile or PROFILES[DEFAULT_PROFILE]
     check_keys(field_prefix.rstrip("."), values, PRESET_KEYS)
     for key in ("goal_stiffness", "goal_f_max", "goal_speed"):
         if key in values and check_finite(field_prefix + key, values[key]) <= 0:
@@ -123,6 +171,8 @@ def controller_params(values: dict[str, Any], field_prefix: str = "") -> Control
         goal_speed=_num(values, "goal_speed", base.goal_speed, field_prefix),
         goal_damping=(_num(values, "goal_damping", 0.0, field_prefix)
                       if "goal_damping" in values else None),
+        priority_safety=base.priority_safety if prof.priority_safety else None,
+        rho_over=prof.rho_over, goal_damper_saturates=prof.goal_damper_saturates,
     )
 
 
@@ -229,14 +279,15 @@ class Scenario:
     humans: tuple[HumanSpec, ...] = ()
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
     ssm: dict[str, float] = field(default_factory=lambda: dict(paper_tables()["ssm"]))
+    profile: Profile = field(default_factory=lambda: PROFILES[DEFAULT_PROFILE])
 
     @property
     def n_robots(self) -> int:
         return len(self.robots)
 
 
-_TOP_KEYS = ("seed", "scenario", "preset", "robots", "robot", "negotiation", "run", "task",
-             "layout", "humans", "human", "perception", "ssm")
+_TOP_KEYS = ("seed", "profile", "scenario", "preset", "robots", "robot", "negotiation", "run",
+             "task", "layout", "humans", "human", "perception", "ssm")
 _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
                "reach_distance_m", "reaches")
 
@@ -263,15 +314,21 @@ def scenario_from_options(
     negotiation: bool = True,
     humans: int = 0,
     max_time_s: float | None = None,
+    profile: str | None = None,
 ) -> Scenario:
     """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
-    describe the paper's setting.
+    describe the paper's setting. ``profile`` (``--profile``) replaces the file's.
     """
     if path:
-        sc = load_scenario(path)
+        if profile is not None:  # the profile shapes every robot's parameters: re-read
+            data = _read_toml(path)
+            data["profile"] = profile
+            sc = scenario_from_dict(data, source=str(path))
+        else:
+            sc = load_scenario(path)
         overrides: dict[str, Any] = {}
         if seed is not None:
             overrides["seed"] = seed
@@ -286,6 +343,8 @@ def scenario_from_options(
         return replace(sc, **overrides) if overrides else sc
     data: dict[str, Any] = {"robots": robots, "scenario": scenario, "seed": seed or 0,
                             "preset": preset, "negotiation": negotiation}
+    if profile is not None:
+        data["profile"] = profile
     if max_time_s is not None:
         data["run"] = {"max_time_s": max_time_s}
     if humans:
@@ -293,16 +352,19 @@ def scenario_from_options(
     return scenario_from_dict(data)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file; errors name the offending key."""
+def _read_toml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except FileNotFoundError as exc:
         raise ConfigError("scenario file", str(p), "does not exist") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("scenario file", str(p), f"is not valid TOML ({exc})") from exc
-    return scenario_from_dict(data, source=str(p))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; errors name the offending key."""
+    return scenario_from_dict(_read_toml(path), source=str(path))
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenario:
@@ -311,15 +373,16 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     sc = data.get("scenario", "A")
     if sc not in ("A", "B", "checkerboard"):
         raise ConfigError("scenario", sc, "must be 'A', 'B' or 'checkerboard'")
+    profile = profile_named(data.get("profile", DEFAULT_PROFILE))
     preset_name = data.get("preset", "medium")
     presets = paper_tables()["presets"]
     if preset_name not in presets:
         raise ConfigError("preset", preset_name, f"must be one of {', '.join(presets)}")
     preset = dict(presets[preset_name])
     negotiation = data.get("negotiation", True)
-    neg_params = NegotiationParams()
+    neg_params = NegotiationParams(stall_hold_s=profile.stall_hold_s)
     if isinstance(negotiation, dict):
-        neg_d = dict(negotiation)
+        neg_d = {"stall_hold_s": profile.stall_hold_s, **negotiation}
         check_keys("negotiation", neg_d, ("enabled", *NegotiationParams.__dataclass_fields__))
         negotiation = neg_d.pop("enabled", True)
         for k, v in neg_d.items():
@@ -385,7 +448,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         yaw = (math.radians(check_finite(pre + "yaw_deg", rt["yaw_deg"])) if "yaw_deg" in rt
                else _facing_yaw(base, center))
         overrides = {k2: v for k2, v in rt.items() if k2 in PRESET_KEYS}
-        params = controller_params({**preset, **overrides}, pre)
+        params = controller_params({**preset, **overrides}, pre, profile)
         explicit = {}
         for key, n_items in (("blocks", layout.n_blocks), ("cells", layout.n_cells)):
             if key in rt:
@@ -435,7 +498,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         ssm[k] = float(v)
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
-                    humans=humans, perception=perception, ssm=ssm)
+                    humans=humans, perception=perception, ssm=ssm, profile=profile)
     check_reach(scen)
     return scen
 

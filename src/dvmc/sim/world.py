@@ -41,7 +41,7 @@ from dvmc.kernels import GROUPS, arm_clearances, capsule_gaps
 from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
 from dvmc.metrics import protective_separation_distance
 from dvmc.negotiation import Negotiator
-from dvmc.robot import PositionServoArm, UR5Model
+from dvmc.robot import TOOL_INDEX, PositionServoArm, UR5Model
 from dvmc.sim.humans import make_human
 from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
 from dvmc.task import Assignment, assign, placement_order
@@ -52,7 +52,7 @@ log = logging.getLogger(__name__)
 CAPSULES = np.array([[0, 1], [1, 4], [4, 8], [8, 9], [9, 10], [10, 11]])
 CAPSULE_RADII = np.array([0.06, 0.055, 0.045, 0.045, 0.045, 0.03])
 _CAP0, _CAP1 = CAPSULES[:, 0].copy(), CAPSULES[:, 1].copy()
-TOOL = 11  # the tool centre point's body-point index
+TOOL = TOOL_INDEX  # the tool centre point's body-point index
 CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool")
 GRASP_TOLERANCE_M = 0.025
 HAND_KEYPOINT_RADIUS = 0.01  # a hand keypoint is a 1 cm sphere for contact checks
@@ -114,6 +114,8 @@ class RunResult:
     d_min_rh_m: float = float("inf")
     t_below_sp_s: float = 0.0
     s_p_m: float = float("nan")
+    d_min_rh_tracked_m: float = float("inf")     # the same two, to the perceived keypoints
+    t_below_sp_tracked_s: float = 0.0
 
     @property
     def realtime_factor(self) -> float:
@@ -325,6 +327,10 @@ class World:
         self.s_p = protective_separation_distance(**scenario.ssm).total
         self.d_min_rh = float("inf")
         self.t_below_sp = 0.0
+        # the keypoints the robots perceive: each hand's latest published observation
+        self._tracked: dict[int, np.ndarray] = {}
+        self.d_min_rh_tracked = float("inf")
+        self.t_below_sp_tracked = 0.0
 
         self._data = {i: m.create_data() for i, m in self.models.items()}
         self._phys_points: dict[int, np.ndarray] = {}
@@ -352,7 +358,7 @@ class World:
             drv = self.drivers[rid]
             if isinstance(drv, RemoteDriver):
                 drv.state = msg
-            self._holding_change(f"robot/{rid}", msg.holding, self._phys_points[rid][11])
+            self._holding_change(f"robot/{rid}", msg.holding, self._phys_points[rid][TOOL])
         for hid, h in self.humans.items():
             self._holding_change(f"human/{hid}", h.holding, h.grasp_point)
 
@@ -372,7 +378,7 @@ class World:
 
     def _holder_point(self, code: int) -> np.ndarray:
         if code >= 0:
-            return self._phys_points[code][11]
+            return self._phys_points[code][TOOL]
         return self.humans[-1000 - code].grasp_point
 
     def _grasp(self, who: str, b: int, tool: np.ndarray) -> None:
@@ -436,16 +442,23 @@ class World:
                         self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}",
                                       f"robot/{ids[y]}/{CAPSULE_NAMES[kb]}",
                                       float(gaps[x, y, ka, kb]), contacts)
-        # robot-human: separation of the tool to the closest tracked keypoint, S_p, contacts
-        below = False
+        # robot-human: separation of the tool to the closest keypoint, true and perceived (the
+        # paper's "closest tracked point of the human hand"), S_p, contacts
+        below = below_tracked = False
         for hid, h in self.humans.items():
             if not h.visible:
                 continue
             kp = np.ascontiguousarray(h.keypoints, dtype=float)
+            seen = self._tracked.get(hid)
             for i in ids:
-                d_tool = float(np.sqrt(((kp - self._phys_points[i][11]) ** 2).sum(axis=1)).min())
+                tool = self._phys_points[i][TOOL]
+                d_tool = float(np.sqrt(((kp - tool) ** 2).sum(axis=1)).min())
                 self.d_min_rh = min(self.d_min_rh, d_tool)
                 below = below or d_tool < self.s_p
+                if seen is not None:
+                    d_seen = float(np.sqrt(((seen - tool) ** 2).sum(axis=1)).min())
+                    self.d_min_rh_tracked = min(self.d_min_rh_tracked, d_seen)
+                    below_tracked = below_tracked or d_seen < self.s_p
                 a0, a1 = self._phys_points[i][_CAP0], self._phys_points[i][_CAP1]
                 gap = np.empty((len(CAPSULES), len(kp)))
                 capsule_gaps(a0, a1, CAPSULE_RADII, kp, kp, np.full(len(kp), HAND_KEYPOINT_RADIUS),
@@ -455,6 +468,8 @@ class World:
                                   float(gap[ka].min()), contacts)
         if below:
             self.t_below_sp += dt_check
+        if below_tracked:
+            self.t_below_sp_tracked += dt_check
         self._in_contact = contacts
 
     def _contact(self, a: str, b: str, gap: float, contacts: set[tuple[str, str]]) -> None:
@@ -479,6 +494,7 @@ class World:
             for obs in self.perception[hid].update(self.t + self.dt, hid,
                                                    h.keypoints if vis else None, vis):
                 self._world_ep.publish(f"{HandObservation.TOPIC}/{hid}", obs)
+                self._tracked[hid] = obs.keypoints
         self.t += self.dt
 
     def run(self, progress: Callable[[float], None] | None = None,
@@ -548,6 +564,8 @@ class World:
             double_takes=self.double_takes,
             agents_info={f"robot/{i}": d.info() for i, d in self.drivers.items()},
             d_min_rh_m=self.d_min_rh, t_below_sp_s=self.t_below_sp, s_p_m=self.s_p,
+            d_min_rh_tracked_m=self.d_min_rh_tracked,
+            t_below_sp_tracked_s=self.t_below_sp_tracked,
         )
 
 
@@ -570,7 +588,7 @@ class _Recorder:
         nan3 = np.full(3, np.nan)
         for rid, drv in w.drivers.items():
             v = drv.view()
-            tools.append(w._phys_points[rid][11])
+            tools.append(w._phys_points[rid][TOOL])
             pts.append(w._phys_points[rid])
             qs.append(w.arms[rid].q.copy())
             goals.append(nan3 if v["goal"] is None else v["goal"])
