@@ -52,7 +52,7 @@ DEFAULT_CELLS = np.array([(x, y, 0.0) for x in _CELL for y in _CELL])
 # ------------------------------------------------------------------------------------------
 
 
-def test_metrics_imports_only_numpy_stdlib_and_errors() -> None:
+def test_metrics_imports_only_numpy_stdlib_errors_and_the_capsule_model() -> None:
     tree = ast.parse(Path(metrics.__file__).read_text())
     mods = set()
     for node in ast.walk(tree):
@@ -61,7 +61,7 @@ def test_metrics_imports_only_numpy_stdlib_and_errors() -> None:
         elif isinstance(node, ast.ImportFrom) and node.module:
             mods.add(node.module)
     dvmc_mods = {m for m in mods if m.startswith("dvmc")}
-    assert dvmc_mods == {"dvmc.errors"}
+    assert dvmc_mods == {"dvmc.errors", "dvmc.capsules", "dvmc.kernels"}
     third_party = {m.split(".")[0] for m in mods} - {"dvmc", "numpy", "__future__"}
     assert third_party <= set(sys.stdlib_module_names)
 

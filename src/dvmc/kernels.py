@@ -346,7 +346,7 @@ def integrate_kernel(q, v, a, h, q_new, v_new):
 @njit(cache=True)
 def _segment_distance(a0, a1, b0, b1):
     """Closest distance between segments [a0, a1], [b0, b1] (3-vectors); the closed form of
-    :func:`dvmc.sim.world.segment_distances` (Ericson, Real-Time Collision Detection §5.1.9)."""
+    :func:`dvmc.capsules.segment_distances` (Ericson, Real-Time Collision Detection §5.1.9)."""
     eps = 1e-12
     d1x, d1y, d1z = a1[0] - a0[0], a1[1] - a0[1], a1[2] - a0[2]
     d2x, d2y, d2z = b1[0] - b0[0], b1[1] - b0[1], b1[2] - b0[2]
@@ -356,17 +356,20 @@ def _segment_distance(a0, a1, b0, b1):
     f = d2x * rx + d2y * ry + d2z * rz
     c = d1x * rx + d1y * ry + d1z * rz
     b = d1x * d2x + d1y * d2y + d1z * d2z
-    denom = a * e - b * b
-    s = min(max((b * f - c * e) / max(denom, eps), 0.0), 1.0) if denom > eps else 0.0
-    t = (b * s + f) / max(e, eps)
-    t_c = min(max(t, 0.0), 1.0)
-    if t < 0.0:
-        s = min(max(-c / max(a, eps), 0.0), 1.0)
-    elif t > 1.0:
-        s = min(max((b - c) / max(a, eps), 0.0), 1.0)
-    if a <= eps:
-        s = 0.0
-    t = t_c if e > eps else 0.0
+    if a <= eps and e <= eps:      # two points
+        s, t = 0.0, 0.0
+    elif a <= eps:                 # a point and a segment
+        s, t = 0.0, min(max(f / e, 0.0), 1.0)
+    elif e <= eps:                 # a segment and a point
+        s, t = min(max(-c / a, 0.0), 1.0), 0.0
+    else:
+        denom = a * e - b * b
+        s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
+        t = (b * s + f) / e
+        if t < 0.0:
+            t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+        elif t > 1.0:
+            t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
     dx = rx + s * d1x - t * d2x
     dy = ry + s * d1y - t * d2y
     dz = rz + s * d1z - t * d2z
@@ -420,3 +423,63 @@ def arm_clearances(P, cap0, cap1, radii, table_z, tool, gaps, low):
                     gaps[i, j, a, b] = g
                     worst = min(worst, g)
     return worst, d_tools
+
+
+_R4 = types.Array(types.float64, 4, "A", readonly=True)
+
+
+@njit(types.void(_R4, _R4, _I1, _I1, _R1, _F, _F, types.int64,
+                 types.Array(types.float64, 5, "C"), types.Array(types.float64, 4, "C"),
+                 types.Array(types.float64, 3, "C"), _W2, _W2), cache=True)
+def body_gaps_series(P, K, cap0, cap1, radii, kp_radius, table_z, tool, rr, rh, low, tt, th):
+    """Whole-body gaps of a recorded series, for :func:`dvmc.metrics.body_safety`.
+
+    ``P`` (T, R, 12, 3) body points of R arms, ``K`` (T, H, N, 3) hand keypoints (NaN: not
+    visible); capsules as in :func:`arm_clearances`, keypoints are spheres of ``kp_radius``.
+    Writes per sample ``t``: ``rr[t, i, j, a, b]`` (i < j, else inf) the surface gap between
+    capsule ``a`` of arm ``i`` and capsule ``b`` of arm ``j``; ``rh[t, i, c, h]`` the smallest
+    surface gap between capsule ``c`` of arm ``i`` and a visible keypoint of hand ``h`` (inf if
+    none); ``low[t, i, c]`` (c < C) capsule ``c``'s lowest surface height above ``table_z`` and
+    ``low[t, i, C]`` the tool point's height above it; ``tt[t, i]`` the smallest distance from
+    arm ``i``'s tool point to another arm's tool point and ``th[t, i]`` to a visible keypoint (inf
+    if none)."""
+    n_t, n_arms, n_caps = P.shape[0], P.shape[1], cap0.shape[0]
+    n_hands, n_kp = K.shape[1], K.shape[2]
+    for s in range(n_t):
+        for i in range(n_arms):
+            for c in range(n_caps):
+                low[s, i, c] = (min(P[s, i, cap0[c], 2], P[s, i, cap1[c], 2]) - radii[c]
+                                - table_z)
+            low[s, i, n_caps] = P[s, i, tool, 2] - table_z
+            tt[s, i] = np.inf
+            for j in range(n_arms):
+                if j != i:
+                    dx = P[s, i, tool, 0] - P[s, j, tool, 0]
+                    dy = P[s, i, tool, 1] - P[s, j, tool, 1]
+                    dz = P[s, i, tool, 2] - P[s, j, tool, 2]
+                    tt[s, i] = min(tt[s, i], math.sqrt(dx * dx + dy * dy + dz * dz))
+                for a in range(n_caps):
+                    for b in range(n_caps):
+                        if j <= i:
+                            rr[s, i, j, a, b] = np.inf
+                        else:
+                            rr[s, i, j, a, b] = (
+                                _segment_distance(P[s, i, cap0[a]], P[s, i, cap1[a]],
+                                                  P[s, j, cap0[b]], P[s, j, cap1[b]])
+                                - radii[a] - radii[b])
+            th[s, i] = np.inf
+            for h in range(n_hands):
+                for c in range(n_caps):
+                    rh[s, i, c, h] = np.inf
+                for k in range(n_kp):
+                    if math.isnan(K[s, h, k, 0]):
+                        continue
+                    p = K[s, h, k]
+                    dx = P[s, i, tool, 0] - p[0]
+                    dy = P[s, i, tool, 1] - p[1]
+                    dz = P[s, i, tool, 2] - p[2]
+                    th[s, i] = min(th[s, i], math.sqrt(dx * dx + dy * dy + dz * dz))
+                    for c in range(n_caps):
+                        g = (_segment_distance(P[s, i, cap0[c]], P[s, i, cap1[c]], p, p)
+                             - radii[c] - kp_radius)
+                        rh[s, i, c, h] = min(rh[s, i, c, h], g)

@@ -21,7 +21,18 @@ key                shape        meaning
 ``block_pos``      (T, 16, 3)   block centres [m]
 ``hands``          (T, H, 21, 3) true hand keypoints, NaN when not visible [m]
 ``human_ids``      (H,)         human ids (only with humans)
+``body_t``         (S,)         times of the world's physical checks [s]
+``body_points``    (S, R, 12, 3) physical body points at those times [m]
+``body_hands``     (S, H, 21, 3) true hand keypoints then, NaN when not visible [m]
+``table_z``        ()           height of the table top [m]
 =================  ===========  ==================================================
+
+The ``body_*`` keys are sampled at the world's physical check rate (``run.collision_check_period``
+cycles, 100 Hz by default); every safety figure of ``summary.json`` (``d_min_rr_m``,
+``d_min_rh_m``, ``d_min_rr_body_m``, ``d_min_rh_body_m``, ``t_below_sp_s``, ``contacts``,
+``collisions``) is :func:`dvmc.metrics.body_safety` of them, so
+``body_safety(z["body_t"], z["body_points"], z.get("body_hands"), table_z=z["table_z"], ...)``
+on the saved file gives the summary's numbers.
 
 ``events.csv``: ``t,source,kind,details`` with ``details`` a JSON object (placed, grasped,
 collision, negotiation, lease_expired, ...). ``pandas.read_csv`` reads it.
@@ -37,8 +48,14 @@ from typing import Any
 
 import numpy as np
 
-from dvmc.metrics import Transfer, crossing_times, mean_separation, min_pairwise_distance_series
-from dvmc.sim.world import RunResult
+from dvmc.metrics import (
+    BodySafety,
+    Transfer,
+    crossing_times,
+    mean_separation,
+    min_pairwise_distance_series,
+)
+from dvmc.sim.world import RunResult, safety_of_series
 
 
 def transfers(res: RunResult) -> list[Transfer]:
@@ -72,8 +89,19 @@ def interaction_metrics(res: RunResult) -> dict[str, float | None]:
     return out
 
 
+def run_safety(res: RunResult) -> BodySafety:
+    """The run's safety figures: :func:`dvmc.metrics.body_safety` of its recorded body series
+    (the world's own result when it computed them, which is the same function of the same
+    series)."""
+    if res.safety is not None:
+        return res.safety
+    return safety_of_series(res.series, res.s_p_m, res.t_end)
+
+
 def summary_dict(res: RunResult) -> dict[str, Any]:
     sc = res.scenario
+    safety = run_safety(res)
+    contacts = safety.contact_counts
     negotiations = [e for e in res.events if e[2] == "agent_negotiation"]
     counts: dict[str, int] = {}
     for info in res.agents_info.values():
@@ -85,12 +113,15 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "blocks_total": sc.layout.n_blocks,
         "deadlocked": res.deadlocked,
         "deadlock_reason": res.deadlock_reason,
-        "collisions": len(res.collisions),
-        "d_min_rr_m": _r(res.d_min_rr_m),
+        "collisions": sum(contacts.values()),
+        "contacts": contacts,
+        "d_min_rr_m": _r(safety.d_min_rr_m),
+        "d_min_rr_body_m": _r(safety.d_min_rr_body_m),
         **interaction_metrics(res),
         "humans": len(sc.humans),
-        "d_min_rh_m": _r(res.d_min_rh_m),
-        "t_below_sp_s": _r(res.t_below_sp_s) if sc.humans else None,
+        "d_min_rh_m": _r(safety.d_min_rh_m),
+        "d_min_rh_body_m": _r(safety.d_min_rh_body_m),
+        "t_below_sp_s": _r(safety.t_below_sp_s) if sc.humans else None,
         "s_p_m": _r(res.s_p_m),
         "blocks_placed_by_humans": sum(1 for e in res.events
                                        if e[2] == "placed" and e[1].startswith("human/")),

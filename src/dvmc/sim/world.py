@@ -9,18 +9,17 @@ Each cycle of ``dt`` the world
    that arm's position servo;
 3. every ``collision_check_period`` cycles (the world's physical sampling, 100 Hz by default)
    reads the robots' latest published states to attach a block to a tool that reports holding it
-   (if the physical tool really is at the block) and to drop it where the tool releases it,
-   checks the physical arms for contact (capsules around the links, between robots and against
-   the table) and records tool-to-tool distances;
+   (if the physical tool really is at the block) and to drop it where the tool releases it, and
+   records the physical body points of every arm and the keypoints of every visible hand (the
+   ``body_*`` series of :mod:`dvmc.sim.output`);
 4. logs a sample at ``log_rate_hz``.
 
-Link capsules (segments between consecutive body points of :mod:`dvmc.robot`, radius in m):
-shoulder 0–1 (0.06), upper arm 1–4 (0.055), forearm 4–8 (0.045), wrist 8–9 and 9–10 (0.045),
-tool 10–11 (0.03). The tool capsule may touch the table (grasping happens there); every other
-capsule must stay above the table surface. Hand keypoints are 1 cm spheres; a capsule touching
-one is a robot-human contact. d_min^RH is the smallest tool-to-closest-visible-keypoint distance
-and T_<Sp the time (at the check rate) during which some tool was closer than S_p to some
-visible hand.
+Safety is not computed here: at the end of a run every safety figure (tool and whole-body
+distances, T_<Sp, contacts by kind) is :func:`dvmc.metrics.body_safety` of the recorded body
+series, on the capsule model of :mod:`dvmc.capsules` (links as capsules, hand keypoints as 1 cm
+spheres), and each contact onset becomes a ``collision`` event. Nothing in this kinematic world
+reacts to a contact, so finding them after the run changes no outcome; any other world backend
+that records the same series gets the same figures from the same functions.
 """
 
 from __future__ import annotations
@@ -35,11 +34,12 @@ from typing import Any
 import numpy as np
 
 from dvmc.agent import AgentConfig, RobotAgent
+from dvmc.capsules import TOOL_POINT, segment_distances  # noqa: F401 (re-exported)
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
-from dvmc.kernels import GROUPS, arm_clearances, capsule_gaps
+from dvmc.kernels import GROUPS
 from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
-from dvmc.metrics import protective_separation_distance
+from dvmc.metrics import BodySafety, body_safety, protective_separation_distance
 from dvmc.negotiation import Negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.humans import make_human
@@ -49,40 +49,8 @@ from dvmc.transport import InProcessBus
 
 log = logging.getLogger(__name__)
 
-CAPSULES = np.array([[0, 1], [1, 4], [4, 8], [8, 9], [9, 10], [10, 11]])
-CAPSULE_RADII = np.array([0.06, 0.055, 0.045, 0.045, 0.045, 0.03])
-_CAP0, _CAP1 = CAPSULES[:, 0].copy(), CAPSULES[:, 1].copy()
-TOOL = 11  # the tool centre point's body-point index
-CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool")
+TOOL = TOOL_POINT  # the tool centre point's body-point index
 GRASP_TOLERANCE_M = 0.025
-HAND_KEYPOINT_RADIUS = 0.01  # a hand keypoint is a 1 cm sphere for contact checks
-
-
-def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
-    """Closest distance between 3-D segments [a0, a1] and [b0, b1], broadcast over leading axes.
-
-    Closed form (clamped line parameters, Ericson, Real-Time Collision Detection §5.1.9).
-    """
-    d1 = a1 - a0
-    d2 = b1 - b0
-    r = a0 - b0
-    a = np.einsum("...i,...i->...", d1, d1)
-    e = np.einsum("...i,...i->...", d2, d2)
-    f = np.einsum("...i,...i->...", d2, r)
-    c = np.einsum("...i,...i->...", d1, r)
-    b = np.einsum("...i,...i->...", d1, d2)
-    denom = a * e - b * b
-    eps = 1e-12
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
-    t = (b * s + f) / np.maximum(e, eps)
-    t_c = np.clip(t, 0.0, 1.0)
-    s = np.where(t < 0.0, np.clip(-c / np.maximum(a, eps), 0.0, 1.0),
-                 np.where(t > 1.0, np.clip((b - c) / np.maximum(a, eps), 0.0, 1.0), s))
-    s = np.where(a > eps, s, 0.0)
-    t = np.where(e > eps, t_c, 0.0)
-    p = a0 + s[..., None] * d1
-    q = b0 + t[..., None] * d2
-    return np.linalg.norm(p - q, axis=-1)
 
 
 @dataclass
@@ -91,6 +59,7 @@ class CollisionEvent:
     body_a: str
     body_b: str
     distance: float   # capsule surface distance (negative: penetration) [m]
+    kind: str = ""    # one of dvmc.metrics.CONTACT_KINDS
 
 
 @dataclass
@@ -114,6 +83,7 @@ class RunResult:
     d_min_rh_m: float = float("inf")
     t_below_sp_s: float = 0.0
     s_p_m: float = float("nan")
+    safety: BodySafety | None = None   # every safety figure, from the recorded series
 
     @property
     def realtime_factor(self) -> float:
@@ -290,7 +260,6 @@ class World:
         self.drivers: dict[int, InProcessDriver | RemoteDriver] = {}
         self.events: list[tuple[float, str, str, dict]] = []
         self.collisions: list[CollisionEvent] = []
-        self._in_contact: set[tuple[str, str]] = set()
         self.double_takes = 0
         self.n_placed = 0
         self._last_holding: dict[str, int] = {}
@@ -323,13 +292,10 @@ class World:
                                                                           2000 + h.id]))
             self._last_holding[h.agent_id] = -1
         self.s_p = protective_separation_distance(**scenario.ssm).total
-        self.d_min_rh = float("inf")
-        self.t_below_sp = 0.0
 
         self._data = {i: m.create_data() for i, m in self.models.items()}
         self._phys_points: dict[int, np.ndarray] = {}
         self._update_physical_points()
-        self.d_min_rr = float("inf")
 
     @property
     def agents(self) -> dict[int, RobotAgent]:
@@ -412,59 +378,6 @@ class World:
                 return
         self.events.append((self.t, who, "dropped", info))
 
-    def _safety(self, dt_check: float) -> None:
-        ids = list(self.models)
-        P = np.stack([self._phys_points[i] for i in ids])
-        n, n_caps = len(ids), len(CAPSULES)
-        gaps = np.empty((n, n, n_caps, n_caps))
-        low = np.empty((n, n_caps))
-        table_z = float(self.layout.grid.center[2])
-        worst, d_tools = arm_clearances(P, _CAP0, _CAP1, CAPSULE_RADII, table_z, TOOL, gaps, low)
-        self.d_min_rr = min(self.d_min_rr, d_tools)
-        contacts: set[tuple[str, str]] = set()
-        if worst < 0.0:  # something touches: find and name it
-            for x, i in enumerate(ids):
-                # the tool capsule may touch the table (grasping happens there), its tip may not
-                for k in np.flatnonzero(low[x, :-1] < -1e-3):
-                    self._contact(f"robot/{i}/{CAPSULE_NAMES[k]}", "table", float(low[x, k]),
-                                  contacts)
-                tip = float(P[x, TOOL, 2])
-                if tip < table_z:
-                    self._contact(f"robot/{i}/tool_tip", "table", tip - table_z, contacts)
-                for y in range(x + 1, n):
-                    for ka, kb in zip(*np.nonzero(gaps[x, y] < 0.0), strict=True):
-                        self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}",
-                                      f"robot/{ids[y]}/{CAPSULE_NAMES[kb]}",
-                                      float(gaps[x, y, ka, kb]), contacts)
-        # robot-human: separation of the tool to the closest tracked keypoint, S_p, contacts
-        below = False
-        for hid, h in self.humans.items():
-            if not h.visible:
-                continue
-            kp = np.ascontiguousarray(h.keypoints, dtype=float)
-            for i in ids:
-                d_tool = float(np.sqrt(((kp - self._phys_points[i][11]) ** 2).sum(axis=1)).min())
-                self.d_min_rh = min(self.d_min_rh, d_tool)
-                below = below or d_tool < self.s_p
-                a0, a1 = self._phys_points[i][_CAP0], self._phys_points[i][_CAP1]
-                gap = np.empty((len(CAPSULES), len(kp)))
-                capsule_gaps(a0, a1, CAPSULE_RADII, kp, kp, np.full(len(kp), HAND_KEYPOINT_RADIUS),
-                             gap)
-                for ka in np.flatnonzero((gap < 0.0).any(axis=1)):
-                    self._contact(f"robot/{i}/{CAPSULE_NAMES[ka]}", f"human/{hid}/hand",
-                                  float(gap[ka].min()), contacts)
-        if below:
-            self.t_below_sp += dt_check
-        self._in_contact = contacts
-
-    def _contact(self, a: str, b: str, gap: float, contacts: set[tuple[str, str]]) -> None:
-        contacts.add((a, b))
-        if (a, b) not in self._in_contact:  # a new contact (not the same one continuing)
-            self.collisions.append(CollisionEvent(self.t, a, b, float(gap)))
-            self.events.append((self.t, "world", "collision",
-                                {"a": a, "b": b, "gap_m": float(gap)}))
-            log.warning("collision at t=%.3f s: %s / %s (gap %.3f m)", self.t, a, b, gap)
-
     # ------------------------------------------------------------------ loop
     def step(self) -> None:
         """One control cycle: every arm follows its agent's ``q_d``; humans move and are seen."""
@@ -503,7 +416,7 @@ class World:
                 self._blocks()
                 for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
                     self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
-                self._safety(check * self.dt)
+                rec.sample_bodies()
             if k % log_every == 0:
                 rec.sample()
             placed = self.n_placed
@@ -531,6 +444,13 @@ class World:
                 reason = f"simulated-time cap of {run.max_time_s:g} s reached"
         wall = time.perf_counter() - wall0
         rec.sample()
+        series = rec.arrays()
+        safety = self.safety(series)
+        for c in safety.contacts:
+            self.collisions.append(CollisionEvent(c.t, c.a, c.b, c.gap_m, c.kind))
+            self.events.append((c.t, "world", "collision",
+                                {"a": c.a, "b": c.b, "gap_m": c.gap_m, "kind": c.kind}))
+            log.warning("collision at t=%.3f s: %s / %s (gap %.3f m)", c.t, c.a, c.b, c.gap_m)
         for rid, drv in self.drivers.items():
             for t, kind, info in drv.agent_events():
                 self.events.append((t, f"robot/{rid}", f"agent_{kind}", info))
@@ -542,13 +462,28 @@ class World:
         return RunResult(
             scenario=sc, t_end=self.t, completion_time_s=completion, blocks_placed=placed,
             deadlocked=completion is None, deadlock_reason=reason if completion is None else "",
-            collisions=self.collisions, d_min_rr_m=self.d_min_rr, events=self.events,
-            series=rec.arrays(), wall_time_s=wall,
+            collisions=self.collisions, d_min_rr_m=safety.d_min_rr_m, events=self.events,
+            series=series, wall_time_s=wall,
             placements={int(b): int(c) for b, c in enumerate(self.block_cell) if c >= 0},
             double_takes=self.double_takes,
             agents_info={f"robot/{i}": d.info() for i, d in self.drivers.items()},
-            d_min_rh_m=self.d_min_rh, t_below_sp_s=self.t_below_sp, s_p_m=self.s_p,
+            d_min_rh_m=safety.d_min_rh_m, t_below_sp_s=safety.t_below_sp_s, s_p_m=self.s_p,
+            safety=safety,
         )
+
+    def safety(self, series: dict[str, np.ndarray]) -> BodySafety:
+        """The run's safety figures from its recorded series (:func:`safety_of_series`)."""
+        return safety_of_series(series, self.s_p, self.t)
+
+
+def safety_of_series(series: dict[str, np.ndarray], s_p: float, t_end: float) -> BodySafety:
+    """:func:`dvmc.metrics.body_safety` of a run's recorded body series (the ``body_*`` keys of
+    :mod:`dvmc.sim.output`): what ``summary.json`` reports, whichever world recorded them."""
+    return body_safety(
+        series["body_t"], series["body_points"], series.get("body_hands"),
+        table_z=float(series["table_z"]), s_p=s_p, t_end=t_end,
+        robot_ids=series["robot_ids"].tolist(),
+        human_ids=series["human_ids"].tolist() if "human_ids" in series else None)
 
 
 class _Recorder:
@@ -561,6 +496,20 @@ class _Recorder:
         self.rows: dict[str, list] = {k: [] for k in (
             "t", "tool", "tool_goal", "tool_target", "q", "q_d", "status", "rho", "prioritised",
             "yielding", "forces", "block_pos", "points")}
+        self.bodies: dict[str, list] = {"body_t": [], "body_points": [], "body_hands": []}
+        self._hidden = np.full((21, 3), np.nan)
+
+    def sample_bodies(self) -> None:
+        """At every physical check: the body points of every arm and the keypoints of every
+        visible hand (NaN when not visible) — the series the safety figures come from."""
+        w = self.w
+        b = self.bodies
+        b["body_t"].append(w.t)
+        b["body_points"].append(np.stack([w._phys_points[i] for i in w.drivers]))
+        if w.humans:
+            b["body_hands"].append(np.stack([
+                np.asarray(h.keypoints, dtype=float) if h.visible else self._hidden
+                for h in w.humans.values()]))
 
     def sample(self) -> None:
         w = self.w
@@ -600,6 +549,14 @@ class _Recorder:
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.rows.items()}
+        n_r = len(self.w.drivers)
+        out["body_t"] = np.asarray(self.bodies["body_t"], dtype=float)
+        out["body_points"] = np.asarray(self.bodies["body_points"], dtype=float).reshape(
+            -1, n_r, 12, 3)
+        if self.w.humans:
+            out["body_hands"] = np.asarray(self.bodies["body_hands"], dtype=float).reshape(
+                -1, len(self.w.humans), 21, 3)
+        out["table_z"] = np.asarray(float(self.w.layout.grid.center[2]))
         out["robot_ids"] = np.array(list(self.w.drivers))
         if self.w.humans:
             out["human_ids"] = np.array(list(self.w.humans))
