@@ -53,7 +53,8 @@ def _scenario_from_args(args: argparse.Namespace):
 
 def summary_table(summary: dict[str, Any]) -> str:
     keys = ("completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason", "collisions",
-            "d_min_rr_m", "d_min_rh_m", "t_below_sp_s", "priority_counts", "negotiations",
+            "contacts", "d_min_rr_m", "d_min_rr_body_m", "d_min_rh_m", "d_min_rh_body_m",
+            "t_below_sp_s", "priority_counts", "negotiations",
             "sim_time_s", "wall_time_s", "realtime_factor")
     rows = [(k, summary[k]) for k in keys if k in summary]
     w = max(len(k) for k, _ in rows)
