@@ -77,6 +77,8 @@ log = logging.getLogger(__name__)
 HELLO_EVERY = 25        # cycles between two hellos during the run (for joiners)
 FLUSH_EVERY = 2500      # cycles between two flushes of the report (5 s at 500 Hz)
 IDLE_CHECK_EVERY = 64   # empty polls between two checks of stop / silence / signals
+FAULT_CHECK_EVERY = 5   # real-time cycles between two checks of the arm's fault notices
+ARM_FAULT = "arm/fault"  # a real arm's bridge: a latched fault (dvmc.hardware.bridge)
 
 
 class _Exit(Exception):
@@ -125,6 +127,7 @@ class AgentProcess:
         self._js: JointState | None = None
         self._js_wall = 0.0
         self._started = time.time()
+        self.held: str | None = None   # a real arm's latched fault: no more cycles
 
     # ------------------------------------------------------------------ helpers
     def _check_exit(self) -> None:
@@ -263,6 +266,21 @@ class AgentProcess:
         self.stats.add(time.perf_counter() - t0)
         self.last_t = t
 
+    def _check_arm_fault(self, js: JointState | None) -> None:
+        """A real arm's bridge latched a fault (``arm/fault/<id>``): hold from now on.
+
+        The agent stops stepping (its arm is not moving: the bridge no longer commands it), so
+        it publishes no new state and the other robots keep its last published points, as for
+        any silent robot: a frozen robot, avoided; its claims are released after the lease.
+        """
+        for m in self._arm_fault.drain():
+            if isinstance(m, ClockTick):
+                self.held = f"arm fault (code {m.step % 100}) at t={m.t:.3f} s"
+                log.warning("%s: %s: holding (no more control cycles)", self.name, self.held)
+                if self.agent is not None:
+                    self.agent.events.append((m.t, "arm_fault", {"code": m.step % 100}))
+                return
+
     def _service(self, t: float) -> None:
         self._greeter.hello(t)
         self._greeter.poll()
@@ -324,7 +342,9 @@ class AgentProcess:
             self._drain_states(now)
             self._drain_ticks()
             js = self._js
-            if js is not None:
+            if self.held is None and loops % FAULT_CHECK_EVERY == 0:
+                self._check_arm_fault(js)
+            if js is not None and self.held is None:
                 t = js.t + (now - self._js_wall)
                 if t <= last_t:
                     t = last_t + 1e-6
@@ -398,6 +418,7 @@ class AgentProcess:
         self._clock = tr.subscribe(CLOCK)
         self._stop = tr.subscribe(STOP)
         self._roster = tr.subscribe(ROSTER, queue_maxlen=4)
+        self._arm_fault = tr.subscribe(f"{ARM_FAULT}/{self.id}", queue_maxlen=4)
         self._replay = tr.subscribe(f"{REPLAY}/{self.id}")
         self._greeter = Greeter(tr, self.name).open()  # subscribed last (see common)
 
@@ -424,7 +445,7 @@ class AgentProcess:
                      skipped_ticks=self.skipped_ticks, stale_joint_states=self.stale_states,
                      rejected_messages=self.rejected, claims_replayed=self.replayed,
                      claims_released_on_join=self.released_on_join,
-                     first_t=self.first_t, last_t=self.last_t)
+                     first_t=self.first_t, last_t=self.last_t, held=self.held)
         write_json_atomic(agent_report_path(self.out, self.id, os.getpid()), {
             "run_id": self.zcfg.run_id, "robot_id": self.id, "pid": os.getpid(),
             "started": self._started, "final": final, "info": info, "stats": stats,

@@ -108,7 +108,14 @@ def add_runtime_commands(sub: Any) -> None:
     ln.add_argument("--router", default=None, help="a zenohd router endpoint")
     ln.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
     ln.add_argument("--run-id", default=None, help="default: a fresh unique id")
+    ln.add_argument("--hardware", default=None, metavar="HARDWARE.toml",
+                    help="run the agents on real UR arms ([[arm]] robot, host): one bridge "
+                         "per arm replaces the world (docs/hardware.md)")
     ln.set_defaults(func=cmd_launch)
+
+    from dvmc.runtime.hardware_cli import add_hardware_commands
+
+    add_hardware_commands(sub, _scenario_args)  # dvmc fake-ur / bridge
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -211,6 +218,11 @@ def _pairs(ids: list[int], times: list[float], what: str) -> list[tuple[int, flo
 
 def cmd_launch(args: argparse.Namespace) -> int:
     from dvmc.runtime.launch import LaunchOptions, launch, scenario_argv
+
+    if args.hardware is not None:
+        from dvmc.runtime.hardware_cli import cmd_launch_hardware
+
+        return cmd_launch_hardware(args)
 
     sc = scenario_from_args(args)
     opts = LaunchOptions(

@@ -1,0 +1,372 @@
+"""``dvmc launch --hardware HARDWARE.toml``: the agents drive real UR arms.
+
+The simulated world is replaced by one bridge per arm (``dvmc bridge``,
+:mod:`dvmc.hardware.bridge`): it publishes the arm's measured joints on ``arm/state/<id>`` and
+streams the agent's ``arm/target/<id>`` to the controller with ``servoJ``. Everything else —
+the agents (``dvmc agent --mode realtime``, the same controller, task and negotiation code),
+their Zenoh topics, the start-up handshake — is what ``dvmc launch --mode realtime`` runs.
+
+This process plays the world's part that is not physics:
+
+1. it listens (Zenoh) and starts the bridges; each must report "connected" within
+   ``connect_timeout_s`` (plus the interpreter's start-up) — else it is killed (``ur_rtde`` can
+   hang on a silent peer) and the launch fails with the bridge's error; every arm must be
+   within ``start_tolerance_rad`` of its robot's start pose (the virtual robot starts there;
+   a farther arm would be a jump), else the launch fails naming the arm and joint;
+2. it starts the agents and greets as ``world`` until every robot is ready, then ticks
+   ``clock`` at 100 Hz (the agents use it for liveness and their start; their control time is
+   the arms' state time: wall clock − the run's epoch, shared by every process of the run);
+3. it follows the task from the claims (a block ``done`` claim is a placement), the robots'
+   states (``resting`` = finished) and the bridges' fault notices (``arm/fault/<id>``);
+4. it ends the run when every block of the task is placed (after 1 s), when every robot
+   without a fault is resting, when no block was placed for the scenario's
+   ``no_progress_timeout_s``, at ``max_time_s``, on the wall-clock ``timeout`` or on Ctrl-C;
+   then publishes ``runtime/stop`` (bridges: ``servoStop`` + ``stopScript``; agents: report)
+   and stops every process it started (grace, SIGTERM, SIGKILL);
+5. it writes ``<out>/summary.json``: ``completion_time_s``, ``blocks_placed``, ``blocks_total``,
+   ``deadlocked``/``deadlock_reason`` (a run that ended without every block),
+   ``stop_reason``, ``faults`` (robot, fault, time), ``arms`` (each bridge's report: the
+   driver's refused/clamped targets, the streaming loop's period p50/p99), ``agents`` (each
+   agent's report), ``events`` and ``processes``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvmc.errors import ConfigError, DvmcError
+from dvmc.hardware.bridge import FAULT_TOPIC, fault_name
+from dvmc.hardware.config import HardwareConfig
+from dvmc.hardware.driver import HardwareError
+from dvmc.messages import Claim, ClaimAction, ClaimKind, ClockTick, RobotState, Status
+from dvmc.runtime.common import (
+    CLOCK,
+    READY,
+    STOP,
+    Greeter,
+    load_agent_reports,
+    resolve_listen_endpoint,
+    write_json_atomic,
+    zenoh_config,
+)
+from dvmc.runtime.launch import TERM_GRACE_S, _Proc, _spawn, _stop_all, _tail
+from dvmc.sim import Scenario
+from dvmc.sim.world import build_assignment, initial_configuration
+from dvmc.transport.zenoh_transport import ZenohTransport
+
+log = logging.getLogger(__name__)
+
+TICK_PERIOD_S = 0.01
+STARTUP_MARGIN_S = 30.0     # a bridge's interpreter start-up and imports, beyond the connect
+END_AFTER_S = 1.0
+AGENT_EXIT_GRACE_S = 10.0
+
+
+def servo_json(arm) -> str:
+    s = arm.servo
+    return json.dumps({k: (list(v) if isinstance(v, tuple) else v)
+                       for k, v in s.__dict__.items()})
+
+
+def check_hardware(scenario: Scenario, hw: HardwareConfig) -> None:
+    ids = sorted(s.id for s in scenario.robots)
+    arms = sorted(a.robot for a in hw.arms)
+    if arms != ids:
+        raise ConfigError("arm", arms, f"must give one arm to every robot of the scenario "
+                          f"({ids})")
+    if scenario.humans:
+        raise ConfigError("humans", len(scenario.humans),
+                          "must be 0 on hardware (people are seen by `dvmc perceive`)")
+    for a in hw.arms:
+        if abs(a.servo.dt - scenario.run.dt) > 1e-12:
+            raise ConfigError(f"arm[{a.robot}].servo.dt", a.servo.dt,
+                              f"must equal the scenario's run.dt ({scenario.run.dt})")
+
+
+def _wait_connected(procs: dict[int, _Proc], pipes: dict[int, Any], deadline_s: float
+                    ) -> dict[int, list[float]]:
+    """Read each bridge's first stdout line until all said "connected" (bounded)."""
+    got: dict[int, list[float]] = {}
+    bufs = {rid: b"" for rid in procs}
+    end = time.monotonic() + deadline_s
+    while len(got) < len(procs):
+        left = end - time.monotonic()
+        waiting = {pipes[r].fileno(): r for r in procs if r not in got}
+        if left <= 0:
+            r = min(waiting.values())
+            raise HardwareError(f"arm {r}: the bridge did not connect within {deadline_s:g} s "
+                                "(the controller accepted but never answered?); killed")
+        ready, _, _ = select.select(list(waiting), [], [], min(left, 0.2))
+        for fd in ready:
+            r = waiting[fd]
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                procs[r].popen.wait(timeout=5)
+                raise HardwareError(f"arm {r}: the bridge exited before connecting: "
+                                    f"{_last_error(procs[r])}")
+            bufs[r] += chunk
+            while b"\n" in bufs[r]:
+                line, bufs[r] = bufs[r].split(b"\n", 1)
+                try:
+                    msg = json.loads(line)
+                except ValueError:
+                    continue
+                if msg.get("event") == "connected":
+                    got[r] = msg["q"]
+                elif msg.get("event") == "error":
+                    raise HardwareError(msg.get("error", f"arm {r}: the bridge failed"))
+        for r, p in procs.items():
+            if r not in got and p.popen.poll() is not None and r not in waiting.values():
+                raise HardwareError(f"arm {r}: the bridge exited: {_last_error(p)}")
+    return got
+
+
+def _last_error(p: _Proc) -> str:
+    lines = [ln for ln in _tail(p.log_path, 30).splitlines() if ln.strip()]
+    for ln in reversed(lines):
+        if "error" in ln.lower() or "Error" in ln:
+            return ln.strip()
+    return lines[-1].strip() if lines else f"exit status {p.popen.returncode}"
+
+
+def launch_hardware(
+    scenario: Scenario, scen_argv: Sequence[str], hw: HardwareConfig, out_dir: str | Path, *,
+    timeout_s: float = 1800.0, listen: str = "tcp/127.0.0.1:0", run_id: str | None = None,
+    echo: bool = True,
+) -> dict[str, Any]:
+    """Run ``scenario`` on the arms of ``hw`` (see the module docstring); returns the summary
+    (also ``out_dir/summary.json``). Raises :class:`HardwareError` when an arm cannot be
+    connected or is not at its start pose (after stopping everything it started)."""
+    check_hardware(scenario, hw)
+    if timeout_s <= 0:
+        raise ConfigError("--timeout", timeout_s, "must be > 0")
+    out = Path(out_dir).resolve()
+    logs = out / "logs"
+    (out / "runtime").mkdir(parents=True, exist_ok=True)
+    for old in (out / "runtime").glob("arm_*.json"):
+        old.unlink()
+    run_id = run_id or f"hw-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    listen = resolve_listen_endpoint(listen)
+    epoch = time.time()
+    py = [sys.executable, "-m", "dvmc.cli", "-v"]
+    common = ["--run-id", run_id, "--out", str(out), "--exit-with-parent"]
+    say = print if echo else (lambda *a, **k: None)
+    procs: list[_Proc] = []
+    bridges: dict[int, _Proc] = {}
+    pipes: dict[int, Any] = {}
+    agents: dict[int, _Proc] = {}
+    tr: ZenohTransport | None = None
+    events: list[tuple[float, str, str, dict]] = []
+    faults: dict[int, dict[str, Any]] = {}
+    stop_reason = ""
+    t_start = t_end = 0.0
+    placed: dict[int, tuple[float, str]] = {}
+    task_blocks: list[int] = []
+    old_term = signal.getsignal(signal.SIGTERM)
+
+    def _on_term(signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _on_term)
+    try:
+        tr = ZenohTransport("world", zenoh_config(run_id=run_id, listen=[listen],
+                                                  lockstep=False))
+        claims = tr.subscribe(Claim.TOPIC)
+        states = tr.subscribe(RobotState.TOPIC, queue_maxlen=256)
+        fault_sub = tr.subscribe(FAULT_TOPIC)
+        ready_sub = tr.subscribe(READY)
+        greeter = Greeter(tr, "world").open()
+        # ---------------------------------------------------------------- agents
+        # first (their start-up is the heavy part: nothing streams to an arm meanwhile)
+        say(f"dvmc launch --hardware: starting {scenario.n_robots} agent(s)")
+        for s in scenario.robots:
+            argv = [*py, "agent", "--robot", str(s.id), *scen_argv, *common, "--mode",
+                    "realtime", "--connect", listen]
+            agents[s.id] = _spawn(s.agent_id, argv, logs, s.id)
+            procs.append(agents[s.id])
+        # ---------------------------------------------------------------- handshake
+        ready: set[int] = set()
+        need = {s.id for s in scenario.robots}
+        names = {s.agent_id for s in scenario.robots}
+        wall0 = time.monotonic()
+        while not (ready >= need and greeter.has_heard(names)):
+            greeter.hello(period_s=0.02)
+            for m in ready_sub.drain():
+                if isinstance(m, ClockTick):
+                    ready.add(m.step)
+            for rid, p in agents.items():
+                if p.popen.poll() is not None:
+                    raise DvmcError(f"robot {rid}: the agent exited during start-up:\n"
+                                    f"{_tail(p.log_path)}")
+            if time.monotonic() - wall0 > 120.0:
+                raise DvmcError(f"start-up handshake: robots {sorted(need - ready)} never "
+                                "became ready")
+            time.sleep(0.005)
+        say(f"every agent ready after {time.monotonic() - wall0:.1f} s")
+        # ---------------------------------------------------------------- bridges
+        for a in hw.arms:
+            argv = [*py, "bridge", "--robot", str(a.robot), "--host", a.host, "--connect",
+                    listen, "--epoch", repr(epoch), "--servo-json", servo_json(a), *common]
+            logs.mkdir(parents=True, exist_ok=True)
+            log_path = logs / f"arm_{a.robot}.log"
+            with open(log_path, "ab") as fh:
+                env = dict(os.environ, PYTHONUNBUFFERED="1")
+                pp = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                      stderr=fh, env=env)
+            p = _Proc(f"arm/{a.robot}", pp, log_path, time.monotonic(), a.robot)
+            bridges[a.robot] = p
+            pipes[a.robot] = pp.stdout
+            procs.append(p)
+        say(f"connecting {len(bridges)} arm(s): "
+            + ", ".join(f"robot {a.robot} -> {a.host}" for a in hw.arms))
+        q_meas = _wait_connected(bridges, pipes, hw.connect_timeout_s + STARTUP_MARGIN_S)
+        for a in hw.arms:
+            _, q0 = initial_configuration(scenario, a.robot)
+            dq = np.abs(np.asarray(q_meas[a.robot]) - q0)
+            j = int(np.argmax(dq))
+            if dq[j] > hw.start_tolerance_rad:
+                raise HardwareError(
+                    f"arm {a.robot} at {a.host} is not at its start pose: joint {j + 1} is "
+                    f"{q_meas[a.robot][j]:.3f} rad, the start pose has {q0[j]:.3f} rad (off by "
+                    f"{dq[j]:.3f} > start_tolerance_rad {hw.start_tolerance_rad:g}); move it "
+                    f"to {np.round(q0, 4).tolist()} first (docs/hardware.md)")
+        say("arms connected and at their start poses; the run starts")
+        greeter.close()
+        t_start = time.time() - epoch
+        # ---------------------------------------------------------------- run
+        task_blocks = sorted({b for asg in build_assignment(scenario).values()
+                              for b in asg.blocks})
+        status: dict[int, Status] = {}
+        last_progress = t_start
+        end_at: float | None = None
+        k = 0
+        next_tick = time.monotonic()
+        run = scenario.run
+        while not stop_reason:
+            now = time.monotonic()
+            if now < next_tick:
+                time.sleep(next_tick - now)
+            next_tick = max(next_tick + TICK_PERIOD_S, time.monotonic() - TICK_PERIOD_S)
+            t = time.time() - epoch
+            tr.publish(CLOCK, ClockTick(max(t, 0.0), k))
+            k += 1
+            for m in claims.drain():
+                if (isinstance(m, Claim) and m.kind == ClaimKind.BLOCK
+                        and m.action == ClaimAction.DONE and m.item not in placed):
+                    placed[m.item] = (m.t, m.agent_id)
+                    last_progress = t
+                    events.append((m.t - t_start, m.agent_id, "placed", {"block": m.item}))
+                    say(f"t={m.t - t_start:6.2f} s  {m.agent_id} placed block {m.item} "
+                        f"({len(placed)}/{len(task_blocks)})")
+            for m in states.drain():
+                if isinstance(m, RobotState):
+                    status[m.robot_id] = m.status
+            for m in fault_sub.drain():
+                if isinstance(m, ClockTick):
+                    rid, code = divmod(m.step, 100)
+                    if rid in bridges and rid not in faults:
+                        faults[rid] = {"robot": rid, "fault": fault_name(code),
+                                       "t": round(m.t - t_start, 4)}
+                        events.append((m.t - t_start, f"robot/{rid}", "arm_fault",
+                                       {"fault": fault_name(code)}))
+                        say(f"t={m.t - t_start:6.2f} s  arm {rid}: {fault_name(code)} "
+                            "(latched: the arm and its agent hold)")
+            for rid, p in bridges.items():
+                if rid not in faults and p.popen.poll() is not None:
+                    faults[rid] = {"robot": rid, "t": round(t - t_start, 4),
+                                   "fault": f"bridge exited ({p.popen.returncode})"}
+                    events.append((t - t_start, f"robot/{rid}", "arm_fault",
+                                   {"fault": faults[rid]["fault"]}))
+            if end_at is None and all(b in placed for b in task_blocks):
+                end_at = t + END_AFTER_S
+            live = [r for r in bridges if r not in faults]
+            if end_at is not None and t >= end_at:
+                stop_reason = "every block placed"
+            elif not live:
+                stop_reason = "every arm has a fault"
+            elif faults and all(status.get(r) == Status.RESTING for r in live):
+                stop_reason = "every robot without a fault finished"
+            elif t - last_progress > run.no_progress_timeout_s:
+                stop_reason = f"no block placed for {run.no_progress_timeout_s:g} s"
+            elif t - t_start > run.max_time_s:
+                stop_reason = f"max_time_s {run.max_time_s:g} s reached"
+            elif time.monotonic() - wall0 > timeout_s:
+                stop_reason = f"wall-clock timeout {timeout_s:g} s"
+        t_end = time.time() - epoch
+    except KeyboardInterrupt:
+        stop_reason = "interrupted (Ctrl-C / SIGTERM)"
+        t_end = time.time() - epoch
+    except BaseException:
+        _shutdown(tr, procs, stop=False)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+    say(f"run ended: {stop_reason}; stopping arms and agents")
+    _shutdown(tr, procs, stop=True)
+    return _summary(out, scenario, run_id, stop_reason, t_start, t_end, placed, task_blocks,
+                    faults, events, procs, hw)
+
+
+def _shutdown(tr: ZenohTransport | None, procs: Sequence[_Proc], *, stop: bool) -> None:
+    """Publish ``runtime/stop`` (bridges stop their arms, agents write their reports), then
+    stop every process (grace, SIGTERM, SIGKILL) and close the session."""
+    try:
+        if tr is not None and stop:
+            for _ in range(5):
+                tr.publish(STOP, ClockTick(0.0, 0))
+                time.sleep(0.02)
+        _stop_all(list(procs), AGENT_EXIT_GRACE_S if stop else TERM_GRACE_S)
+    finally:
+        if tr is not None:
+            with contextlib.suppress(Exception):
+                tr.close()
+
+
+def _summary(out: Path, scenario: Scenario, run_id: str, stop_reason: str, t_start: float,
+             t_end: float, placed: dict, task_blocks: list, faults: dict, events: list,
+             procs: Sequence[_Proc], hw: HardwareConfig) -> dict[str, Any]:
+    arms: dict[str, Any] = {}
+    for a in hw.arms:
+        p = out / "runtime" / f"arm_{a.robot}.json"
+        try:
+            arms[f"robot/{a.robot}"] = json.loads(p.read_text())
+        except (OSError, ValueError):
+            arms[f"robot/{a.robot}"] = {"host": a.host, "report": "missing"}
+    agents: dict[str, Any] = {}
+    for s in scenario.robots:
+        reps = load_agent_reports(out, s.id, run_id)
+        agents[s.agent_id] = ({"report": "missing"} if not reps else
+                              {**reps[-1]["stats"], **reps[-1]["info"],
+                               "events": reps[-1]["events"]})
+    complete = bool(task_blocks) and all(b in placed for b in task_blocks)
+    completion = max(tp for tp, _ in placed.values()) - t_start if complete else None
+    summary = {
+        "hardware": True, "run_id": run_id, "scenario": scenario.scenario,
+        "robots": scenario.n_robots, "seed": scenario.seed,
+        "completion_time_s": None if completion is None else round(completion, 4),
+        "blocks_placed": len(placed), "blocks_total": len(task_blocks),
+        "placements": {str(b): who for b, (_, who) in sorted(placed.items())},
+        "deadlocked": not complete, "deadlock_reason": "" if complete else stop_reason,
+        "stop_reason": stop_reason, "wall_time_s": round(t_end - t_start, 4),
+        "faults": sorted(faults.values(), key=lambda f: f["robot"]),
+        "arms": arms, "agents": agents,
+        "events": [[round(t, 4), who, kind, d] for t, who, kind, d in sorted(
+            events, key=lambda e: e[0])],
+        "processes": [p.record() for p in procs],
+    }
+    write_json_atomic(out / "summary.json", summary)
+    return summary
