@@ -11,8 +11,11 @@ Safety (each rule tested in ``tests/test_hardware.py``):
 * the first command equals the measured configuration (:class:`SafetyFilter` starts there);
 * every command is clamped to the joint position limits, the joint speed limit and the joint
   acceleration limit (conservative defaults, :class:`ServoConfig`). The approach to a target is
-  braking-aware: per joint ``v_des = sign(e) · min(|e|/dt, √(2·a_max·|e|))`` with the error
-  ``e = q_target − q_cmd``, then ``|v − v_prev| ≤ a_max·dt`` and ``|v| ≤ v_max``, and
+  braking-aware: per joint ``v_des = sign(e) · min(|e|/dt, (√(δ² + 8·a_max·|e|) − δ)/2)``,
+  ``δ = a_max·dt`` (the speed from which steps decelerating by ``δ`` stop exactly at the
+  target: the discrete form of ``√(2·a_max·|e|)``) with the error
+  ``e = clip(q_target, q_min, q_max) − q_cmd``, then ``|v − v_prev| ≤ a_max·dt`` and
+  ``|v| ≤ v_max``, and
   ``q_cmd ← clip(q_cmd + v·dt, q_min, q_max)``;
 * a target with a NaN/infinite entry, of the wrong shape, or farther than ``max_jump_rad``
   from the previous accepted target (the first one: from the measured configuration) is
@@ -219,10 +222,12 @@ class SafetyFilter:
             self._first = False
             return self.q_cmd.copy()
         cfg, dt = self.cfg, self.cfg.dt
-        e = self.target - self.q_cmd
-        v_des = np.sign(e) * np.minimum(np.abs(e) / dt,
-                                        np.sqrt(2.0 * cfg.max_accel_rad_s2 * np.abs(e)))
+        # aim at the target clipped to the position limits: the arm brakes before a limit
+        e = np.clip(self.target, self._lo, self._hi) - self.q_cmd
         dv = cfg.max_accel_rad_s2 * dt
+        ae = np.abs(e)
+        v_des = np.sign(e) * np.minimum(ae / dt, 0.5 * (np.sqrt(dv * dv + 8.0 * cfg.max_accel_rad_s2
+                                                                * ae) - dv))
         v = np.clip(np.clip(v_des, self.v - dv, self.v + dv), -cfg.max_speed_rad_s,
                     cfg.max_speed_rad_s)
         q = np.clip(self.q_cmd + v * dt, self._lo, self._hi)

@@ -1,0 +1,414 @@
+"""The hardware path without a robot: the safety filter, the configuration, the connection
+guard, and the unmodified ``ur_rtde`` against the project's fake UR controller (each fake its own
+process on its own loopback address, since ``ur_rtde`` holds the interpreter while it waits).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dvmc.errors import ConfigError
+from dvmc.hardware import rtde_protocol as rp
+from dvmc.hardware.config import hardware_from_dict
+from dvmc.hardware.driver import HardwareError, SafetyFilter, ServoConfig, URArmDriver
+from tests.helpers import assert_config_error
+
+pytest.importorskip("rtde_control")
+
+Q0 = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
+CONFLICT = Path(__file__).resolve().parents[1] / "src/dvmc/configs/conflict.toml"
+#: lenient timing for a loaded 2-core test machine (a lab uses the defaults)
+LENIENT = {"watchdog_hz": 2.0, "stale_limit_s": 1.0, "connect_timeout_s": 3.0}
+
+
+# ------------------------------------------------------------------ helpers
+def _wait(cond, timeout_s: float, what: str):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.01)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class Fake:
+    def __init__(self, host: str, log: Path, q0=Q0, extra=()) -> None:
+        self.host, self.log = host, log
+        args = ["--q0=" + ",".join(map(repr, map(float, q0)))] if q0 is not None else list(extra)
+        self.fh = open(log, "wb")  # noqa: SIM115
+        self.p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "fake-ur", "--host", host,
+                                   *args], stdout=self.fh, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL)
+
+        def up():
+            try:
+                rp.probe(host, 0.5)
+                return True
+            except rp.ProbeError:
+                assert self.p.poll() is None, self.text()
+                return False
+
+        _wait(up, 60.0, f"the fake UR on {host}")
+
+    def text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def has(self, what: str) -> bool:
+        return what in self.text()
+
+    def signal(self, sig) -> None:
+        self.p.send_signal(sig)
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGTERM)
+            try:
+                self.p.wait(10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        self.fh.close()
+
+
+@pytest.fixture
+def fake(tmp_path, request):
+    fakes = []
+
+    def make(host: str, q0=Q0, extra=()):
+        f = Fake(host, tmp_path / f"fake-{host}.log", q0, extra)
+        fakes.append(f)
+        return f
+
+    yield make
+    for f in fakes:
+        f.stop()
+
+
+def dashboard(host: str, cmd: str) -> str:
+    with socket.create_connection((host, rp.DASHBOARD_PORT), timeout=2) as s:
+        f = s.makefile("rb")
+        f.readline()
+        s.sendall(cmd.encode() + b"\n")
+        return f.readline().decode().strip()
+
+
+class SilentPeer:
+    """Accepts connections on the UR ports of ``host`` and never answers."""
+
+    def __init__(self, host: str, ports=(rp.DASHBOARD_PORT, rp.RTDE_PORT)) -> None:
+        self.socks, self.conns = [], []
+        for port in ports:
+            s = socket.socket()
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+            s.listen(4)
+            self.socks.append(s)
+            threading.Thread(target=self._accept, args=(s,), daemon=True).start()
+
+    def _accept(self, s) -> None:
+        while True:
+            try:
+                c, _ = s.accept()
+            except OSError:
+                return
+            self.conns.append(c)
+
+    def close(self) -> None:
+        for s in self.socks + self.conns:
+            s.close()
+
+
+# ------------------------------------------------------------------ safety filter (pure)
+def test_first_command_is_the_measured_configuration():
+    q = Q0 + 0.01
+    f = SafetyFilter(ServoConfig(), q)
+    assert f.offer(q + 0.05)
+    np.testing.assert_array_equal(f.next_command(), q)  # not the target
+    assert not np.array_equal(f.next_command(), q)      # then it moves toward the target
+
+
+def test_commands_respect_speed_acceleration_and_position_limits():
+    cfg = ServoConfig(max_speed_rad_s=1.0, max_accel_rad_s2=5.0, max_jump_rad=10.0,
+                      q_min=(-1.0,) * 6, q_max=(1.0,) * 6)
+    f = SafetyFilter(cfg, np.zeros(6))
+    target = np.array([0.8, -0.5, 3.0, 0.0, 0.2, -3.0])   # joints 3 and 6 beyond the limits
+    f.offer(target)
+    cmds = np.array([f.next_command() for _ in range(2000)])   # 4 s
+    v = np.diff(cmds, axis=0) / cfg.dt
+    a = np.diff(v, axis=0) / cfg.dt
+    assert np.abs(v).max() <= 1.0 + 1e-9
+    assert np.abs(a).max() <= 5.0 + 1e-6
+    assert cmds.min() >= -1.0 and cmds.max() <= 1.0
+    # it gets there (clamped to the position limits), without overshoot
+    np.testing.assert_allclose(cmds[-1], np.clip(target, -1, 1), atol=1e-9)
+    assert np.all(cmds[:, 0] <= 0.8 + 1e-9) and np.all(cmds[:, 1] >= -0.5 - 1e-9)
+    # a 0.8 rad move at 1 rad/s, 5 rad/s² takes 0.8/1 + 1/5 = 1.0 s (trapezoid): not sooner
+    t_reach = np.argmax(np.abs(cmds[:, 0] - 0.8) < 1e-6) * cfg.dt
+    assert 0.99 <= t_reach <= 1.1
+    assert f.clamped > 0
+
+
+def test_nan_wrong_shape_and_jumps_are_refused_and_the_arm_keeps_its_course():
+    cfg = ServoConfig(max_jump_rad=0.1)
+    f = SafetyFilter(cfg, Q0)
+    good = Q0 + 0.05
+    assert f.offer(good)
+    bad = [Q0 + np.array([np.nan, 0, 0, 0, 0, 0]), Q0 + np.inf, Q0[:5], "x",
+           good + np.array([0, 0, 0.2, 0, 0, 0])]     # a 0.2 rad jump
+    for b in bad:
+        assert not f.offer(b)
+    assert f.refused == len(bad) and f.refused_in_row == len(bad)
+    assert "jump of 0.200 rad" in f.last_refusal
+    np.testing.assert_array_equal(f.target, good)      # still heading for the last good one
+    assert f.offer(good + 0.05)
+    assert f.refused_in_row == 0
+    # the first target is checked against the measured configuration
+    f2 = SafetyFilter(cfg, Q0)
+    assert not f2.offer(Q0 + 0.5)
+
+
+def test_servo_config_and_hardware_file_validation():
+    for kw, field, value in ((dict(lookahead_time_s=0.5), "lookahead_time_s", "0.5"),
+                             (dict(gain=50), "gain", "50"),
+                             (dict(max_speed_rad_s=4.0), "max_speed_rad_s", "4.0"),
+                             (dict(q_min=(1.0,) * 6, q_max=(0.0,) * 6), "q_min", "1.0"),
+                             (dict(watchdog_hz=float("nan")), "watchdog_hz", "nan")):
+        with pytest.raises(ConfigError) as e:
+            ServoConfig(**kw)
+        assert_config_error(e, field, value)
+    ok = {"arm": [{"robot": 1, "host": "127.0.0.2"}, {"robot": 2, "host": "ur2.lab"}],
+          "servo": {"gain": 400}}
+    hw = hardware_from_dict(ok)
+    assert hw.arm(2).host == "ur2.lab" and hw.arm(1).servo.gain == 400
+    for bad, field in (
+        ({"arm": [{"robot": 1, "hots": "127.0.0.2"}]}, "arm[1].hots"),
+        ({"arm": [{"robot": 1}]}, "arm[1].host"),
+        ({"arm": [{"robot": 1, "host": "1.2.3"}]}, "arm[1].host"),
+        ({"arm": [{"robot": 1, "host": "a"}, {"robot": 1, "host": "b"}]}, "arm[2].robot"),
+        ({"arm": [{"robot": 1, "host": "a"}, {"robot": 2, "host": "a"}]}, "arm[2].host"),
+        ({"arm": [{"robot": 1, "host": "a", "servo": {"gain": 1e5}}]}, "arm[1].servo.gain"),
+        ({"arm": []}, "arm"),
+        ({"arm": [{"robot": 1, "host": "a"}], "cameras": 1}, "cameras"),
+    ):
+        with pytest.raises(ConfigError) as e:
+            hardware_from_dict(bad)
+        assert str(e.value).startswith(field), (str(e.value), field)
+
+
+# ------------------------------------------------------------------ connection guard
+def test_wrong_address_and_silent_peer_fail_clearly_within_the_timeout():
+    t0 = time.monotonic()
+    with pytest.raises(HardwareError, match=r"127\.0\.16\.9:29999: .*nothing listening"):
+        URArmDriver("127.0.16.9", ServoConfig(connect_timeout_s=1.0)).connect()
+    peer = SilentPeer("127.0.16.8")
+    try:
+        with pytest.raises(HardwareError, match=r"127\.0\.16\.8:29999: accepted the connection "
+                                                r"but did not answer within 1 s"):
+            URArmDriver("127.0.16.8", ServoConfig(connect_timeout_s=1.0)).connect()
+        # the dashboard greets but RTDE stays silent: named too
+        peer.close()
+        peer = SilentPeer("127.0.16.7", ports=(rp.RTDE_PORT,))
+        greeter = socket.socket()
+        greeter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        greeter.bind(("127.0.16.7", rp.DASHBOARD_PORT))
+        greeter.listen(2)
+
+        def greet():
+            c, _ = greeter.accept()
+            c.sendall(b"Connected: Universal Robots Dashboard Server\n")
+            peer.conns.append(c)
+
+        threading.Thread(target=greet, daemon=True).start()
+        with pytest.raises(HardwareError, match=r"127\.0\.16\.7:30004: accepted"):
+            URArmDriver("127.0.16.7", ServoConfig(connect_timeout_s=1.0)).connect()
+        peer.socks.append(greeter)
+    finally:
+        peer.close()
+    assert time.monotonic() - t0 < 30  # bounded (each attempt by its 1 s timeout)
+
+
+def test_bridge_command_on_a_wrong_address_exits_2_with_one_line(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "dvmc.cli", "bridge", "--robot", "1", "--host",
+                        "127.0.16.9", "--servo-json", json.dumps({"connect_timeout_s": 1.0}),
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr + p.stdout
+    assert "127.0.16.9:29999" in p.stdout
+    rep = json.loads((tmp_path / "runtime" / "arm_1.json").read_text())
+    assert "nothing listening" in rep["exit_reason"]
+
+
+# ------------------------------------------------------------------ ur_rtde against the fake
+def test_ur_rtde_streams_to_the_fake_with_watchdog_and_stops_on_close(fake):
+    f = fake("127.0.16.2")
+    d = URArmDriver("127.0.16.2", ServoConfig(**LENIENT))
+    first = d.connect()
+    np.testing.assert_allclose(first.q, Q0, atol=1e-12)
+    _wait(lambda: f.has("watchdog armed at 2 Hz"), 10, "the watchdog")
+    target = Q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    sent = []
+    next_t = time.monotonic()
+    for _ in range(750):   # 1.5 s at 500 Hz
+        r = d.read()
+        sent.append(d.command(target))
+        next_t += 0.002
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    assert d.fault is None, d.fault
+    np.testing.assert_array_equal(sent[0], first.q)     # first command = measured
+    np.testing.assert_allclose(sent[-1], target, atol=1e-9)
+    # the fake's joints followed the servo targets (first-order lag, 25 ms)
+    r = _wait(lambda: (lambda x: x if abs(x.q[0] - target[0]) < 1e-3 else None)(d.read()), 5,
+              "the arm to reach the target")
+    assert r.q[0] > Q0[0] + 0.049
+    assert d.report()["targets_refused"] == 0
+    d.close()
+    _wait(lambda: f.has("script ended: stop script command"), 10, "the script to end")
+    assert f.has("servo stop")
+    assert f.text().index("servo stop") < f.text().index("script ended: stop script command")
+
+
+def test_protective_stop_is_latched_reported_and_never_unlocked(fake):
+    f = fake("127.0.16.3")
+    d = URArmDriver("127.0.16.3", ServoConfig(**LENIENT))
+    d.connect()
+    for _ in range(50):
+        d.read()
+        assert d.command(Q0) is not None
+    f.signal(signal.SIGUSR1)   # the fake's protective stop
+    _wait(lambda: (d.read(), d.fault)[1], 10, "the fault")
+    assert d.fault == "protective stop"
+    assert d.command(Q0 + 0.01) is None          # latched: nothing is sent any more
+    n = d.report()["cycles"]
+    for _ in range(20):
+        d.read()
+        d.command(Q0)
+    assert d.report()["cycles"] == n and d.fault == "protective stop"
+    d.close()
+    assert dashboard("127.0.16.3", "safetystatus") == "Safetystatus: PROTECTIVE_STOP"
+    assert not f.has("unlocked")
+
+
+def test_watchdog_expiry_stops_the_program_and_is_latched(fake):
+    f = fake("127.0.16.4")
+    d = URArmDriver("127.0.16.4", ServoConfig(**{**LENIENT, "watchdog_hz": 5.0}))
+    d.connect()
+    for _ in range(20):
+        d.read()
+        d.command(Q0)
+    time.sleep(1.0)   # a hung PC: no kick for 1 s > 1/5 Hz (creates the fault, not a sync)
+    _wait(lambda: f.has("script ended: watchdog expired"), 10, "the watchdog to expire")
+    _wait(lambda: (d.read(), d.fault)[1], 10, "the fault")
+    assert d.fault.startswith("the control script stopped")
+    assert d.command(Q0) is None
+    d.close()
+
+
+def test_lost_link_is_latched_and_close_does_not_hang(fake):
+    f = fake("127.0.16.5")
+    d = URArmDriver("127.0.16.5", ServoConfig(**LENIENT))
+    d.connect()
+    for _ in range(20):
+        d.read()
+        d.command(Q0)
+    f.p.kill()     # the controller is gone: every connection closed
+    f.p.wait()
+    _wait(lambda: (d.read(), d.fault)[1], 15, "the fault")
+    assert d.fault.startswith("link lost")
+    assert d.command(Q0) is None
+    d.close()      # nothing sent on a lost link; returns
+
+
+def test_silent_peer_mid_run_ends_the_bridge_with_link_lost(fake, tmp_path):
+    f = fake("127.0.16.6")
+    servo = json.dumps({**LENIENT, "stale_limit_s": 0.5})
+    p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "bridge", "--robot", "1", "--host",
+                          "127.0.16.6", "--servo-json", servo, "--max-cycles", "2000",
+                          "--out", str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    line = p.stdout.readline()
+    assert json.loads(line)["event"] == "connected"
+    f.signal(signal.SIGUSR2)   # the controller hangs: connections open, nothing answered
+    assert p.wait(120) == 0    # ends by itself, does not hang in ur_rtde
+    rep = json.loads((tmp_path / "runtime" / "arm_1.json").read_text())
+    assert rep["fault"].startswith("link lost (no new state"), rep["fault"]
+    assert rep["loop"]["cycles"] == 2000
+
+
+# ------------------------------------------------------------------ the whole set-up
+def _hw_file(tmp_path: Path, hosts) -> Path:
+    p = tmp_path / "hardware.toml"
+    lines = ["[servo]"] + [f"{k} = {v}" for k, v in LENIENT.items()]
+    for i, h in enumerate(hosts, start=1):
+        lines += ["[[arm]]", f"robot = {i}", f'host = "{h}"']
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def _start_q(robot: int) -> list[float]:
+    from dvmc.sim.scenario import load_scenario
+    from dvmc.sim.world import initial_configuration
+
+    return initial_configuration(load_scenario(CONFLICT), robot)[1].tolist()
+
+
+def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
+    from dvmc.hardware.config import load_hardware
+    from dvmc.runtime.hardware import launch_hardware
+    from dvmc.sim.scenario import load_scenario
+
+    hosts = ("127.0.16.12", "127.0.16.13")
+    for i, h in enumerate(hosts, start=1):
+        fake(h, q0=_start_q(i))
+    sc = load_scenario(CONFLICT)
+    s = launch_hardware(sc, [str(CONFLICT)], load_hardware(_hw_file(tmp_path, hosts)),
+                        tmp_path / "out", timeout_s=120, echo=False)
+    assert s["stop_reason"] == "every block placed", s["stop_reason"]
+    assert s["blocks_placed"] == 2 and not s["deadlocked"] and s["faults"] == []
+    assert s["placements"] == {"0": "robot/1", "1": "robot/2"}
+    assert 0 < s["completion_time_s"] < 60
+    for rid in (1, 2):
+        arm = s["arms"][f"robot/{rid}"]
+        assert arm["fault"] is None and arm["targets_refused"] == 0
+        assert arm["loop"]["targets_received"] > 1000
+        assert arm["exit_reason"] == "stop"
+        agent = s["agents"][f"robot/{rid}"]
+        assert agent["finished"] and agent["held"] is None
+    # both controllers were stopped cleanly: servoStop, then the script ended
+    for f in (tmp_path / f"fake-{h}.log" for h in hosts):
+        assert "script ended: stop script command" in f.read_text()
+
+
+def test_protective_stop_mid_run_holds_that_robot_and_the_other_finishes(fake, tmp_path):
+    hosts = ("127.0.16.22", "127.0.16.23")
+    fakes = [fake(h, q0=_start_q(i)) for i, h in enumerate(hosts, start=1)]
+    p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "launch", "--hardware",
+                          str(_hw_file(tmp_path, hosts)), str(CONFLICT), "--out",
+                          str(tmp_path / "out"), "--timeout", "120"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    for line in p.stdout:
+        lines.append(line)
+        if "the run starts" in line:
+            fakes[0].signal(signal.SIGUSR1)   # arm 1: protective stop
+    assert p.wait(60) == 0, "".join(lines)
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["faults"] and s["faults"][0]["robot"] == 1
+    assert s["faults"][0]["fault"] == "protective stop"
+    assert s["stop_reason"] == "every robot without a fault finished"
+    assert s["placements"] == {"1": "robot/2"}
+    assert s["agents"]["robot/1"]["held"].startswith("arm fault (code 1)")
+    assert s["arms"]["robot/1"]["fault"] == "protective stop"
+    assert s["arms"]["robot/2"]["fault"] is None
+    assert any("arm 1: protective stop" in ln for ln in lines)
+    assert dashboard(hosts[0], "safetystatus") == "Safetystatus: PROTECTIVE_STOP"
+
