@@ -27,8 +27,9 @@ pytest.importorskip("rtde_control")
 
 Q0 = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
 CONFLICT = Path(__file__).resolve().parents[1] / "src/dvmc/configs/conflict.toml"
-#: lenient timing for a loaded 2-core test machine (a lab uses the defaults)
-LENIENT = {"watchdog_hz": 2.0, "stale_limit_s": 1.0, "connect_timeout_s": 3.0}
+#: lenient timing for a loaded, shared 2-core test machine, where a process can wait 0.7 s for a
+#: core (seen during the full suite); a lab uses the defaults (10 Hz, 0.2 s)
+LENIENT = {"watchdog_hz": 0.5, "stale_limit_s": 3.0, "connect_timeout_s": 5.0}
 
 
 # ------------------------------------------------------------------ helpers
@@ -255,7 +256,7 @@ def test_ur_rtde_streams_to_the_fake_with_watchdog_and_stops_on_close(fake):
     d = URArmDriver("127.0.16.2", ServoConfig(**LENIENT))
     first = d.connect()
     np.testing.assert_allclose(first.q, Q0, atol=1e-12)
-    _wait(lambda: f.has("watchdog armed at 2 Hz"), 10, "the watchdog")
+    _wait(lambda: f.has("watchdog armed at 0.5 Hz"), 10, "the watchdog")
     target = Q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
     sent = []
     next_t = time.monotonic()
@@ -268,7 +269,7 @@ def test_ur_rtde_streams_to_the_fake_with_watchdog_and_stops_on_close(fake):
     np.testing.assert_array_equal(sent[0], first.q)     # first command = measured
     np.testing.assert_allclose(sent[-1], target, atol=1e-9)
     # the fake's joints followed the servo targets (first-order lag, 25 ms)
-    r = _wait(lambda: (lambda x: x if abs(x.q[0] - target[0]) < 1e-3 else None)(d.read()), 5,
+    r = _wait(lambda: (lambda x: x if abs(x.q[0] - target[0]) < 1e-3 else None)(d.read()), 20,
               "the arm to reach the target")
     assert r.q[0] > Q0[0] + 0.049
     assert d.report()["targets_refused"] == 0
@@ -331,7 +332,7 @@ def test_lost_link_is_latched_and_close_does_not_hang(fake):
 
 def test_silent_peer_mid_run_ends_the_bridge_with_link_lost(fake, tmp_path):
     f = fake("127.0.16.6")
-    servo = json.dumps({**LENIENT, "stale_limit_s": 0.5})
+    servo = json.dumps({**LENIENT, "stale_limit_s": 1.0})
     p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "bridge", "--robot", "1", "--host",
                           "127.0.16.6", "--servo-json", servo, "--max-cycles", "2000",
                           "--out", str(tmp_path)], stdout=subprocess.PIPE, text=True)
@@ -340,7 +341,8 @@ def test_silent_peer_mid_run_ends_the_bridge_with_link_lost(fake, tmp_path):
     f.signal(signal.SIGUSR2)   # the controller hangs: connections open, nothing answered
     assert p.wait(120) == 0    # ends by itself, does not hang in ur_rtde
     rep = json.loads((tmp_path / "runtime" / "arm_1.json").read_text())
-    assert rep["fault"].startswith("link lost (no new state"), rep["fault"]
+    # ours (no new state for stale_limit_s) or ur_rtde's own read deadline, whichever first
+    assert rep["fault"].startswith("link lost ("), rep["fault"]
     assert rep["loop"]["cycles"] == 2000
 
 
@@ -371,7 +373,7 @@ def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
         fake(h, q0=_start_q(i))
     sc = load_scenario(CONFLICT)
     s = launch_hardware(sc, [str(CONFLICT)], load_hardware(_hw_file(tmp_path, hosts)),
-                        tmp_path / "out", timeout_s=120, echo=False)
+                        tmp_path / "out", timeout_s=300, echo=False)
     assert s["stop_reason"] == "every block placed", s["stop_reason"]
     assert s["blocks_placed"] == 2 and not s["deadlocked"] and s["faults"] == []
     assert s["placements"] == {"0": "robot/1", "1": "robot/2"}
@@ -393,14 +395,14 @@ def test_protective_stop_mid_run_holds_that_robot_and_the_other_finishes(fake, t
     fakes = [fake(h, q0=_start_q(i)) for i, h in enumerate(hosts, start=1)]
     p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "launch", "--hardware",
                           str(_hw_file(tmp_path, hosts)), str(CONFLICT), "--out",
-                          str(tmp_path / "out"), "--timeout", "120"],
+                          str(tmp_path / "out"), "--timeout", "300"],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     for line in p.stdout:
         lines.append(line)
         if "the run starts" in line:
             fakes[0].signal(signal.SIGUSR1)   # arm 1: protective stop
-    assert p.wait(60) == 0, "".join(lines)
+    assert p.wait(180) == 0, "".join(lines)
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["faults"] and s["faults"][0]["robot"] == 1
     assert s["faults"][0]["fault"] == "protective stop"

@@ -339,7 +339,8 @@ class URArmDriver:
         now = time.monotonic()
         if not (rr.isConnected() and rc.isConnected()):
             self._link_ok = False
-            self._latch("link lost (the controller closed the connection)")
+            self._latch("link lost (ur_rtde lost the connection: closed, or no answer "
+                        "within its 2.5 s)")
             return
         if r.t != self._last_stamp:
             self._last_stamp = r.t
