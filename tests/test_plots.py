@@ -201,14 +201,18 @@ def test_spring_profiles_peak_at_sigma_with_f_max(tmp_path: Path) -> None:
     assert res.magnitude["Profile 3"][j] > res.magnitude["Profile 1"][j]
 
 
-def test_gaussian_spring_force_formula() -> None:
-    assert plots.gaussian_spring_force(0.09, -40.0, 0.09) == pytest.approx(-40.0)
-    r = np.array([0.05, 0.2])
-    k = -60.0 * math.exp(0.5) / 0.18
-    np.testing.assert_allclose(plots.gaussian_spring_force(r, -60.0, 0.18),
-                               k * r * np.exp(-(r**2) / (2 * 0.18**2)))
+def test_spring_profile_curves_are_the_gaussian_spring_closed_form(tmp_path: Path) -> None:
+    """The plotted curves are eq. 3's |k| r exp(-r²/2σ²) with k = f_max e^½/σ (drawn through
+    dvmc.components.GaussianSpring, not a copy of the formula); bad widths name the profile."""
+    res = plots.plot_spring_profiles({"a": (-60.0, 0.18), "b": (-40.0, 0.09)}, tmp_path / "p.png")
+    for name, (f_max, sigma) in {"a": (-60.0, 0.18), "b": (-40.0, 0.09)}.items():
+        k = f_max * math.exp(0.5) / sigma
+        np.testing.assert_allclose(res.magnitude[name],
+                                   np.abs(k * res.r * np.exp(-(res.r**2) / (2 * sigma**2))),
+                                   rtol=1e-12)
+    assert res.peak["b"] == pytest.approx((0.09, 40.0))
     with pytest.raises(ConfigError, match="sigma"):
-        plots.gaussian_spring_force(0.1, -40.0, 0.0)
+        plots.plot_spring_profiles({"c": (-40.0, 0.0)}, tmp_path / "q.png")
 
 
 # --------------------------------------------------------------------------------------------

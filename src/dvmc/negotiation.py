@@ -53,12 +53,15 @@ from dvmc.messages import NegotiationBid, PriorityRelease
 
 log = logging.getLogger(__name__)
 
+#: The paper's stall threshold on ρ (Sec. V-C: "the threshold for ρ set to 4.0 N").
+RHO_THRESHOLD_N = 4.0
+
 
 @dataclass(frozen=True)
 class NegotiationParams:
     """Parameters of stall detection and negotiation (defaults: the paper's where it gives one)."""
 
-    rho_threshold: float = 4.0        # N (paper)
+    rho_threshold: float = RHO_THRESHOLD_N  # N (paper)
     stall_hold_s: float = 0.3         # debounce
     proximity_m: float = 0.25         # rule (ii): handling this close to the closest robot
     near_target_m: float = 0.06       # rule (iii) (paper: 6 cm)
@@ -82,7 +85,7 @@ class NegotiationParams:
 class StallDetector:
     """``stalled`` once ρ > threshold has held continuously for ``hold_s`` (debounce)."""
 
-    def __init__(self, threshold: float = 4.0, hold_s: float = 0.3) -> None:
+    def __init__(self, threshold: float = RHO_THRESHOLD_N, hold_s: float = 0.3) -> None:
         self.threshold = check_positive("threshold", threshold)
         self.hold_s = check_positive("hold_s", hold_s, allow_zero=True)
         self._since: float | None = None

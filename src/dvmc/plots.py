@@ -41,7 +41,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
+from dvmc.components import GaussianSpring
 from dvmc.errors import ConfigError, DvmcError, check_finite, check_int, check_positive
+from dvmc.negotiation import RHO_THRESHOLD_N
 from dvmc.task import Layout
 
 __all__ = [
@@ -59,7 +61,6 @@ __all__ = [
     "bool_spans",
     "force_vectors_at",
     "frame_indices",
-    "gaussian_spring_force",
     "load_run",
     "make_run_figures",
     "plot_forces_at",
@@ -71,9 +72,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: The paper's stall threshold on ρ (Section V-B): 4.0 N.
-RHO_THRESHOLD_N = 4.0
 
 #: Fig. 2's four human-avoidance spring profiles: name -> (f_max [N], σ [m]).
 PAPER_SPRING_PROFILES: dict[str, tuple[float, float]] = {
@@ -543,7 +541,7 @@ def _force_parts(run: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def plot_stall(run_dir: str | Path | RunData, out: str | Path | None = None,
                robot: Any = None, *, threshold: float = RHO_THRESHOLD_N,
                size_px: Sequence[int] | None = None) -> Path:
-    """The stall metric ρ (paper eq. 4) against time, and the forces behind it.
+    """The stall metric ρ (paper eq. 5) against time, and the forces behind it.
 
     Top: ρ per robot, the threshold (dashed, 4 N by default), for every stall of
     :func:`stall_events` a ▼ where each stalled robot's ρ crossed the threshold, a grey dashed
@@ -711,22 +709,6 @@ def plot_forces_at(run_dir: str | Path | RunData, t: float, out: str | Path | No
 # --------------------------------------------------------------------------------------------
 
 
-def gaussian_spring_force(r: Any, f_max: float, sigma: float) -> np.ndarray:
-    """Signed force of a Gaussian spring at distance ``r`` (paper eq. 2)::
-
-        F(r) = k r exp(-r² / 2σ²),   k = f_max e^{0.5} / σ
-
-    so ``F(σ) = f_max`` is the extremum (negative ``f_max``: repulsive).
-    """
-    fm = check_finite("f_max", f_max)
-    if fm == 0:
-        raise ConfigError("f_max", f_max, "must be non-zero")
-    sg = check_positive("sigma", sigma)
-    rr = np.asarray(r, dtype=float)
-    k = fm * math.exp(0.5) / sg
-    return k * rr * np.exp(-(rr**2) / (2.0 * sg**2))
-
-
 @dataclass(frozen=True)
 class SpringProfiles:
     """What :func:`plot_spring_profiles` drew: ``r`` [m], ``magnitude[name] = |F(r)|`` [N] and
@@ -745,7 +727,9 @@ def plot_spring_profiles(springs: Mapping[str, tuple[float, float]] | None, out:
                          r_max: float | None = None, n: int = 600,
                          size_px: Sequence[int] = (900, 560)) -> SpringProfiles:
     """Force magnitude ``|F(r)|`` against distance for each ``name -> (f_max, σ)`` (paper Fig. 2;
-    ``None`` draws :data:`PAPER_SPRING_PROFILES`), with the peak ``(σ, |f_max|)`` marked.
+    ``None`` draws :data:`PAPER_SPRING_PROFILES`), with the peak ``(σ, |f_max|)`` marked. Each
+    curve is :meth:`dvmc.components.GaussianSpring.magnitude` of ``GaussianSpring(f_max=,
+    sigma=)`` (eq. 3), the same class the controller's springs are.
 
     ``r`` runs over ``[0, r_max]`` (default ``4 max σ``) in ``n`` samples plus every σ exactly, so
     the sampled maximum lies at σ. Returns the path and the curve data (:class:`SpringProfiles`).
@@ -763,7 +747,8 @@ def plot_spring_profiles(springs: Mapping[str, tuple[float, float]] | None, out:
     peaks: dict[str, tuple[float, float]] = {}
     for i, (name, (fm, sg)) in enumerate(specs.items()):
         c = _PROFILE_COLORS[i] if springs is None and i < len(_PROFILE_COLORS) else f"C{i}"
-        mag = np.abs(gaussian_spring_force(r, fm, sg))
+        mag = np.abs(GaussianSpring(f_max=check_finite(f"springs[{name!r}].f_max", fm),
+                                    sigma=sg).magnitude(r))
         mags[name] = mag
         j = int(np.argmax(mag))
         peaks[name] = (float(r[j]), float(mag[j]))
