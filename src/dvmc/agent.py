@@ -54,6 +54,7 @@ from dvmc.messages import (
 from dvmc.negotiation import OwnInfo
 from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
+from dvmc.task.sequence import STEP_PLACE_DESCENT
 
 log = logging.getLogger(__name__)
 
@@ -417,7 +418,7 @@ class RobotAgent:
         self._mode = (goal_active, avoid_active)
         self._holding = holding = self.holding
         self._z_tool = None
-        if holding >= 0 and (self.sequence is None or self.sequence.step != 5):
+        if holding >= 0 and (self.sequence is None or self.sequence.step != STEP_PLACE_DESCENT):
             self._z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
         self.status = self.current_status()
         self._prioritised = self.negotiator is not None and self.negotiator.prioritised

@@ -32,21 +32,25 @@ from __future__ import annotations
 
 import numpy as np
 
+from dvmc.kernels import N_POINTS, TOOL_INDEX
+
 #: (C, 2) body-point indices of each link capsule's ends
 CAPSULES = np.array([[0, 1], [1, 4], [4, 8], [8, 9], [9, 10], [10, 11]])
 CAPSULE_RADII = np.array([0.06, 0.055, 0.045, 0.045, 0.045, 0.03])
 CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool")
 CAP0 = CAPSULES[:, 0].copy()
 CAP1 = CAPSULES[:, 1].copy()
-TOOL_POINT = 11
-"""Index of the tool centre point among the 12 body points."""
+TOOL_POINT = TOOL_INDEX
+"""Index of the tool centre point among the 12 body points (:data:`dvmc.kernels.TOOL_INDEX`)."""
 HAND_KEYPOINT_RADIUS_M = 0.01
 """A hand keypoint is a 1 cm sphere for contacts and body distances."""
 TABLE_TOLERANCE_M = 1e-3
 """A non-tool capsule may dip this far below the table top before it counts as a contact."""
 
-N_BODY_POINTS = 12
-"""Body points per arm (:data:`dvmc.robot.N_POINTS`)."""
+N_BODY_POINTS = N_POINTS
+"""Body points per arm (:data:`dvmc.kernels.N_POINTS`)."""
+N_HAND_KEYPOINTS = 21
+"""Keypoints of one tracked hand (MediaPipe's hand landmarks; paper Sec. IV)."""
 
 for _arr in (CAPSULES, CAPSULE_RADII, CAP0, CAP1):
     _arr.setflags(write=False)

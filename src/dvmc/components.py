@@ -80,7 +80,7 @@ class TanhSpring:
     """Saturating goal spring: ``F = f_max · tanh(k‖x‖ / f_max) · x/‖x‖``.
 
     Behaves as a linear spring of stiffness ``k`` near the goal (``F ≈ k x`` for small ``‖x‖``) and
-    never exceeds ``f_max``. This is how the paper gives its goal springs (Table II/III:
+    never exceeds ``f_max``. This is how the paper gives its goal springs (Table II(a)-(c):
     1000 N/m & 10 N, 2000 & 15, 2000 & 20, 3000 & 30). With ``x = x_goal - x_EE`` its energy is
     ``E = (f_max²/k) · ln cosh(k‖x‖/f_max)`` and ``F = ∂E/∂x``.
     Both ``stiffness`` [N/m] and ``f_max`` [N] must be > 0 (attraction).

@@ -73,6 +73,7 @@ from dvmc.kernels import (
     integrate_kernel,
     mechanism_kernel,
 )
+from dvmc.messages import N_HAND_KEYPOINTS
 from dvmc.robot import N_POINTS, NQ, TOOL_INDEX, UR5Model, VirtualRobotParams, VirtualUR5
 
 #: what ρ (eq. 5) sums over: the component groups (dvmc) or every individual component (paper)
@@ -80,7 +81,7 @@ RHO_OVER = ("groups", "components")
 
 _EMPTY_POINTS = np.zeros((0, 3))
 _EMPTY_POINTS.setflags(write=False)
-_NO_HANDS = np.zeros((0, 21, 3))
+_NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
 

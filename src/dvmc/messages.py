@@ -29,11 +29,10 @@ from typing import ClassVar
 
 import numpy as np
 
+from dvmc.capsules import N_BODY_POINTS, N_HAND_KEYPOINTS  # noqa: F401 (re-exported)
 from dvmc.errors import MessageError
 
 SCHEMA_VERSION = 1
-N_BODY_POINTS = 12
-N_HAND_KEYPOINTS = 21
 
 
 class Status(StrEnum):

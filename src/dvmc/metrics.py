@@ -19,8 +19,8 @@ body / contacts :func:`body_safety` -- the run's safety figures from its recorde
 average sep.   :func:`mean_separation` -- time average of a per-sample minimum distance (V-D,
                "an average separation of about 20 cm").
 ``S_p``        :func:`protective_separation_distance` -- ISO/TS 15066 protective separation
-               distance ``S_p = S_h + S_r + S_s + C + Z_d + Z_r`` (V-B, Eq. 9).
-``T_<Sp``      :func:`time_below` -- total time a distance stays below ``S_p`` (V-B, Table II).
+               distance ``S_p = S_h + S_r + S_s + C + Z_d + Z_r`` (V-B, eq. 7).
+``T_<Sp``      :func:`time_below` -- total time a distance stays below ``S_p`` (V-B, Table I).
 completion     :func:`completion_time` -- elapsed time until the last block is placed (V-C).
 ``T_cross``,   :func:`crossing_times` -- total time during which simultaneous block transfers of
 ``T_nm``       different agents have crossing / nearly crossing ideal paths (V-D).
@@ -384,7 +384,7 @@ def body_safety(
                           f"must be shaped ({ts.size}, R, {cap.N_BODY_POINTS}, 3)")
     n_r = P.shape[1]
     if hands is None:
-        K = np.zeros((ts.size, 0, 21, 3))
+        K = np.zeros((ts.size, 0, cap.N_HAND_KEYPOINTS, 3))
     else:
         K = _as_tracks("hands", hands, 4)
         if K.shape[0] != ts.size:
@@ -456,7 +456,7 @@ def _id(v: Any) -> Any:
 
 @dataclass(frozen=True)
 class ProtectiveSeparation:
-    """Every term of the ISO/TS 15066 protective separation distance (Sec. V-B, Eq. 9).
+    """Every term of the ISO/TS 15066 protective separation distance (Sec. V-B, eq. 7).
 
     ``S_p = S_h + S_r + S_s + C + Z_d + Z_r`` with ``S_h = v_h (T_r + T_s)`` (human motion
     during reaction and stopping), ``S_r = v_r T_r`` (robot motion during reaction), ``S_s``
@@ -511,7 +511,7 @@ def protective_separation_distance(
     Z_r: float = 0.02,
     S_s: float | None = None,
 ) -> ProtectiveSeparation:
-    """ISO/TS 15066 protective separation distance as the paper writes it (Sec. V-B, Eq. 9).
+    """ISO/TS 15066 protective separation distance as the paper writes it (Sec. V-B, eq. 7).
 
     ``S_p = S_h + S_r + S_s + C + Z_d + Z_r``, ``S_h = v_h (T_r + T_s)``, ``S_r = v_r T_r``
     and, when ``S_s`` is not given, the paper's approximation ``S_s ~= 1/2 v_r T_s`` (uniform
@@ -534,7 +534,7 @@ def protective_separation_distance(
 
 
 def time_below(t: Any, distance: Any, threshold: float, *, t_end: float | None = None) -> float:
-    """Total time a sampled distance is strictly below ``threshold`` (``T_<Sp``, Table II).
+    """Total time a sampled distance is strictly below ``threshold`` (``T_<Sp``, Table I).
 
     ``T_< = sum_i [d_i < threshold] (t[i+1] - t[i])``: zero-order hold, each sample held until
     the next one (module docstring). The last sample counts only if ``t_end`` is given

@@ -1,4 +1,4 @@
-"""The paper's conflict experiment (Section V-B, Fig. 5 and 6).
+"""The paper's conflict experiment (Section V-C, Fig. 5 and 6).
 
 Two robots facing each other carry one block each along straight-line paths that cross over the
 grid (``dvmc/configs/conflict.toml``). Without negotiation the goal and avoidance forces balance

@@ -1,4 +1,4 @@
-"""Many randomised trials: how often robots deadlock with and without negotiation (Sec. V-B).
+"""Many randomised trials: how often robots deadlock with and without negotiation (Sec. V-C).
 
 For n = 2, 3, 4 robots in Scenario A, ``trials`` seeded runs each way. A trial *deadlocks* when the
 task is not finished within the time cap (no block placed for ``no_progress_timeout_s``, or the
@@ -83,7 +83,7 @@ def run(opts: Options) -> dict[str, Any]:
           "* **deadlocked** — dvmc's measure: the fraction of whole simulated tasks (all 16 "
           f"blocks, {opts.trials} seeded trials per cell) that do not finish (no placement for "
           "30 s, or the time cap).\n\n"
-          "Paper (Sec. V-B): up to 61.2 % without resolution; no unresolved deadlock with "
+          "Paper (Sec. V-C): up to 61.2 % without resolution; no unresolved deadlock with "
           "negotiation.\n\n"
           + markdown_table(["robots", "P(paths intersect)", "deadlocked without negotiation",
                             "deadlocked with negotiation", "collisions (all trials)"], table))

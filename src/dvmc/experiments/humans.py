@@ -1,5 +1,5 @@
 """The human experiments of the paper: agent-agnostic avoidance (V-A), spring profiles (V-B,
-Table I) and mixed human-robot teams (V-C, Fig. 7b)."""
+Table I) and mixed human-robot teams (V-D, Fig. 7b)."""
 
 from __future__ import annotations
 
@@ -157,7 +157,7 @@ def run_spring_profiles(opts: Options) -> dict[str, Any]:
     return summary
 
 
-# ------------------------------------------------------------------ Sec. V-C, Fig. 7b
+# ------------------------------------------------------------------ Sec. V-D, Fig. 7b
 def run_mixed(opts: Options) -> dict[str, Any]:
     """nR-mH teams (n, m in 1..2) on a checkerboard split of the grid (humans one colour, robots
     the other; Scenario A among the robots). Paper: all teams finish, ~20 cm separations,
@@ -185,7 +185,7 @@ def run_mixed(opts: Options) -> dict[str, Any]:
         table.append([team, fmt_ms(*ct), fmt_ms(*rh, scale=100), fmt_ms(*rr, scale=100),
                       f"{done}/{len(sel)}", sum(int(r["collisions"]) for r in sel)])
         summary[team] = {"completion_s": ct[0], "d_min_rh_cm": 100 * rh[0], "completed": done}
-    md = (opts.heading("Mixed human-robot teams (paper Sec. V-C, Fig. 7b)")
+    md = (opts.heading("Mixed human-robot teams (paper Sec. V-D, Fig. 7b)")
           + "Checkerboard split; simulated participants. Paper: every team completes, separations "
           "around 20 cm.\n\n"
           + markdown_table(["team", "completion [s]", "d_min RH [cm]", "d_min RR [cm]",

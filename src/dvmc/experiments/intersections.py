@@ -1,4 +1,4 @@
-"""The combinatorial enumeration of Section V-B: how often straight block-to-cell paths cross.
+"""The combinatorial enumeration of Section V-C: how often straight block-to-cell paths cross.
 
 n robots each take a distinct random block to a distinct random cell; the probability that at
 least two of the n straight paths intersect (xy plane). Exhaustive for n = 2, 3; Monte Carlo for
@@ -32,7 +32,7 @@ def run(opts: Options) -> dict[str, Any]:
         err = f" ± {100 * r.stderr:.2f}" if r.stderr else ""
         table.append([n, f"{100 * r.probability:.1f} %{err}", r.method, paper])
     write_csv(rows, opts.out / "intersections.csv")
-    md = (opts.heading("Probability that straight transfer paths intersect (Sec. V-B)")
+    md = (opts.heading("Probability that straight transfer paths intersect (Sec. V-C)")
           + "Our layout: 16 blocks on a ring 0.19 m from the grid centre, 4 per side; 4×4 grid of "
           "6 cm cells. The paper's layout (its Fig. 1) is not given numerically, so the values "
           "differ; the growth with team size is the point.\n\n"

@@ -1,7 +1,7 @@
-"""Scalability (paper Section V-C, Fig. 7a): 1-4 robots × Scenario A/B.
+"""Scalability (paper Section V-D, Fig. 7a): 1-4 robots × Scenario A/B.
 
 Completion time, total crossing time T_cross, near-miss time T_nm, d_min^RR, mean separation and
-prioritisation counts per robot, ``trials`` seeded runs per setting (Table III parameters).
+prioritisation counts per robot, ``trials`` seeded runs per setting (Table II(c) parameters).
 Paper: Scenario A involves more interaction (larger T_cross, T_nm) than B; completion improves up
 to two robots in B; all runs finish without deadlock; separation around 20 cm; prioritisation
 counts evenly spread.
@@ -56,7 +56,7 @@ def run(opts: Options) -> dict[str, Any]:
         summary[setting] = {"completion_s": ct[0], "t_cross_s": tc[0], "t_nm_s": tn[0],
                             "completed": done, "trials": len(sel), "priority_counts": counts}
     md = (opts.heading("Scalability (paper Fig. 7a)")
-          + "Table III parameters; mean ± std over trials. Paper: no deadlock in any setting, "
+          + "Table II(c) parameters; mean ± std over trials. Paper: no deadlock in any setting, "
           "separation around 20 cm, Scenario A more interaction than B.\n\n"
           + markdown_table(["setting", "completion [s]", "T_cross [s]", "T_nm [s]",
                             "d_min RR [cm]", "mean sep. RR [cm]", "priority counts (sum)",

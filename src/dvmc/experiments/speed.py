@@ -1,6 +1,6 @@
-"""Completion time vs control parameters (paper Section V-B, Table II: Slow / Medium / Fast).
+"""Completion time vs control parameters (paper Section V-C, Table II(b): Slow / Medium / Fast).
 
-Two robots place all 16 blocks (Scenario A) with each preset of Table II, ``trials`` seeded runs
+Two robots place all 16 blocks (Scenario A) with each preset of Table II(b), ``trials`` seeded runs
 each. Paper (real UR5s, 5 trials): 144.5 ± 6.9 s, 103.7 ± 4.5 s, 88.5 ± 4.8 s. Our simulated arms
 follow q_d within the UR5 joint-speed limits but have no other hardware delays, so absolute times
 are shorter; the ordering is what the experiment checks.

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from dvmc.errors import ConfigError
+from dvmc.messages import N_HAND_KEYPOINTS
 
 KEYPOINT_NAMES: tuple[str, ...] = (
     "wrist",
@@ -58,7 +59,7 @@ KEYPOINT_NAMES: tuple[str, ...] = (
     "ring_mcp", "ring_pip", "ring_dip", "ring_tip",
     "pinky_mcp", "pinky_pip", "pinky_dip", "pinky_tip",
 )
-N_KEYPOINTS = 21
+N_KEYPOINTS = N_HAND_KEYPOINTS
 WRIST = 0
 THUMB_TIP = 4
 INDEX_TIP = 8

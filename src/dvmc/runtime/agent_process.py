@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import seeds
 from dvmc.messages import Claim, ClaimAction, ClockTick, JointState, JointTarget
 from dvmc.runtime.common import (
     AGENT_SLEEP,
@@ -412,7 +413,8 @@ class AgentProcess:
         self.ft = tr
         if self.faults.active:
             self.ft = FaultyTransport(tr, self.faults,
-                                      np.random.default_rng([self.faults.seed, self.id, 4000]))
+                                      np.random.default_rng([self.faults.seed, self.id,
+                                                             seeds.AGENT_FAULTS]))
         self.agent = build_agent(self.scenario, self.id, self.ft)
         self._states = tr.subscribe(f"{JointState.TOPIC}/{self.id}")
         self._clock = tr.subscribe(CLOCK)

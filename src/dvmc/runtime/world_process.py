@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import seeds
 from dvmc.messages import Claim, ClockTick, JointState, JointTarget
 from dvmc.runtime.common import (
     CLOCK,
@@ -210,9 +211,9 @@ class WorldProcess:
             inner = self.sessions.get(name, self.main)
             ep = inner
             if self.faults.active:
-                salt = 3000 + len(self._eps)
+                salt = seeds.TRANSPORT_FAULTS + len(self._eps)
                 ep = FaultyTransport(inner, self.faults,
-                                     np.random.default_rng([self.faults.seed, salt]))
+                                     seeds.stream(self.faults.seed, salt))
                 self._faulty.append(ep)
             self._eps[name] = ep
         return ep

@@ -6,7 +6,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     profile = "dvmc"          # "dvmc" (dvmc's defaults) or "paper" (the paper's rules where
                               # dvmc departs from them; see PROFILES and docs/paper-map.md)
     scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
-    preset = "medium"         # controller parameter set of the paper's Table II/III
+    preset = "medium"         # controller parameter set of the paper's Table II(b)/(c)
     robots = 2                # number of robots when no [[robot]] tables are given (1-4)
     negotiation = true        # stall detection + priority negotiation (dvmc.negotiation), or
                               # a table: {enabled = true, rho_threshold = 4.0, stall_hold_s = 0.3,
@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import seeds
 from dvmc.agent import TaskParams
 from dvmc.components import GaussianSpring, TanhSpring, UnilateralSaturatingDamper
 from dvmc.controller import ControllerParams
@@ -415,7 +416,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         raise ConfigError("layout.jitter_m", jitter, "must be in [0, 0.02] m")
     if jitter > 0:
         # randomised trials: every block moved in xy by up to ±jitter_m, seeded by the run seed
-        rng = np.random.default_rng([seed, 7919])
+        rng = seeds.stream(seed, seeds.LAYOUT_JITTER)
         blocks = layout.blocks.copy()
         blocks[:, :2] += rng.uniform(-jitter, jitter, size=(len(blocks), 2))
         layout = Layout(layout.grid, blocks, layout.block_size)

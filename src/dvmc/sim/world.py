@@ -33,8 +33,14 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import seeds
 from dvmc.agent import AgentConfig, RobotAgent
-from dvmc.capsules import TOOL_POINT, segment_distances  # noqa: F401 (re-exported)
+from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
+    N_BODY_POINTS,
+    N_HAND_KEYPOINTS,
+    TOOL_POINT,
+    segment_distances,
+)
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
 from dvmc.kernels import GROUPS
@@ -124,7 +130,7 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
     lay = scenario.layout
     assignment = build_assignment(scenario)
     model, q0 = initial_configuration(scenario, robot_id)
-    rng = np.random.default_rng([scenario.seed, robot_id])
+    rng = seeds.stream(scenario.seed, seeds.ROBOT_AGENT, robot_id)
     order = (list(spec.cells) if spec.cells is not None
              else placement_order(lay.grid, assignment[spec.agent_id].cells, rng))
     cfg = AgentConfig(robot_id=robot_id, controller=spec.params, task=scenario.task,
@@ -283,13 +289,13 @@ class World:
         self.perception: dict[int, HandPerception] = {}
         assignment = build_assignment(scenario) if scenario.humans else {}
         for h in scenario.humans:
-            rng = np.random.default_rng([scenario.seed, 1000 + h.id])
+            rng = seeds.stream(scenario.seed, seeds.HUMAN_BEHAVIOUR, h.id)
             self.humans[h.id] = make_human(h, scenario, assignment, rng,
                                            self.bus.endpoint(h.agent_id))
             p = scenario.perception
-            self.perception[h.id] = HandPerception(p.rate_hz, p.latency_s, p.noise_std_m,
-                                                   np.random.default_rng([scenario.seed,
-                                                                          2000 + h.id]))
+            self.perception[h.id] = HandPerception(
+                p.rate_hz, p.latency_s, p.noise_std_m,
+                seeds.stream(scenario.seed, seeds.HAND_PERCEPTION, h.id))
             self._last_holding[h.agent_id] = -1
         self.s_p = protective_separation_distance(**scenario.ssm).total
         self._tracked: dict[int, np.ndarray] = {}  # each hand's latest published observation
@@ -500,7 +506,7 @@ class _Recorder:
             "yielding", "forces", "block_pos", "points")}
         self.bodies: dict[str, list] = {"body_t": [], "body_points": [], "body_hands": [],
                                         "body_hands_tracked": []}
-        self._hidden = np.full((21, 3), np.nan)
+        self._hidden = np.full((N_HAND_KEYPOINTS, 3), np.nan)
 
     def sample_bodies(self) -> None:
         """At every physical check: the body points of every arm and the keypoints of every
@@ -551,7 +557,7 @@ class _Recorder:
         r["block_pos"].append(w.block_pos.copy())
         if w.humans:
             r.setdefault("hands", []).append([
-                np.asarray(h.keypoints) if h.visible else np.full((21, 3), np.nan)
+                np.asarray(h.keypoints) if h.visible else self._hidden
                 for h in w.humans.values()])
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -559,11 +565,11 @@ class _Recorder:
         n_r = len(self.w.drivers)
         out["body_t"] = np.asarray(self.bodies["body_t"], dtype=float)
         out["body_points"] = np.asarray(self.bodies["body_points"], dtype=float).reshape(
-            -1, n_r, 12, 3)
+            -1, n_r, N_BODY_POINTS, 3)
         if self.w.humans:
             for key in ("body_hands", "body_hands_tracked"):
                 out[key] = np.asarray(self.bodies[key], dtype=float).reshape(
-                    -1, len(self.w.humans), 21, 3)
+                    -1, len(self.w.humans), N_HAND_KEYPOINTS, 3)
         out["table_z"] = np.asarray(float(self.w.layout.grid.center[2]))
         out["robot_ids"] = np.array(list(self.w.drivers))
         if self.w.humans:

@@ -15,6 +15,15 @@ from dvmc.messages import Status
 
 _EPS = 1e-9  # slack so a clock stepping in floats (0.1 + 0.1 + ...) ends a dwell on time
 
+#: waypoint indices (see :class:`PickPlaceSequence`)
+WP_ABOVE_BLOCK, WP_BLOCK, WP_LIFT, WP_ABOVE_CELL, WP_CELL, WP_RETREAT = range(6)
+#: step indices of :attr:`PickPlaceSequence.step`
+(STEP_APPROACH, STEP_DESCEND, STEP_GRASP, STEP_LIFT, STEP_TRANSFER, STEP_PLACE_DESCENT,
+ STEP_RELEASE, STEP_RETREAT) = range(8)
+#: the grasping and releasing motions (descent to, and dwell at, the block or the cell): what
+#: rule (ii) of the negotiation protects
+HANDLING_STEPS = frozenset((STEP_DESCEND, STEP_GRASP, STEP_PLACE_DESCENT, STEP_RELEASE))
+
 
 class TaskEvent(StrEnum):
     GRASPED = "grasped"
@@ -98,15 +107,16 @@ class PickPlaceSequence:
         wp.setflags(write=False)
         self._waypoints = wp
         self._wp_l = tuple(tuple(w) for w in wp.tolist())  # plain floats for the per-cycle path
-        self._steps: tuple[_Step, ...] = (
-            _Step(0, None, Status.MOVING),
-            _Step(1, None, Status.MOVING),
-            _Step(1, self.grasp_time_s, Status.GRASPING, TaskEvent.GRASPED, grasp=True),
-            _Step(2, None, Status.HOLDING),
-            _Step(3, None, Status.HOLDING),
-            _Step(4, None, Status.HOLDING),
-            _Step(4, self.release_time_s, Status.RELEASING, TaskEvent.RELEASED, grasp=False),
-            _Step(5, None, Status.MOVING, TaskEvent.DONE),
+        self._steps: tuple[_Step, ...] = (  # indexed by the STEP_* constants
+            _Step(WP_ABOVE_BLOCK, None, Status.MOVING),
+            _Step(WP_BLOCK, None, Status.MOVING),
+            _Step(WP_BLOCK, self.grasp_time_s, Status.GRASPING, TaskEvent.GRASPED, grasp=True),
+            _Step(WP_LIFT, None, Status.HOLDING),
+            _Step(WP_ABOVE_CELL, None, Status.HOLDING),
+            _Step(WP_CELL, None, Status.HOLDING),
+            _Step(WP_CELL, self.release_time_s, Status.RELEASING, TaskEvent.RELEASED,
+                  grasp=False),
+            _Step(WP_RETREAT, None, Status.MOVING, TaskEvent.DONE),
         )
         self._step = 0
         self._holding = False
@@ -137,8 +147,9 @@ class PickPlaceSequence:
     @property
     def handling(self) -> bool:
         """True during the grasping or releasing motion: descent to, and dwell at, the grasp or
-        place position (steps 1, 2, 5, 6) — the motions rule (ii) of the negotiation protects."""
-        return self._step in (1, 2, 5, 6)
+        place position (:data:`HANDLING_STEPS`) — the motions rule (ii) of the negotiation
+        protects."""
+        return self._step in HANDLING_STEPS
 
     @property
     def status(self) -> Status:
