@@ -19,14 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from dvmc.experiments.common import (
-    Options,
-    markdown_table,
-    run_parallel,
-    write_csv,
-    write_text,
-)
-from dvmc.experiments.trials import run_trial
+from dvmc.experiments import common as ex
+from dvmc.experiments.common import Options
+from dvmc.experiments.trials import run_trials
 from dvmc.metrics import intersection_probability
 from dvmc.task import Layout
 
@@ -53,8 +48,7 @@ def tasks(opts: Options, team_sizes=TEAM_SIZES) -> list[dict[str, Any]]:
 
 def run(opts: Options) -> dict[str, Any]:
     opts.out.mkdir(parents=True, exist_ok=True)
-    rows = run_parallel(run_trial, tasks(opts), opts, "deadlock trials")
-    write_csv(rows, opts.out / "trials.csv")
+    rows = run_trials(tasks(opts), opts, "deadlock trials")
     table = []
     summary: dict[str, Any] = {}
     lay = Layout.paper_default()
@@ -85,7 +79,7 @@ def run(opts: Options) -> dict[str, Any]:
           "30 s, or the time cap).\n\n"
           "Paper (Sec. V-C): up to 61.2 % without resolution; no unresolved deadlock with "
           "negotiation.\n\n"
-          + markdown_table(["robots", "P(paths intersect)", "deadlocked without negotiation",
+          + ex.markdown_table(["robots", "P(paths intersect)", "deadlocked without negotiation",
                             "deadlocked with negotiation", "collisions (all trials)"], table))
-    write_text(opts.out / "deadlocks.md", md)
+    ex.write_text(opts.out / "deadlocks.md", md)
     return summary

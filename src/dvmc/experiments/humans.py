@@ -5,16 +5,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from dvmc.experiments.common import (
-    Options,
-    fmt_ms,
-    markdown_table,
-    mean_std,
-    run_parallel,
-    write_csv,
-    write_text,
-)
-from dvmc.experiments.trials import run_trial
+from dvmc.experiments import common as ex
+from dvmc.experiments.common import Options
+from dvmc.experiments.trials import groups, run_trials
 from dvmc.sim import paper_tables
 
 HOLD = [0.0, 0.0, 0.15]  # Robot 1 holds its tool above the grid centre
@@ -64,23 +57,22 @@ def run_agent_agnostic(opts: Options) -> dict[str, Any]:
                                                 human=[{"id": 1, "style": style}]),
                       "label": {"other": "human", "style": style, "trial": k},
                       "out": str(opts.out / f"human_{k}") if k == 0 else None})
-    rows = run_parallel(run_trial, tasks, opts, "agent-agnostic trials")
-    write_csv(rows, opts.out / "trials.csv")
-    rr = mean_std(r["d_min_rr_m"] for r in rows if r["other"] == "robot")
-    rh = mean_std(r["d_min_rh_m"] for r in rows if r["other"] == "human")
+    rows = run_trials(tasks, opts, "agent-agnostic trials")
+    rr = ex.mean_std(r["d_min_rr_m"] for r in rows if r["other"] == "robot")
+    rh = ex.mean_std(r["d_min_rh_m"] for r in rows if r["other"] == "human")
     coll = sum(int(r["collisions"]) for r in rows)
     md = (opts.heading("Agent-agnostic avoidance (paper Sec. V-A)")
           + "Robot 1 holds the grid centre with its goal spring (1000 N/m, 10 N) and avoids the "
           "other agent with Gaussian springs (robots: -1000 N/m, -40 N; the hand: spring "
           "profile 1, see docs/paper-map.md); the other agent places all 16 blocks.\n\n"
-          + markdown_table(["other agent", "ours d_min [cm]", "paper d_min [cm]",
+          + ex.markdown_table(["other agent", "ours d_min [cm]", "paper d_min [cm]",
                             "blocks placed (mean)"], [
-              ["aggressive Robot 2 (no avoidance)", fmt_ms(*rr, scale=100), "16.6",
-               f"{mean_std(r['blocks_placed'] for r in rows if r['other'] == 'robot')[0]:.1f}"],
-              ["human", fmt_ms(*rh, scale=100), "21.8 (mean of 5)",
-               f"{mean_std(r['blocks_placed'] for r in rows if r['other'] == 'human')[0]:.1f}"],
+              ["aggressive Robot 2 (no avoidance)", ex.fmt_ms(*rr, scale=100), "16.6",
+               f"{ex.mean_std(r['blocks_placed'] for r in rows if r['other'] == 'robot')[0]:.1f}"],
+              ["human", ex.fmt_ms(*rh, scale=100), "21.8 (mean of 5)",
+               f"{ex.mean_std(r['blocks_placed'] for r in rows if r['other'] == 'human')[0]:.1f}"],
           ]) + f"\nContacts in all trials: {coll}.\n")
-    write_text(opts.out / "agent_agnostic.md", md)
+    ex.write_text(opts.out / "agent_agnostic.md", md)
     for d in ("robot_0", "human_0"):
         if (opts.out / d / "summary.json").exists():
             plots.plot_top_view(opts.out / d)
@@ -123,18 +115,17 @@ def run_spring_profiles(opts: Options) -> dict[str, Any]:
                 run={"max_time_s": horizon, "no_progress_timeout_s": horizon + 1.0},
                 robot=[_robot1(**prof)], human=[{"id": 1, "style": style}]),
                 "label": {"spring": name, "style": style, "trial": k}})
-    rows = run_parallel(run_trial, tasks, opts, "spring-profile trials")
-    write_csv(rows, opts.out / "trials.csv")
+    rows = run_trials(tasks, opts, "spring-profile trials")
     table, summary = [], {}
     for name, (pd, pds, pt, pts) in PAPER_TABLE1.items():
         sel = [r for r in rows if r["spring"] == name]
-        d = mean_std(r["d_min_rh_m"] for r in sel)
-        t = mean_std(r["t_below_sp_s"] for r in sel)
+        d = ex.mean_std(r["d_min_rh_m"] for r in sel)
+        t = ex.mean_std(r["t_below_sp_s"] for r in sel)
         rests = [int(r.get("human_rests", 0)) for r in sel]
-        length = mean_std(r["sim_time_s"] for r in sel)
-        table.append([name, fmt_ms(*d, scale=100), f"{pd} ± {pds}", fmt_ms(*t),
+        length = ex.mean_std(r["sim_time_s"] for r in sel)
+        table.append([name, ex.fmt_ms(*d, scale=100), f"{pd} ± {pds}", ex.fmt_ms(*t),
                       f"{pt} ± {pts}", f"{min(rests, default=0)}–{max(rests, default=0)}",
-                      fmt_ms(*length, digits=0), sum(int(r["collisions"]) for r in sel)])
+                      ex.fmt_ms(*length, digits=0), sum(int(r["collisions"]) for r in sel)])
         summary[name] = {"d_min_rh_cm": 100 * d[0], "t_below_sp_s": t[0],
                          "min_rests": min(rests, default=0)}
     md = (opts.heading("Spring profiles (paper Sec. V-B, Table I)")
@@ -144,10 +135,10 @@ def run_spring_profiles(opts: Options) -> dict[str, Any]:
           f"{horizon:g} s (alternating brisk / cautious styles across trials). d_min RH and T<Sp "
           "are measured to the " + ("tracked (perceived)" if opts.profile == "paper" else "true")
           + " hand keypoints; S_p = 0.35 m (ISO/TS 15066 with the paper's values).\n\n"
-          + markdown_table(["profile", "ours d_min RH [cm]", "paper [cm]", "ours T<Sp [s]",
+          + ex.markdown_table(["profile", "ours d_min RH [cm]", "paper [cm]", "ours T<Sp [s]",
                             "paper [s]", "rests per run", "run length [s]", "contacts"],
                            table))
-    write_text(opts.out / "spring_profiles.md", md)
+    ex.write_text(opts.out / "spring_profiles.md", md)
     plots.plot_spring_profiles(None, opts.out / "spring_profiles.png")
     plots.bar_chart(rows, "spring", ["d_min_rh_m", "t_below_sp_s"],
                     opts.out / "spring_profiles_bars.png", panels=True,
@@ -173,24 +164,22 @@ def run_mixed(opts: Options) -> dict[str, Any]:
                     robots=n, humans=m, scenario="checkerboard", preset="scalability",
                     seed=opts.seed + k, run={"max_time_s": opts.horizon_s or 600.0}),
                     "label": {"team": f"{n}R-{m}H", "trial": k}})
-    rows = run_parallel(run_trial, tasks, opts, "mixed-team trials")
-    write_csv(rows, opts.out / "trials.csv")
+    rows = run_trials(tasks, opts, "mixed-team trials")
     table, summary = [], {}
-    for team in dict.fromkeys(r["team"] for r in rows):
-        sel = [r for r in rows if r["team"] == team]
-        ct = mean_std(r["completion_time_s"] for r in sel)
-        rh = mean_std(r["d_min_rh_m"] for r in sel)
-        rr = mean_std(r["d_min_rr_m"] for r in sel)
+    for team, sel in groups(rows, "team"):
+        ct = ex.mean_std(r["completion_time_s"] for r in sel)
+        rh = ex.mean_std(r["d_min_rh_m"] for r in sel)
+        rr = ex.mean_std(r["d_min_rr_m"] for r in sel)
         done = sum(not r["deadlocked"] for r in sel)
-        table.append([team, fmt_ms(*ct), fmt_ms(*rh, scale=100), fmt_ms(*rr, scale=100),
+        table.append([team, ex.fmt_ms(*ct), ex.fmt_ms(*rh, scale=100), ex.fmt_ms(*rr, scale=100),
                       f"{done}/{len(sel)}", sum(int(r["collisions"]) for r in sel)])
         summary[team] = {"completion_s": ct[0], "d_min_rh_cm": 100 * rh[0], "completed": done}
     md = (opts.heading("Mixed human-robot teams (paper Sec. V-D, Fig. 7b)")
           + "Checkerboard split; simulated participants. Paper: every team completes, separations "
           "around 20 cm.\n\n"
-          + markdown_table(["team", "completion [s]", "d_min RH [cm]", "d_min RR [cm]",
+          + ex.markdown_table(["team", "completion [s]", "d_min RH [cm]", "d_min RR [cm]",
                             "completed", "contacts"], table))
-    write_text(opts.out / "mixed.md", md)
+    ex.write_text(opts.out / "mixed.md", md)
     plots.bar_chart(rows, "team", ["completion_time_s"], opts.out / "mixed.png",
                     title="Mixed teams: completion time [s]")
     return summary

@@ -11,16 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from dvmc.experiments.common import (
-    Options,
-    fmt_ms,
-    markdown_table,
-    mean_std,
-    run_parallel,
-    write_csv,
-    write_text,
-)
-from dvmc.experiments.trials import run_trial
+from dvmc.experiments import common as ex
+from dvmc.experiments.common import Options
+from dvmc.experiments.trials import groups, run_trials
 
 
 def run(opts: Options) -> dict[str, Any]:
@@ -35,33 +28,32 @@ def run(opts: Options) -> dict[str, Any]:
                     robots=n, scenario=sc, preset="scalability", seed=opts.seed + k,
                     run={"max_time_s": opts.horizon_s or 600.0}),
                               "label": {"setting": f"{n}R-{sc}", "trial": k}})
-    rows = run_parallel(run_trial, tasks, opts, "scalability trials")
-    write_csv(rows, opts.out / "trials.csv")
+    rows = run_trials(tasks, opts, "scalability trials")
     table, summary = [], {}
-    for setting in dict.fromkeys(r["setting"] for r in rows):
-        sel = [r for r in rows if r["setting"] == setting]
-        ct = mean_std(r["completion_time_s"] for r in sel)
-        tc = mean_std(r.get("t_cross_s") for r in sel)
-        tn = mean_std(r.get("t_nm_s") for r in sel)
-        dm = mean_std(r.get("d_min_rr_m") for r in sel)
-        ms = mean_std(r.get("mean_sep_rr_m") for r in sel)
+    for setting, sel in groups(rows, "setting"):
+        ct = ex.mean_std(r["completion_time_s"] for r in sel)
+        tc = ex.mean_std(r.get("t_cross_s") for r in sel)
+        tn = ex.mean_std(r.get("t_nm_s") for r in sel)
+        dm = ex.mean_std(r.get("d_min_rr_m") for r in sel)
+        ms = ex.mean_std(r.get("mean_sep_rr_m") for r in sel)
         counts: dict[str, int] = {}
         for r in sel:
             for rid, c in (r.get("priority_counts") or {}).items():
                 counts[rid] = counts.get(rid, 0) + c
         done = sum(not r["deadlocked"] for r in sel)
-        table.append([setting, fmt_ms(*ct), fmt_ms(*tc), fmt_ms(*tn), fmt_ms(*dm, scale=100),
-                      fmt_ms(*ms, scale=100), ", ".join(f"{k}: {v}" for k, v in counts.items())
-                      or "—", f"{done}/{len(sel)}", sum(int(r["collisions"]) for r in sel)])
+        table.append([setting, ex.fmt_ms(*ct), ex.fmt_ms(*tc), ex.fmt_ms(*tn),
+                      ex.fmt_ms(*dm, scale=100), ex.fmt_ms(*ms, scale=100),
+                      ", ".join(f"{k}: {v}" for k, v in counts.items()) or "—",
+                      f"{done}/{len(sel)}", sum(int(r["collisions"]) for r in sel)])
         summary[setting] = {"completion_s": ct[0], "t_cross_s": tc[0], "t_nm_s": tn[0],
                             "completed": done, "trials": len(sel), "priority_counts": counts}
     md = (opts.heading("Scalability (paper Fig. 7a)")
           + "Table II(c) parameters; mean ± std over trials. Paper: no deadlock in any setting, "
           "separation around 20 cm, Scenario A more interaction than B.\n\n"
-          + markdown_table(["setting", "completion [s]", "T_cross [s]", "T_nm [s]",
+          + ex.markdown_table(["setting", "completion [s]", "T_cross [s]", "T_nm [s]",
                             "d_min RR [cm]", "mean sep. RR [cm]", "priority counts (sum)",
                             "completed", "collisions"], table))
-    write_text(opts.out / "scalability.md", md)
+    ex.write_text(opts.out / "scalability.md", md)
     plots.bar_chart(rows, "setting", ["completion_time_s", "t_cross_s", "t_nm_s"],
                     opts.out / "scalability.png", panels=True,
                     title="Scalability: completion time, crossing and near-miss time")

@@ -10,16 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from dvmc.experiments.common import (
-    Options,
-    fmt_ms,
-    markdown_table,
-    mean_std,
-    run_parallel,
-    write_csv,
-    write_text,
-)
-from dvmc.experiments.trials import run_trial
+from dvmc.experiments import common as ex
+from dvmc.experiments.common import Options
+from dvmc.experiments.trials import run_trials
 
 PAPER = {"slow": (144.5, 6.9), "medium": (103.7, 4.5), "fast": (88.5, 4.8)}
 
@@ -35,20 +28,20 @@ def run(opts: Options) -> dict[str, Any]:
             tasks.append({"scenario": opts.scenario(robots=2, scenario="A", preset=preset,
                                                     seed=opts.seed + k, run=run_d),
                           "label": {"preset": preset, "trial": k}})
-    rows = run_parallel(run_trial, tasks, opts, "speed trials")
-    write_csv(rows, opts.out / "trials.csv")
+    rows = run_trials(tasks, opts, "speed trials")
     table, summary = [], {}
     for preset, (pm, ps) in PAPER.items():
         sel = [r for r in rows if r["preset"] == preset]
-        m, s, n = mean_std(r["completion_time_s"] for r in sel)
+        m, s, n = ex.mean_std(r["completion_time_s"] for r in sel)
         done = sum(not r["deadlocked"] for r in sel)
-        table.append([preset, fmt_ms(m, s, n), f"{pm} ± {ps}", f"{done}/{len(sel)}",
+        table.append([preset, ex.fmt_ms(m, s, n), f"{pm} ± {ps}", f"{done}/{len(sel)}",
                       sum(int(r["collisions"]) for r in sel)])
         summary[preset] = {"mean_s": m, "std_s": s, "completed": done, "trials": len(sel)}
     md = (opts.heading("Completion time vs parameters (paper Table II)")
           + "Two robots, Scenario A, all 16 blocks.\n\n"
-          + markdown_table(["preset", "ours [s]", "paper [s]", "completed", "collisions"], table))
-    write_text(opts.out / "speed.md", md)
+          + ex.markdown_table(["preset", "ours [s]", "paper [s]", "completed", "collisions"],
+                              table))
+    ex.write_text(opts.out / "speed.md", md)
     plots.bar_chart(rows, "preset", ["completion_time_s"], opts.out / "speed.png",
                     paper={p: {"completion_time_s": v} for p, v in PAPER.items()},
                     ylabel="completion time [s]", title="Completion time (Table II presets)")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from dvmc.experiments.common import Options, run_parallel, write_csv
 from dvmc.sim import World, scenario_from_dict, summary_dict, write_outputs
 
 
@@ -28,3 +30,17 @@ def run_trial(task: dict[str, Any]) -> dict[str, Any]:
         if k in s:
             row[k] = s[k]
     return row
+
+
+def run_trials(tasks: Sequence[dict[str, Any]], opts: Options, desc: str) -> list[dict[str, Any]]:
+    """Run every task with :func:`run_trial` (in parallel, with a progress bar) and write the rows
+    to ``opts.out / "trials.csv"``; returns the rows in the order of ``tasks``."""
+    rows = run_parallel(run_trial, tasks, opts, desc)
+    write_csv(rows, opts.out / "trials.csv")
+    return rows
+
+
+def groups(rows: Sequence[dict[str, Any]], key: str) -> Iterator[tuple[Any, list[dict[str, Any]]]]:
+    """``(value, rows with row[key] == value)`` for every value of ``key``, in first-seen order."""
+    for value in dict.fromkeys(r[key] for r in rows):
+        yield value, [r for r in rows if r[key] == value]
