@@ -30,6 +30,13 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...i,...i->...", x, x))
 
 
+def _validate(obj: object, check, *names: str) -> None:
+    """Replace each field ``name`` of a frozen dataclass by ``check(name, value)`` (which raises
+    a :class:`ConfigError` naming the field)."""
+    for name in names:
+        object.__setattr__(obj, name, check(name, getattr(obj, name)))
+
+
 @dataclass(frozen=True, slots=True)
 class LinearSpring:
     """Linear spring, paper eq. (1) without damping.
@@ -41,7 +48,7 @@ class LinearSpring:
     stiffness: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "stiffness", check_finite("stiffness", self.stiffness))
+        _validate(self, check_finite, "stiffness")
 
     def force(self, x: np.ndarray) -> np.ndarray:
         return self.stiffness * as_points("x", x)
@@ -90,8 +97,7 @@ class TanhSpring:
     f_max: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "stiffness", check_positive("stiffness", self.stiffness))
-        object.__setattr__(self, "f_max", check_positive("f_max", self.f_max))
+        _validate(self, check_positive, "stiffness", "f_max")
 
     def force(self, x: np.ndarray) -> np.ndarray:
         x = as_points("x", x)
@@ -220,9 +226,7 @@ class UnilateralSaturatingDamper:
     f_max: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "c0", check_positive("c0", self.c0))
-        object.__setattr__(self, "radius", check_positive("radius", self.radius))
-        object.__setattr__(self, "f_max", check_positive("f_max", self.f_max))
+        _validate(self, check_positive, "c0", "radius", "f_max")
 
     def coefficient(self, dist: np.ndarray | float) -> np.ndarray:
         """``c(‖d‖) = c0 (1 - ‖d‖/R)`` inside R, 0 outside."""
