@@ -301,8 +301,13 @@ class VMController:
         """The current waypoint ``x_goal`` (where the moving goal is heading)."""
         return self._target
 
+    def goal_settled(self, t: float) -> bool:
+        """True once the moving goal has reached the waypoint (``t ≥ t0 + T``, eq. 2)."""
+        return self._goal.settled(t)
+
     @property
     def moving_goal(self) -> MovingGoal:
+        """The filtered goal of eq. (2) the goal spring pulls toward."""
         return self._goal
 
     def set_target(self, target: np.ndarray, t: float, speed: float | None = None) -> None:
@@ -317,9 +322,6 @@ class VMController:
     def restart_goal(self, t: float) -> None:
         """Restart the filter from the current tool toward the same target (after yielding)."""
         self.set_target(self._target, t)
-
-    def goal_settled(self, t: float) -> bool:
-        return self._goal.settled(t)
 
     # ------------------------------------------------------------------ the mechanism
     def _kernel_args(self, obs: Observation) -> CycleInputs:
