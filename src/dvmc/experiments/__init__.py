@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from dvmc.errors import writable_dir
 from dvmc.experiments.common import Options
 
 EXPERIMENTS: dict[str, str] = {
@@ -31,7 +32,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="output folder (default results/<name>)")
     p.add_argument("--trials", type=int, default=5, help="trials per setting (default 5)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--jobs", type=int, default=0, help="parallel processes (0: all cores)")
+    p.add_argument("--jobs", type=int, default=0,
+                   help="Dask worker processes of a local cluster (0: one per core; 1: in this "
+                        "process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the trials on this Dask scheduler (tcp://HOST:PORT) instead")
     p.add_argument("--horizon", type=float, default=None,
                    help="cap on simulated seconds per trial (smoke runs)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
@@ -49,7 +54,9 @@ def main(args: argparse.Namespace) -> int:
         out = Path(args.out or "results") / name if (args.name == "all" or not args.out) \
             else Path(args.out)
         opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
-                       horizon_s=args.horizon, progress=args.progress)
+                       horizon_s=args.horizon, progress=args.progress,
+                       scheduler=args.scheduler)
+        writable_dir("--out", out)
         print(f"experiment {name} -> {out}/", file=sys.stderr)
         summary = run_one(name, opts)
         (out / "experiment.json").write_text(json.dumps(

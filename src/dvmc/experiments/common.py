@@ -1,4 +1,5 @@
-"""Shared machinery of the experiments: parallel trials, tables, paper reference values."""
+"""Shared machinery of the experiments: parallel trials (on :mod:`dvmc.experiments.engine`),
+tables, paper reference values."""
 
 from __future__ import annotations
 
@@ -6,14 +7,15 @@ import csv
 import json
 import logging
 import math
-import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dvmc.errors import ConfigError, check_finite, check_int
+from dvmc.experiments.engine import Engine, run_trials
 
 log = logging.getLogger(__name__)
 
@@ -28,10 +30,26 @@ class Options:
     jobs: int = 0            # 0: all cores
     horizon_s: float | None = None   # cap on simulated time per trial (smoke runs)
     progress: bool = True
+    scheduler: str | None = None     # a Dask scheduler address instead of local workers
+
+    def __post_init__(self) -> None:
+        n = check_int("--trials", self.trials, minimum=1)
+        if n > 100_000:
+            raise ConfigError("--trials", n, "must be <= 100000")
+        if check_int("--seed", self.seed, minimum=0) >= 2**63:
+            raise ConfigError("--seed", self.seed, "must be < 2**63")
+        if self.horizon_s is not None and not 0 < check_finite("--horizon",
+                                                               self.horizon_s) <= 86_400:
+            raise ConfigError("--horizon", self.horizon_s, "must be in (0, 86400] s")
+        self.engine  # noqa: B018 - validates --jobs and --scheduler
+
+    @property
+    def engine(self) -> Engine:
+        return Engine(jobs=self.jobs, scheduler=self.scheduler, progress=self.progress)
 
     @property
     def n_jobs(self) -> int:
-        return self.jobs if self.jobs > 0 else (os.cpu_count() or 1)
+        return self.engine.n_jobs
 
 
 def run_parallel(
@@ -40,26 +58,12 @@ def run_parallel(
     opts: Options,
     desc: str,
 ) -> list[dict[str, Any]]:
-    """Run ``fn(task)`` for every task, in parallel across processes, with a progress bar.
+    """Run ``fn(task)`` for every task on the options' Dask engine, with a progress bar.
 
-    Results come back in the order of ``tasks`` (each is a flat dict: a CSV row).
+    Results come back in the order of ``tasks`` (each is a flat dict: a CSV row); a trial that
+    raises ends the experiment with its error.
     """
-    from tqdm import tqdm
-
-    results: list[dict[str, Any] | None] = [None] * len(tasks)
-    bar = tqdm(total=len(tasks), desc=desc, unit="trial", disable=not opts.progress)
-    if opts.n_jobs == 1 or len(tasks) == 1:
-        for i, t in enumerate(tasks):
-            results[i] = fn(t)
-            bar.update()
-    else:
-        with ProcessPoolExecutor(max_workers=min(opts.n_jobs, len(tasks))) as ex:
-            futs = {ex.submit(fn, t): i for i, t in enumerate(tasks)}
-            for f in as_completed(futs):
-                results[futs[f]] = f.result()
-                bar.update()
-    bar.close()
-    return [r for r in results if r is not None]
+    return run_trials(fn, tasks, opts.engine, desc)
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
