@@ -17,14 +17,44 @@ class DvmcError(Exception):
     """Base class of every error dvmc raises on purpose."""
 
 
+#: longest value shown in an error message (longer ones are cut in the middle)
+MAX_SHOWN = 120
+
+
+def short(text: str, limit: int = MAX_SHOWN) -> str:
+    """``text`` on one line, at most ``limit`` characters (the middle replaced by `` … ``)."""
+    s = " ".join(str(text).split())
+    if len(s) <= limit:
+        return s
+    keep = max(limit - 3, 2)
+    return s[: keep - keep // 3] + " … " + s[len(s) - keep // 3:]
+
+
+def shown(value: Any, limit: int = MAX_SHOWN) -> str:
+    """``repr(value)`` shortened for a message (never raises, whatever ``value`` is)."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"an integer of {value.bit_length()} bits"
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 - a value whose repr fails is still named
+        text = f"<{type(value).__name__}>"
+    return short(text, limit)
+
+
 class ConfigError(DvmcError, ValueError):
-    """A parameter, config file or scenario is invalid. The message names the field and value."""
+    """A parameter, config file or scenario is invalid. The message names the field and value.
+
+    The message is one line, the value shortened to :data:`MAX_SHOWN` characters.
+    """
 
     def __init__(self, field: str, value: Any, reason: str) -> None:
         self.field = field
         self.value = value
         self.reason = reason
-        super().__init__(f"{field} {reason}, got {value!r}")
+        super().__init__(f"{field} {short(reason, 400)}, got {shown(value)}")
+
+    def __reduce__(self):  # picklable across processes (Dask workers), despite 3 arguments
+        return (type(self), (self.field, self.value, self.reason))
 
 
 class MessageError(DvmcError, ValueError):
@@ -101,3 +131,29 @@ def check_keys(field: str, given: Iterable[str], allowed: Iterable[str]) -> None
                 f"{field}.{key}" if field else key, key,
                 f"is not a known key (known: {', '.join(sorted(allowed_set))})",
             )
+
+
+def writable_dir(field: str, path: Any) -> Any:
+    """Create the output folder ``path`` if needed and check that files can be written in it,
+    before any work starts; a :class:`ConfigError` naming ``field`` otherwise (a file in the
+    way, no permission, a read-only file system...). Returns the :class:`pathlib.Path`."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    p = Path(path)
+    if str(path) == "" or "\x00" in str(path):
+        raise ConfigError(field, str(path), "must be a folder name")
+    if p.exists() and not p.is_dir():
+        raise ConfigError(field, str(p), "is a file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".dvmc-write-check-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except FileExistsError as exc:
+        raise ConfigError(field, str(p), "cannot be created (a file is in the way)") from exc
+    except OSError as exc:
+        raise ConfigError(field, str(p), f"is not a writable folder "
+                          f"({exc.strerror or type(exc).__name__})") from exc
+    return p
