@@ -11,12 +11,14 @@ A scenario file (TOML) — every key optional, unknown keys refused::
                               #  proximity_m = 0.25, alpha = 1.0, local_radius_m = 0.8, ...}
 
     [run]
-    dt = 0.002                # control cycle [s] (500 Hz)
-    max_time_s = 600.0        # simulated-time cap
+    dt = 0.002                # control cycle [s] (500 Hz), 1e-4 to 0.01
+    max_time_s = 600.0        # simulated-time cap, at most 86400 (one day)
     no_progress_timeout_s = 60.0   # deadlocked if no block is placed for this long
     wall_clock_limit_s = 0.0  # 0: no wall-clock cap
-    log_rate_hz = 50.0
-    collision_check_period = 5     # cycles between physical collision checks
+    log_rate_hz = 50.0        # 1 to 1000 Hz
+    collision_check_period = 5     # cycles between physical collision checks (1-1000)
+    message_latency_s = 0.001 # latency of every in-process message (default dt / 2); below
+                              # the agents' 0.05 s claim-settle window
 
     [task]                    # dvmc.agent.TaskParams
     approach_height = 0.10
@@ -39,6 +41,12 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     goal_stiffness = 2000.0   # any preset key may be overridden per robot
     avoids_robots = true
 
+Input limits: the file is UTF-8 TOML of at most 1 MiB; no value nests deeper than
+:data:`MAX_DEPTH` levels; every number is within ±:data:`MAX_MAGNITUDE` (seeds: ``[0, 2**63)``);
+a layout has at most one block per cell. Anything else is refused with a
+:class:`~dvmc.errors.ConfigError` naming the key as written (``robot[1].base``,
+``run.max_time_s``, ``human[0].recording``).
+
 Default placement (paper Fig. 4): robots 1 and 2 face each other across the table on the x axis,
 robots 3 and 4 sit on the two remaining sides, each base 0.5 m from the grid centre and turned
 toward it.
@@ -59,11 +67,24 @@ import numpy as np
 from dvmc.agent import TaskParams
 from dvmc.components import GaussianSpring, TanhSpring, UnilateralSaturatingDamper
 from dvmc.controller import ControllerParams
-from dvmc.errors import ConfigError, as_points, check_finite, check_int, check_keys
+from dvmc.errors import (
+    ConfigError,
+    as_points,
+    as_vector,
+    check_finite,
+    check_int,
+    check_keys,
+)
 from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
 from dvmc.task import Grid, Layout
 
+MAX_FILE_BYTES = 1 << 20
+MAX_DEPTH = 6
+MAX_MAGNITUDE = 1e9
+MAX_SEED = 2**63 - 1
+#: the agents' claim-settle window: message latency must stay below it (dvmc.task.claims)
+CLAIM_SETTLE_S = 0.05
 BASE_DISTANCE = 0.5
 #: (base position, yaw) of robots 1-4, each facing the grid centre (paper Fig. 4).
 DEFAULT_BASES: tuple[tuple[tuple[float, float, float], float], ...] = (
@@ -184,11 +205,9 @@ class PerceptionSettings:
     noise_std_m: float = 0.005
 
     def __post_init__(self) -> None:
-        for name in ("rate_hz", "latency_s", "noise_std_m"):
-            v = check_finite(f"perception.{name}", getattr(self, name))
-            if v < 0 or (name == "rate_hz" and v == 0):
-                raise ConfigError(f"perception.{name}", v, "must be > 0" if name == "rate_hz"
-                                  else "must be >= 0")
+        _in_range("perception.rate_hz", self.rate_hz, 0.1, 1000.0, "Hz")
+        _in_range("perception.latency_s", self.latency_s, 0.0, 5.0, "s")
+        _in_range("perception.noise_std_m", self.noise_std_m, 0.0, 0.5, "m")
 
 
 @dataclass(frozen=True)
@@ -199,6 +218,7 @@ class RunSettings:
     wall_clock_limit_s: float = 0.0
     log_rate_hz: float = 50.0
     collision_check_period: int = 5
+    message_latency_s: float | None = None   # None: dt / 2
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz"):
@@ -207,9 +227,35 @@ class RunSettings:
                 raise ConfigError(f"run.{name}", v, "must be > 0")
         if check_finite("run.wall_clock_limit_s", self.wall_clock_limit_s) < 0:
             raise ConfigError("run.wall_clock_limit_s", self.wall_clock_limit_s, "must be >= 0")
-        check_int("run.collision_check_period", self.collision_check_period, minimum=1)
         if self.dt > 0.01:
             raise ConfigError("run.dt", self.dt, "must be <= 0.01 s (100 Hz) for stability")
+        if self.dt < 1e-4:
+            raise ConfigError("run.dt", self.dt, "must be >= 1e-4 s (10 kHz)")
+        _in_range("run.max_time_s", self.max_time_s, 0.0, 86_400.0, "s (one day)")
+        _in_range("run.no_progress_timeout_s", self.no_progress_timeout_s, 0.0, 86_400.0, "s")
+        _in_range("run.wall_clock_limit_s", self.wall_clock_limit_s, 0.0, 1e6, "s")
+        _in_range("run.log_rate_hz", self.log_rate_hz, 1.0, 1000.0, "Hz")
+        p = check_int("run.collision_check_period", self.collision_check_period, minimum=1)
+        if p > 1000:
+            raise ConfigError("run.collision_check_period", p, "must be <= 1000 cycles")
+        if self.message_latency_s is not None:
+            v = check_finite("run.message_latency_s", self.message_latency_s)
+            if not 0.0 <= v < CLAIM_SETTLE_S:
+                raise ConfigError("run.message_latency_s", v, f"must be in [0, "
+                                  f"{CLAIM_SETTLE_S}) s, below the claim-settle window")
+
+    @property
+    def bus_latency_s(self) -> float:
+        """The in-process bus latency: ``message_latency_s``, by default ``dt / 2``."""
+        return self.dt / 2 if self.message_latency_s is None else self.message_latency_s
+
+
+def _in_range(field: str, value: Any, lo: float, hi: float, unit: str) -> float:
+    """``value`` as a finite float in ``[lo, hi]``, else a :class:`ConfigError`."""
+    v = check_finite(field, value)
+    if not lo <= v <= hi:
+        raise ConfigError(field, value, f"must be in [{lo:g}, {hi:g}] {unit}")
+    return v
 
 
 @dataclass(frozen=True)
@@ -268,8 +314,13 @@ def scenario_from_options(
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
-    describe the paper's setting.
+    describe the paper's setting. Errors name the flag (``--max-time``) where a flag gave the
+    value.
     """
+    if seed is not None and check_int("--seed", seed, minimum=0) > MAX_SEED:
+        raise ConfigError("--seed", seed, "must be < 2**63 (a 63-bit seed)")
+    if max_time_s is not None:
+        _in_range("--max-time", max_time_s, 1e-3, 86_400.0, "s (one day)")
     if path:
         sc = load_scenario(path)
         overrides: dict[str, Any] = {}
@@ -281,8 +332,7 @@ def scenario_from_options(
             raise ConfigError("--humans", humans,
                               "applies without a scenario file; give [[human]] tables")
         if max_time_s is not None:
-            overrides["run"] = replace(sc.run, max_time_s=check_finite("--max-time",
-                                                                         max_time_s))
+            overrides["run"] = replace(sc.run, max_time_s=float(max_time_s))
         return replace(sc, **overrides) if overrides else sc
     data: dict[str, Any] = {"robots": robots, "scenario": scenario, "seed": seed or 0,
                             "preset": preset, "negotiation": negotiation}
@@ -290,30 +340,118 @@ def scenario_from_options(
         data["run"] = {"max_time_s": max_time_s}
     if humans:
         data["humans"] = humans
-    return scenario_from_dict(data)
+    try:
+        return scenario_from_dict(data)
+    except ConfigError as exc:
+        flag = _FLAG_OF.get(exc.field)
+        if flag is None:
+            raise
+        raise ConfigError(flag, exc.value, exc.reason) from exc
+
+
+#: the scenario key each ``dvmc run`` flag sets (errors name the flag the user typed)
+_FLAG_OF = {"robots": "--robots", "humans": "--humans", "preset": "--preset",
+            "scenario": "--scenario", "run.max_time_s": "--max-time"}
+
+
+def read_toml(path: str | Path, field: str = "scenario file") -> dict[str, Any]:
+    """Parse a TOML file of at most :data:`MAX_FILE_BYTES`; every way it can fail (missing, a
+    directory, unreadable, binary or not UTF-8, invalid or too deeply nested TOML) is a
+    :class:`ConfigError` naming ``field`` and the path."""
+    p = Path(path)
+    try:
+        if p.is_dir():
+            raise ConfigError(field, str(p), "is a directory, not a TOML file")
+        if p.exists() and not p.is_file():
+            raise ConfigError(field, str(p), "is not a regular file")
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except FileNotFoundError as exc:
+        raise ConfigError(field, str(p), "does not exist") from exc
+    except PermissionError as exc:
+        raise ConfigError(field, str(p), "cannot be read (permission denied)") from exc
+    except OSError as exc:
+        raise ConfigError(field, str(p), f"cannot be read ({exc.strerror or exc})") from exc
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(field, str(p), f"is larger than {MAX_FILE_BYTES >> 20} MiB")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(field, str(p), f"is not UTF-8 text (byte {exc.start}): a scenario "
+                          "is a TOML file") from exc
+    if "\x00" in text:
+        raise ConfigError(field, str(p), "is binary (holds NUL bytes), not a TOML file")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(field, str(p), f"is not valid TOML ({exc})") from exc
+    except RecursionError as exc:
+        raise ConfigError(field, str(p), f"nests too deeply (at most {MAX_DEPTH} "
+                          "levels)") from exc
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(field, str(p), f"is not valid TOML ({exc})") from exc
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; errors name the offending key."""
-    p = Path(path)
+    return scenario_from_dict(read_toml(path), source=str(path))
+
+
+def check_tree(data: Any, where: str = "") -> None:
+    """Refuse values nested deeper than :data:`MAX_DEPTH` and numbers beyond
+    ±:data:`MAX_MAGNITUDE` (``seed`` excepted: it has its own range); names the key path."""
+    stack: list[tuple[str, Any, int]] = [(where, data, 0)]
+    while stack:
+        path, v, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ConfigError(path, "…", f"nests deeper than {MAX_DEPTH} levels")
+        if isinstance(v, dict):
+            for k, x in v.items():
+                stack.append((f"{path}.{k}" if path else str(k), x, depth + 1))
+        elif isinstance(v, list | tuple):
+            if len(v) > 10_000:
+                raise ConfigError(path, f"{len(v)} items", "is longer than 10000 items")
+            for i, x in enumerate(v):
+                stack.append((f"{path}[{i}]", x, depth + 1))
+        elif isinstance(v, bool) or path == "seed":
+            continue
+        elif isinstance(v, int | float) and not (abs(v) <= MAX_MAGNITUDE):
+            if isinstance(v, float) and v != v:
+                continue  # NaN: named by the field's own check ("must be finite")
+            raise ConfigError(path, v, f"is beyond ±{MAX_MAGNITUDE:g}: no quantity of a "
+                              "workcell is that large")
+
+
+def _table(data: dict[str, Any], key: str, prefix: str = "") -> dict[str, Any]:
+    v = data.get(key, {})
+    if not isinstance(v, dict):
+        raise ConfigError(prefix + key, v, "must be a table")
+    return v
+
+
+def _build(prefix: str, cls: Any, values: dict[str, Any]) -> Any:
+    """``cls(**values)``, its errors named under ``prefix`` (``task.grasp_time_s``)."""
     try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError("scenario file", str(p), "does not exist") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("scenario file", str(p), f"is not valid TOML ({exc})") from exc
-    return scenario_from_dict(data, source=str(p))
+        return cls(**values)
+    except ConfigError as exc:
+        name = exc.field if exc.field.startswith(prefix) else prefix + exc.field
+        raise ConfigError(name, exc.value, exc.reason) from exc
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenario:
+    if not isinstance(data, dict):
+        raise ConfigError("scenario", type(data).__name__, "must be a table")
     check_keys("", data, _TOP_KEYS)
+    check_tree(data)
     seed = check_int("seed", data.get("seed", 0), minimum=0)
+    if seed > MAX_SEED:
+        raise ConfigError("seed", seed, "must be < 2**63 (a 63-bit seed)")
     sc = data.get("scenario", "A")
     if sc not in ("A", "B", "checkerboard"):
         raise ConfigError("scenario", sc, "must be 'A', 'B' or 'checkerboard'")
     preset_name = data.get("preset", "medium")
     presets = paper_tables()["presets"]
-    if preset_name not in presets:
+    if not isinstance(preset_name, str) or preset_name not in presets:
         raise ConfigError("preset", preset_name, f"must be one of {', '.join(presets)}")
     preset = dict(presets[preset_name])
     negotiation = data.get("negotiation", True)
@@ -333,18 +471,26 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     if not isinstance(negotiation, bool):
         raise ConfigError("negotiation", negotiation, "must be true, false or a table")
 
-    run_d = data.get("run", {})
+    run_d = _table(data, "run")
     check_keys("run", run_d, RunSettings.__dataclass_fields__)
-    run = RunSettings(**run_d)
-    task_d = data.get("task", {})
+    run = _build("run.", RunSettings, run_d)
+    task_d = _table(data, "task")
     check_keys("task", task_d, TaskParams.__dataclass_fields__)
-    task = TaskParams(**task_d)
+    task = _build("task.", TaskParams, task_d)
 
-    lay_d = data.get("layout", {})
+    lay_d = _table(data, "layout")
     check_keys("layout", lay_d, ("grid_center", "blocks", "jitter_m"))
-    center = as_points("layout.grid_center", lay_d.get("grid_center", (0.0, 0.0, 0.0))).reshape(3)
+    center = as_vector("layout.grid_center", lay_d.get("grid_center", (0.0, 0.0, 0.0)), 3)
     if "blocks" in lay_d:
-        layout = Layout(Grid(center=tuple(center)), as_points("layout.blocks", lay_d["blocks"]))
+        blocks = as_points("layout.blocks", lay_d["blocks"])
+        if blocks.ndim != 2:
+            raise ConfigError("layout.blocks", list(blocks.shape), "must be a list of [x, y, z]")
+        grid = Grid(center=tuple(center))
+        if len(blocks) > grid.n_cells:
+            raise ConfigError("layout.blocks", f"{len(blocks)} blocks",
+                              f"must be at most {grid.n_cells}, one per cell of the grid "
+                              "(more blocks than cells could never all be placed)")
+        layout = Layout(grid, blocks)
     else:
         layout = Layout.paper_default(center=tuple(center))
     jitter = check_finite("layout.jitter_m", lay_d.get("jitter_m", 0.0))
@@ -363,12 +509,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         if n > 4:
             raise ConfigError("robots", n, "must be 1-4 without [[robot]] tables")
         robot_tables = [{"id": i + 1} for i in range(n)]
-    elif "robots" in data and data["robots"] != len(robot_tables):
-        raise ConfigError("robots", data["robots"],
-                          f"disagrees with the {len(robot_tables)} [[robot]] tables")
     if not isinstance(robot_tables, list) or not robot_tables:
         raise ConfigError("robot", robot_tables, "must be a non-empty array of tables")
+    if "robots" in data and data["robots"] != len(robot_tables):
+        raise ConfigError("robots", data["robots"],
+                          f"disagrees with the {len(robot_tables)} [[robot]] tables")
     specs = []
+    taken: dict[str, set[int]] = {"blocks": set(), "cells": set()}
     for k, rt in enumerate(robot_tables):
         pre = f"robot[{k}]."
         if not isinstance(rt, dict):
@@ -377,7 +524,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                    ("id", "base", "yaw_deg", "blocks", "cells", "hold") + PRESET_KEYS)
         rid = check_int(pre + "id", rt.get("id", k + 1), minimum=1)
         if "base" in rt:
-            base = tuple(as_points(pre + "base", rt["base"]).reshape(3).tolist())
+            base = tuple(as_vector(pre + "base", rt["base"], 3).tolist())
         elif rid <= 4:
             base = DEFAULT_BASES[rid - 1][0]
         else:
@@ -395,16 +542,24 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                 for v in items:
                     if check_int(pre + key, v, minimum=0) >= n_items:
                         raise ConfigError(pre + key, v, f"must be < {n_items}")
-                explicit[key] = tuple(items)
+                    if v in explicit.get(key, ()) or v in taken[key]:
+                        raise ConfigError(pre + key, v, "is given twice (each block and cell "
+                                          "belongs to one task)")
+                    explicit[key] = (*explicit.get(key, ()), v)
+                taken[key].update(items)
         if len(explicit) == 1:
             missing = "cells" if "blocks" in explicit else "blocks"
             raise ConfigError(pre + missing, None, "must be given together with "
                               + ("blocks" if missing == "cells" else "cells"))
+        if explicit and len(explicit["blocks"]) != len(explicit["cells"]):
+            raise ConfigError(pre + "cells", list(explicit["cells"]),
+                              f"must list one cell per block ({len(explicit['blocks'])} "
+                              "blocks): a block without a cell would never be placed")
         hold = None
         if "hold" in rt:
             if explicit:
                 raise ConfigError(pre + "hold", rt["hold"], "excludes blocks/cells")
-            hold = tuple(as_points(pre + "hold", rt["hold"]).reshape(3).tolist())
+            hold = tuple(as_vector(pre + "hold", rt["hold"], 3).tolist())
             explicit = {"blocks": (), "cells": ()}
         specs.append(RobotSpec(rid, base, yaw, params, explicit.get("blocks"),
                                explicit.get("cells"), hold))
@@ -420,14 +575,14 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                     f"overlaps robot {specs[i].id} (bases {d:.3f} m apart, "
                     f"minimum {MIN_BASE_SEPARATION} m)",
                 )
-    humans = _humans(data)
+    humans = _humans(data, source)
     if sc == "checkerboard" and not any(h.kind == "task" for h in humans):
         raise ConfigError("scenario", sc, "needs at least one human of kind 'task'")
-    per_d = data.get("perception", {})
+    per_d = _table(data, "perception")
     check_keys("perception", per_d, PerceptionSettings.__dataclass_fields__)
-    perception = PerceptionSettings(**per_d)
+    perception = _build("perception.", PerceptionSettings, per_d)
     ssm = dict(paper_tables()["ssm"])
-    ssm_d = data.get("ssm", {})
+    ssm_d = _table(data, "ssm")
     check_keys("ssm", ssm_d, ssm)
     for k, v in ssm_d.items():
         if check_finite(f"ssm.{k}", v) < 0:
@@ -440,7 +595,32 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     return scen
 
 
-def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
+def _recording(field: str, rec: Any, human_id: int, source: str) -> str:
+    """The path of a recording that exists and loads (relative paths: from the working
+    directory, else from the scenario file's folder); errors name ``field``."""
+    from dvmc.human import RecordedHand
+
+    if not isinstance(rec, str) or not rec:
+        raise ConfigError(field, rec, "must name a .npz or .csv file")
+    p = Path(rec)
+    if not p.is_absolute() and not p.exists() and source not in ("defaults", "experiment"):
+        alt = Path(source).parent / p
+        if alt.exists():
+            p = alt
+    if not p.exists():
+        raise ConfigError(field, rec, "does not exist")
+    if not p.is_file():
+        raise ConfigError(field, rec, "is not a file")
+    try:
+        RecordedHand.load(p, human_id=human_id)
+    except ConfigError as exc:
+        raise ConfigError(field, rec, f"is not a valid recording: {exc}") from exc
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise ConfigError(field, rec, f"cannot be read ({type(exc).__name__}: {exc})") from exc
+    return str(p)
+
+
+def _humans(data: dict[str, Any], source: str = "defaults") -> tuple[HumanSpec, ...]:
     tables = data.get("human")
     if tables is None:
         n = check_int("humans", data.get("humans", 0), minimum=0)
@@ -448,6 +628,8 @@ def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
             raise ConfigError("humans", n, f"must be 0-{len(DEFAULT_HUMAN_ANCHORS)} without "
                               "[[human]] tables")
         tables = [{"id": i + 1} for i in range(n)]
+    elif not isinstance(tables, list):
+        raise ConfigError("human", tables, "must be an array of tables")
     elif "humans" in data and data["humans"] != len(tables):
         raise ConfigError("humans", data["humans"],
                           f"disagrees with the {len(tables)} [[human]] tables")
@@ -459,7 +641,7 @@ def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
         check_keys(f"human[{k}]", ht, _HUMAN_KEYS)
         hid = check_int(pre + "id", ht.get("id", k + 1), minimum=1)
         if "anchor" in ht:
-            anchor = tuple(as_points(pre + "anchor", ht["anchor"]).reshape(3).tolist())
+            anchor = tuple(as_vector(pre + "anchor", ht["anchor"], 3).tolist())
         elif hid <= len(DEFAULT_HUMAN_ANCHORS):
             anchor = DEFAULT_HUMAN_ANCHORS[hid - 1]
         else:
@@ -474,11 +656,14 @@ def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
         if speed is not None and not 0 < check_finite(pre + "peak_speed_mps", speed) <= 2.0:
             raise ConfigError(pre + "peak_speed_mps", speed, "must be in (0, 2] m/s")
         rec = ht.get("recording")
-        if kind == "recorded" and not isinstance(rec, str):
-            raise ConfigError(pre + "recording", rec, "must name a .npz or .csv file")
+        if kind == "recorded":
+            rec = _recording(pre + "recording", rec, hid, source)
+        elif rec is not None:
+            raise ConfigError(pre + "recording", rec, f"applies to kind 'recorded' only "
+                              f"(this human is {kind!r})")
         target = ht.get("target")
         if target is not None:
-            target = tuple(as_points(pre + "target", target).reshape(3).tolist())
+            target = tuple(as_vector(pre + "target", target, 3).tolist())
         reach = check_finite(pre + "reach_distance_m", ht.get("reach_distance_m", 0.0))
         reaches = ht.get("reaches")
         if reaches is not None:

@@ -277,7 +277,8 @@ class World:
     def __init__(self, scenario: Scenario, *, bus=None, remote_agents: bool = False) -> None:
         self.scenario = scenario
         self.dt = scenario.run.dt
-        self.bus = bus if bus is not None else InProcessBus(latency_s=self.dt / 2)
+        self.bus = bus if bus is not None else InProcessBus(
+            latency_s=scenario.run.bus_latency_s)
         self.t = 0.0
         lay = scenario.layout
         self.layout = lay
