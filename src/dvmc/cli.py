@@ -5,9 +5,12 @@
     dvmc demo [--out DIR]             the two-robot task, its figures and its report page
     dvmc experiment NAME [...]        a paper experiment (see ``dvmc experiment --help``)
     dvmc report DIR                   one HTML page with every table and figure of DIR
+    dvmc campaign --trials N --seed S [--robots 1-4] [--humans 0-4] [--scenarios A,B,...]
+                  [--jobs J] [--scheduler ADDRESS] --out DIR     randomized trials on Dask
 
 Exit status: 0 on success (also for a run that deadlocked: that is a result), 2 for bad input
-(the message names the field), 1 for an unexpected failure.
+(one line naming the field or flag and the value, shortened; never a traceback), 1 for an
+unexpected failure (one line; ``dvmc -v`` adds the traceback), 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from dvmc.errors import DvmcError
+from dvmc.errors import ConfigError, DvmcError, short, writable_dir
 
 log = logging.getLogger("dvmc")
 
@@ -76,9 +79,8 @@ def _simulate(sc, desc: str, out: Path):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-
     sc = _scenario_from_args(args)
-    out = Path(args.out)
+    out = writable_dir("--out", args.out)
     res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}", out)
     if args.figures:
         _figures(out)
@@ -99,10 +101,10 @@ def _figures(run_dir: Path) -> list[Path]:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: two robots place all 16 blocks; figures, animation and a report page."""
-    from dvmc.sim import default_scenario
+    from dvmc.sim.scenario import scenario_from_options
 
-    sc = default_scenario(robots=2, scenario="A", seed=args.seed)
-    out = Path(args.out)
+    sc = scenario_from_options(robots=2, scenario="A", seed=args.seed)
+    out = writable_dir("--out", args.out)
     print(f"dvmc demo: {sc.n_robots} UR5s place {sc.layout.n_blocks} blocks (scenario A, "
           f"'{sc.preset}' parameters of the paper's Table II, seed {sc.seed})")
     res, summary = _simulate(sc, "simulating", out)
@@ -122,7 +124,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from dvmc import report
 
-    page = report.build_report(Path(args.dir), make_figures=True)
+    d = Path(args.dir)
+    if not d.is_dir():
+        raise ConfigError("DIR", args.dir, "is not a folder" if d.exists() else "does not exist")
+    writable_dir("DIR", d)  # index.html is written there
+    page = report.build_report(d, make_figures=True)
     print(f"report written to {page}")
     return 0
 
@@ -131,6 +137,36 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from dvmc import experiments
 
     return experiments.main(args)
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from dvmc.experiments.campaign import (
+        MAX_HUMANS,
+        MAX_ROBOTS,
+        CampaignOptions,
+        check_resume,
+        parse_range,
+        parse_scenarios,
+        run_campaign,
+    )
+    from dvmc.experiments.engine import Engine
+
+    faults = tuple(f.strip() for f in (args.faults or "").split(",") if f.strip())
+    opts = CampaignOptions(
+        out=Path(args.out), trials=args.trials, seed=args.seed,
+        robots=parse_range("--robots", args.robots, 1, MAX_ROBOTS),
+        humans=parse_range("--humans", args.humans, 0, MAX_HUMANS),
+        scenarios=parse_scenarios(args.scenarios), max_time_s=args.max_time, faults=faults,
+        engine=Engine(jobs=args.jobs, scheduler=args.scheduler, progress=args.progress),
+    )
+    writable_dir("--out", opts.out)
+    check_resume(opts)
+    print(f"dvmc campaign: {opts.trials} trials on {opts.engine.describe()} -> {opts.out}/",
+          file=sys.stderr)
+    rows = run_campaign(opts)
+    print((opts.out / "summary.md").read_text())
+    print(f"{len(rows)} trials in {opts.out / 'trials.csv'}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -175,22 +211,60 @@ def build_parser() -> argparse.ArgumentParser:
         e = sub.add_parser("experiment", help="reproduce an experiment of the paper")
         experiments.add_arguments(e)
         e.set_defaults(func=cmd_experiment)
+
+    c = sub.add_parser("campaign", help="randomized trials (teams, scenarios, seeds, "
+                                        "latencies) on Dask; one row per trial")
+    c.add_argument("--trials", type=int, required=True, help="number of trials")
+    c.add_argument("--seed", type=int, default=0, help="campaign seed (trial i draws from "
+                                                       "[seed, i])")
+    c.add_argument("--robots", default="1-4", help="team sizes to draw from (1-4, 2, 1,3)")
+    c.add_argument("--humans", default="0-4", help="numbers of humans to draw from (0-4)")
+    c.add_argument("--scenarios", default="A,B,checkerboard", help="scenarios to draw from")
+    c.add_argument("--max-time", type=float, default=600.0, help="simulated-time cap per "
+                                                                "trial [s] (default 600)")
+    c.add_argument("--faults", default=None, help="faults to draw: freeze (one robot frozen "
+                                                  "at a random time)")
+    c.add_argument("--jobs", type=int, default=0,
+                   help="local Dask worker processes (0: one per core; 1: in this process)")
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler tcp://HOST:PORT instead of local workers")
+    c.add_argument("--out", required=True, help="campaign folder (re-run: resumes)")
+    c.add_argument("--no-progress", dest="progress", action="store_false")
+    c.set_defaults(func=cmd_campaign)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``dvmc`` command; returns its exit status (argparse's own errors included)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a malformed flag (2, argparse printed why)
+        return exc.code if isinstance(exc.code, int) else 2
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
     except DvmcError as exc:
-        print(f"dvmc: error: {exc}", file=sys.stderr)
+        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # pragma: no cover
         print("dvmc: interrupted", file=sys.stderr)
         return 130
+    except RecursionError:  # pragma: no cover - a malformed input no check caught
+        print("dvmc: error: input nested too deeply", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if args.verbose:
+            log.exception("I/O error")
+        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - one line, not a traceback (dvmc -v shows it)
+        if args.verbose:
+            log.exception("internal error")
+        print(f"dvmc: internal error: {type(exc).__name__}: {short(str(exc), 300)} (run "
+              "with dvmc -v for the traceback; please report it)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover
