@@ -132,7 +132,7 @@ def test_draws_are_per_trial_and_cover_the_ranges():
     assert {d["humans"] for d in draws} == {0, 1, 2, 3, 4}
     assert {d["scenario"] for d in draws} == {"A", "B", "checkerboard"}
     assert all(d["humans"] > 0 for d in draws if d["scenario"] == "checkerboard")
-    assert all(0.001 <= d["message_latency_s"] <= 0.02 for d in draws)
+    assert all(0.001 <= d["message_latency_s"] <= 0.015 for d in draws)
     assert len({d["seed"] for d in draws}) == 500
 
 

@@ -170,8 +170,15 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors on one line (``dvmc run: error: argument --robots: ...``)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {short(message, 400)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="dvmc",
         description="Distributed virtual model control of robots and humans sharing one "
                     "workspace (Zhang et al.): simulate, reproduce the paper, run distributed.")

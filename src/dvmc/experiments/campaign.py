@@ -10,8 +10,8 @@ so trial ``i`` is the same whatever ``N`` is (a longer campaign extends a shorte
 * ``seed``: uniform in ``[0, 2**32)``;
 * perception (humans only): latency uniform in ``[0, 0.15]`` s, noise std in ``[0, 0.01]`` m, at
   the paper's 10 Hz;
-* message latency: uniform in ``[0.001, 0.02]`` s (every in-process message; below the 0.05 s
-  claim-settle window, which the protocol needs);
+* message latency: uniform in ``[0.001, 0.015]`` s (every in-process message; below the
+  negotiation's 0.02 s bid-settle window, which the protocol needs);
 * with ``--faults freeze`` (generator ``default_rng([S, i, 4243])``): one robot frozen at a time
   uniform in ``[2, max(2, 0.5 * max_time)]`` s (scenario ``[[freeze]]``).
 
@@ -67,7 +67,7 @@ FAULTS = ("freeze",)
 #: ranges of the drawn numbers (module doc)
 PERCEPTION_LATENCY_S = (0.0, 0.15)
 PERCEPTION_NOISE_M = (0.0, 0.01)
-MESSAGE_LATENCY_S = (0.001, 0.02)
+MESSAGE_LATENCY_S = (0.001, 0.015)
 
 #: columns first in trials.csv (summary figures not listed here follow in their own order)
 CONFIG_COLUMNS = ("trial", "cell", "robots", "humans", "scenario", "seed",

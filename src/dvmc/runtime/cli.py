@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-from pathlib import Path
 from typing import Any
 
-from dvmc.errors import ConfigError
+from dvmc.errors import ConfigError, check_finite, writable_dir
 
 log = logging.getLogger(__name__)
 
@@ -114,9 +113,35 @@ def add_runtime_commands(sub: Any) -> None:
 # ---------------------------------------------------------------------------- helpers
 
 
+#: the range of each numeric runtime flag (flag: (low, high, unit)); checked before anything starts
+FLAG_RANGES = {
+    "delay_ms": ("--delay-ms", 0.0, 1000.0, "ms"),
+    "loss": ("--loss", 0.0, 0.999, "(a fraction)"),
+    "timeout": ("--timeout", 0.1, 86_400.0, "s"),
+    "startup_timeout": ("--startup-timeout", 0.1, 3600.0, "s"),
+    "world_timeout": ("--world-timeout", 0.1, 3600.0, "s"),
+    "cycle_timeout_ms": ("--cycle-timeout-ms", 0.01, 60_000.0, "ms"),
+}
+
+
+def check_runtime_flags(args: argparse.Namespace) -> None:
+    """Refuse a numeric runtime flag out of its :data:`FLAG_RANGES` range and kill/join times
+    that are not finite times >= 0, naming the flag as typed."""
+    for attr, (flag, lo, hi, unit) in FLAG_RANGES.items():
+        v = getattr(args, attr, None)
+        if v is not None and not lo <= check_finite(flag, v) <= hi:
+            raise ConfigError(flag, v, f"must be in [{lo:g}, {hi:g}] {unit}")
+    for attr, flag in (("kill_at", "--kill-at"), ("join_at", "--join-at")):
+        for v in getattr(args, attr, None) or ():
+            if not 0.0 <= check_finite(flag, v) <= 86_400.0:
+                raise ConfigError(flag, v, "must be a simulated time in [0, 86400] s")
+
+
 def scenario_from_args(args: argparse.Namespace):
     """The scenario of the scenario arguments (the same rules as ``dvmc run``)."""
     from dvmc.sim.scenario import scenario_from_options
+
+    check_runtime_flags(args)
 
     return scenario_from_options(
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
@@ -183,7 +208,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     opts = RuntimeOptions(mode=args.mode, startup_timeout_s=args.startup_timeout,
                           world_timeout_s=args.world_timeout)
     return run_agent(sc, args.robot, _zcfg(args, world=False), options=opts,
-                     faults=_faults(args, sc.seed), out_dir=Path(args.out),
+                     faults=_faults(args, sc.seed), out_dir=writable_dir("--out", args.out),
                      exit_with_parent=args.exit_with_parent, late=args.late)
 
 
@@ -195,7 +220,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     opts = RuntimeOptions(mode=args.mode, startup_timeout_s=args.startup_timeout,
                           cycle_timeout_s=args.cycle_timeout_ms / 1e3)
     summary = run_world(sc, _zcfg(args, world=True), options=opts,
-                        faults=_faults(args, sc.seed), out_dir=Path(args.out), late=args.late,
+                        faults=_faults(args, sc.seed), out_dir=writable_dir("--out", args.out),
+                        late=args.late,
                         exit_with_parent=args.exit_with_parent,
                         observers=("launch",) if args.await_launcher else ())
     print(f"world finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed")
@@ -220,7 +246,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
         listen=args.listen, router=args.router, zenoh_mode=args.zenoh_mode, run_id=args.run_id,
         cycle_timeout_ms=args.cycle_timeout_ms,
     )
-    out = Path(args.out)
+    out = writable_dir("--out", args.out)
     print(f"dvmc launch: world + {sc.n_robots - len(opts.join)} agent process(es), scenario "
           f"{sc.scenario}, {args.mode}")
     summary = launch(sc, scenario_argv(args), out, opts)

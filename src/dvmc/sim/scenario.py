@@ -422,6 +422,65 @@ def check_tree(data: Any, where: str = "") -> None:
                               "workcell is that large")
 
 
+#: the physical range of each number a scenario may set (unit for the message); outside it the
+#: key is refused as written (``robot[1].goal_stiffness``), before anything is built
+RANGES: dict[str, tuple[float, float, str]] = {
+    "task.approach_height": (0.01, 0.5, "m"),
+    "task.grasp_time_s": (0.0, 60.0, "s"),
+    "task.release_time_s": (0.0, 60.0, "s"),
+    "task.reach_tolerance_m": (1e-4, 0.1, "m"),
+    "task.holding_table_lift": (0.0, 0.2, "m"),
+    "negotiation.rho_threshold": (1e-3, 1e4, "N"),
+    "negotiation.stall_hold_s": (0.0, 60.0, "s"),
+    "negotiation.proximity_m": (1e-3, 10.0, "m"),
+    "negotiation.near_target_m": (1e-3, 1.0, "m"),
+    "negotiation.alpha": (1e-3, 1e3, ""),
+    "negotiation.window_s": (1e-3, 10.0, "s"),
+    "negotiation.settle_s": (1e-3, 10.0, "s"),
+    "negotiation.max_priority_s": (0.1, 3600.0, "s"),
+    "negotiation.lease_s": (0.01, 3600.0, "s"),
+    "negotiation.local_radius_m": (1e-3, 100.0, "m"),
+    "negotiation.reach_tolerance_m": (1e-5, 0.1, "m"),
+    "ssm": (0.0, 100.0, "(SI units)"),
+    "layout.jitter_m": (0.0, 0.02, "m"),
+    "robot.yaw_deg": (-720.0, 720.0, "deg"),
+    "robot.goal_stiffness": (1.0, 1e5, "N/m"),
+    "robot.goal_f_max": (0.1, 1e3, "N"),
+    "robot.goal_speed": (1e-3, 5.0, "m/s"),
+    "robot.goal_damping": (0.0, 1e4, "N s/m"),
+    "robot.robot_avoid_stiffness": (-1e5, -1.0, "N/m (repulsive)"),
+    "robot.robot_avoid_f_max": (-1e3, -0.1, "N (repulsive)"),
+    "robot.human_avoid_sigma": (1e-3, 1.0, "m"),
+    "robot.human_avoid_f_max": (-1e3, -0.1, "N (repulsive)"),
+    "human.peak_speed_mps": (0.01, 2.0, "m/s"),
+    "human.reach_distance_m": (0.0, 1.0, "m"),
+}
+#: keys that must be true or false
+BOOLEANS = ("robot.damper", "robot.avoids_robots", "negotiation.enabled")
+
+
+def check_ranges(data: dict[str, Any]) -> None:
+    """Refuse a number outside its :data:`RANGES` entry or a non-boolean flag, naming the key
+    as written (``robot[1].goal_speed``)."""
+    items: list[tuple[str, str, Any]] = []   # (range key, field as written, value)
+    for sect in ("task", "negotiation", "ssm", "layout"):
+        d = data.get(sect)
+        if isinstance(d, dict):
+            items += [(f"{sect}.{k}" if sect != "ssm" else "ssm", f"{sect}.{k}", v)
+                      for k, v in d.items()]
+    for sect in ("robot", "human"):
+        tables = data.get(sect)
+        if isinstance(tables, list):
+            items += [(f"{sect}.{k}", f"{sect}[{i}].{k}", v) for i, t in enumerate(tables)
+                      if isinstance(t, dict) for k, v in t.items()]
+    for key, name, v in items:
+        if key in BOOLEANS and not isinstance(v, bool):
+            raise ConfigError(name, v, "must be true or false")
+        if key in RANGES and not (key == "negotiation.local_radius_m" and v is None):
+            lo, hi, unit = RANGES[key]
+            _in_range(name, v, lo, hi, unit)
+
+
 def _table(data: dict[str, Any], key: str, prefix: str = "") -> dict[str, Any]:
     v = data.get(key, {})
     if not isinstance(v, dict):
@@ -443,6 +502,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         raise ConfigError("scenario", type(data).__name__, "must be a table")
     check_keys("", data, _TOP_KEYS)
     check_tree(data)
+    check_ranges(data)
     seed = check_int("seed", data.get("seed", 0), minimum=0)
     if seed > MAX_SEED:
         raise ConfigError("seed", seed, "must be < 2**63 (a 63-bit seed)")
@@ -581,6 +641,10 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     per_d = _table(data, "perception")
     check_keys("perception", per_d, PerceptionSettings.__dataclass_fields__)
     perception = _build("perception.", PerceptionSettings, per_d)
+    if run.bus_latency_s >= neg_params.settle_s:
+        raise ConfigError("run.message_latency_s", run.bus_latency_s,
+                          f"must stay below negotiation.settle_s ({neg_params.settle_s} s): "
+                          "bids would be settled before every robot's had arrived")
     ssm = dict(paper_tables()["ssm"])
     ssm_d = _table(data, "ssm")
     check_keys("ssm", ssm_d, ssm)
@@ -591,7 +655,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
                     humans=humans, perception=perception, ssm=ssm)
-    check_reach(scen)
+    check_reach(scen, data)
     return scen
 
 
@@ -683,7 +747,7 @@ def robot_model(spec: RobotSpec) -> UR5Model:
     return UR5Model(spec.base, spec.yaw)
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=1024)
 def _reachable(base: tuple[float, float, float], yaw: float, target: tuple[float, ...]) -> bool:
     model = UR5Model(base, yaw)
     try:
@@ -693,19 +757,67 @@ def _reachable(base: tuple[float, float, float], yaw: float, target: tuple[float
     return True
 
 
-def check_reach(scen: Scenario) -> None:
-    """Every block and cell must be reachable (grasp height and above) by at least one robot."""
+def check_reach(scen: Scenario, written: dict[str, Any] | None = None) -> None:
+    """Every block and cell must be reachable (grasp height and above) by at least one robot,
+    and every robot with a task must reach some of them.
+
+    The error names what the user wrote (``written``: the scenario's data): a robot whose given
+    ``base`` reaches no block and no cell is ``robot[i].base``; an explicit task out of its
+    robot's reach ``robot[i].blocks`` / ``robot[i].cells``; an unreachable block of a given
+    layout ``layout.blocks[j]``; an unreachable cell of a moved grid ``layout.grid_center``;
+    otherwise the nearest robot whose base was given, else the block or cell.
+    """
+    written = written or {}
+    tables = written.get("robot") if isinstance(written.get("robot"), list) else []
+    index = {s.id: k for k, s in enumerate(scen.robots)}
+    given_base: set[int] = set()
+    for k, t in enumerate(tables):  # the table's own index, as written
+        if isinstance(t, dict):
+            rid = check_int(f"robot[{k}].id", t.get("id", k + 1))
+            index[rid] = k
+            if "base" in t:
+                given_base.add(rid)
     h = scen.task.approach_height
-    pts = [("layout.blocks", i, b) for i, b in enumerate(scen.layout.blocks)]
-    pts += [("cell", i, c) for i, c in enumerate(scen.layout.cell_centers())]
+    blocks = scen.layout.blocks
+    cells = scen.layout.cell_centers()
+
+    def reaches(s: RobotSpec, p: np.ndarray) -> bool:
+        return (_reachable(s.base, s.yaw, tuple(p.tolist()))
+                and _reachable(s.base, s.yaw, tuple((p + (0, 0, h)).tolist())))
+
+    for s in scen.robots:
+        k = index[s.id]
+        if s.hold is not None:
+            continue
+        if s.blocks is not None:
+            for key, ids, pts in (("blocks", s.blocks, blocks), ("cells", s.cells, cells)):
+                for j in ids:
+                    if not reaches(s, pts[j]):
+                        raise ConfigError(f"robot[{k}].{key}", j, f"is out of robot {s.id}'s "
+                                          "reach from its base")
+        elif s.id in given_base and not (any(reaches(s, c) for c in cells)
+                                         or any(reaches(s, b) for b in blocks)):
+            raise ConfigError(f"robot[{k}].base", list(s.base), "is out of reach of the grid "
+                              "(no block or cell is reachable from it)")
+    lay = written.get("layout") if isinstance(written.get("layout"), dict) else {}
+    pts = [("layout.blocks", i, b) for i, b in enumerate(blocks)]
+    pts += [("cell", i, c) for i, c in enumerate(cells)]
     for name, i, p in pts:
-        ok = any(
-            _reachable(s.base, s.yaw, tuple(p.tolist()))
-            and _reachable(s.base, s.yaw, tuple((p + (0, 0, h)).tolist()))
-            for s in scen.robots
-        )
-        if not ok:
-            raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's reach")
+        if any(reaches(s, p) for s in scen.robots):
+            continue
+        if name == "layout.blocks" and "blocks" in lay:
+            raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's "
+                              "reach")
+        if name == "cell" and "grid_center" in lay:
+            raise ConfigError("layout.grid_center", lay["grid_center"], f"puts cell {i} out "
+                              "of every robot's reach")
+        if given_base:
+            s = min((r for r in scen.robots if r.id in given_base),
+                    key=lambda r: math.dist(r.base[:2], p[:2]))
+            raise ConfigError(f"robot[{index[s.id]}].base", list(s.base),
+                              f"leaves {'block' if name == 'layout.blocks' else name} {i} "
+                              "out of every robot's reach")
+        raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's reach")
 
 
 def home_configuration(model: UR5Model) -> np.ndarray:
