@@ -54,6 +54,11 @@ def test_campaign_writes_one_row_per_trial(campaign):
         assert "simulated-time cap" in r["deadlock_reason"]
         assert float(r["sim_time_s"]) == pytest.approx(2.0)
         assert float(r["wall_time_s"]) > 0 and int(r["blocks_total"]) == 16
+        contacts = [int(r[f"contacts_{k}"]) for k in ("robot_robot", "robot_human",
+                                                      "robot_table")]
+        assert sum(contacts) == int(r["collisions"])  # the summary's table by kind, flattened
+        if int(r["robots"]) > 1:
+            assert 0 < float(r["d_min_rr_body_m"]) <= float(r["d_min_rr_m"])
         assert (out / "scenarios" / f"{tid}.toml").read_text() == scenario_toml(cfg, 2.0)
     md = (out / "summary.md").read_text()
     assert "| cell | trials | completed | deadlocked (reasons)" in md
