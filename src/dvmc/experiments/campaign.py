@@ -139,6 +139,12 @@ class CampaignOptions:
         for f in self.faults:
             if f not in FAULTS:
                 raise ConfigError("--faults", f, f"must be one of {', '.join(FAULTS)}")
+        if "freeze" in self.faults:
+            from dvmc.sim import scenario
+
+            if "freeze" not in scenario._TOP_KEYS:
+                raise ConfigError("--faults", "freeze", "needs the scenario option [[freeze]] "
+                                  "(issue 17), which this version does not have")
         if self.scenarios == ("checkerboard",) and max(self.humans) == 0:
             raise ConfigError("--scenarios", "checkerboard",
                               "needs humans (--humans 0 leaves no team to draw)")
