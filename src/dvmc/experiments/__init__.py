@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run the trials on this Dask scheduler (tcp://HOST:PORT) instead")
     p.add_argument("--horizon", type=float, default=None,
                    help="cap on simulated seconds per trial (smoke runs)")
+    p.add_argument("--profile", default="paper", choices=("paper", "dvmc"),
+                   help="the paper's rules (default) or dvmc's defaults where they differ "
+                        "(docs/paper-map.md); every table states which")
     p.add_argument("--no-progress", dest="progress", action="store_false")
 
 
@@ -55,12 +58,13 @@ def main(args: argparse.Namespace) -> int:
             else Path(args.out)
         opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
                        horizon_s=args.horizon, progress=args.progress,
-                       scheduler=args.scheduler)
+                       scheduler=args.scheduler, profile=args.profile)
         writable_dir("--out", out)
         print(f"experiment {name} -> {out}/", file=sys.stderr)
         summary = run_one(name, opts)
         (out / "experiment.json").write_text(json.dumps(
-            {"experiment": name, "trials": opts.trials, "seed": opts.seed, "summary": summary},
+            {"experiment": name, "profile": opts.profile, "trials": opts.trials,
+             "seed": opts.seed, "summary": summary},
             indent=2, default=str) + "\n")
         for md in sorted(out.glob("*.md")):
             print(md.read_text())

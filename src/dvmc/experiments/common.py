@@ -31,6 +31,7 @@ class Options:
     horizon_s: float | None = None   # cap on simulated time per trial (smoke runs)
     progress: bool = True
     scheduler: str | None = None     # a Dask scheduler address instead of local workers
+    profile: str = "paper"   # the paper's rules, or "dvmc" (dvmc.sim.scenario.PROFILES)
 
     def __post_init__(self) -> None:
         n = check_int("--trials", self.trials, minimum=1)
@@ -46,6 +47,14 @@ class Options:
     @property
     def engine(self) -> Engine:
         return Engine(jobs=self.jobs, scheduler=self.scheduler, progress=self.progress)
+
+    def scenario(self, **data: Any) -> dict[str, Any]:
+        """A scenario dict under this profile (a ``profile`` key in ``data`` wins)."""
+        return {"profile": self.profile, **data}
+
+    def heading(self, title: str) -> str:
+        """The Markdown title of an experiment's table, naming the profile that produced it."""
+        return f"# {title}\n\nProfile: `{self.profile}` (docs/paper-map.md).\n\n"
 
     @property
     def n_jobs(self) -> int:
