@@ -27,10 +27,14 @@ def _robot1_with_human(**extra: Any) -> dict[str, Any]:
     return _robot1(**{**profile_settings()["profile 1"], **extra})
 
 
-#: the participant of Sec. V-A/V-B: places all 16 blocks (the V-A task) and rests after
-#: placements 1, 3, 5, 7, ... (HumanStyle's default schedule): at least four rests and
-#: re-entries within the first eight placements
-RUN_S = 90.0  # each Table I run lasts this long ("experiments each lasting above one minute")
+#: the participant of Sec. V-A/V-B: places the 16 blocks (the V-A task) and rests after
+#: placements 1, 3, 5, 7, ... (HumanStyle's default schedule). A Table I run ends once the
+#: participant has rested and re-entered REENTRIES times and at least MIN_RUN_S have passed
+#: ("rested and re-entered the scene at least four times", "each lasting above one minute"),
+#: or when all blocks are placed, or at MAX_RUN_S.
+REENTRIES = 4
+MIN_RUN_S = 60.0
+MAX_RUN_S = 300.0
 
 
 # ------------------------------------------------------------------ Sec. V-A
@@ -98,14 +102,15 @@ def profile_settings() -> dict[str, dict[str, Any]]:
 def run_spring_profiles(opts: Options) -> dict[str, Any]:
     """Table I with the paper's protocol: Robot 1 holds the grid centre (Sec. V-A parameters,
     the hand spring of each profile) while a simulated participant does the V-A block task —
-    places all 16 blocks — resting and re-entering after placements 1, 3, 5, 7, ... (at least
-    four times) in runs of ``RUN_S`` = 90 s ("each lasting above one minute"); d_min^RH and
-    T_<Sp per avoidance profile. Paper: T_<Sp falls as f_max and σ grow; profile 4 has the
-    largest d_min^RH; the damper lowers both d_min and T_<Sp slightly vs profile 1."""
+    places all 16 blocks — resting and re-entering after placements 1, 3, 5, 7, ...; a run ends
+    after ``REENTRIES`` = 4 re-entries and at least ``MIN_RUN_S`` = 60 s (or when all blocks are
+    placed, or at ``MAX_RUN_S``); d_min^RH and T_<Sp per avoidance profile. Paper: T_<Sp falls
+    as f_max and σ grow; profile 4 has the largest d_min^RH; the damper lowers both d_min and
+    T_<Sp slightly vs profile 1."""
     from dvmc import plots
 
     opts.out.mkdir(parents=True, exist_ok=True)
-    horizon = opts.horizon_s or RUN_S
+    horizon = opts.horizon_s or MAX_RUN_S
     tasks = []
     for name, prof in profile_settings().items():
         for k in range(opts.trials):
@@ -114,7 +119,8 @@ def run_spring_profiles(opts: Options) -> dict[str, Any]:
                 seed=opts.seed + k, negotiation=False,
                 run={"max_time_s": horizon, "no_progress_timeout_s": horizon + 1.0},
                 robot=[_robot1(**prof)], human=[{"id": 1, "style": style}]),
-                "label": {"spring": name, "style": style, "trial": k}})
+                "label": {"spring": name, "style": style, "trial": k},
+                "until_rests": None if opts.horizon_s else (REENTRIES, MIN_RUN_S)})
     rows = run_trials(tasks, opts, "spring-profile trials")
     table, summary = [], {}
     for name, (pd, pds, pt, pts) in PAPER_TABLE1.items():
@@ -131,7 +137,8 @@ def run_spring_profiles(opts: Options) -> dict[str, Any]:
     md = (opts.heading("Spring profiles (paper Sec. V-B, Table I)")
           + "Robot 1 holds the grid centre (Sec. V-A parameters, the hand spring of each "
           "profile); a simulated participant does the V-A block task (places the 16 blocks), "
-          "resting out of view and re-entering after placements 1, 3, 5, 7, ... , in runs of "
+          "resting out of view and re-entering after placements 1, 3, 5, 7, ... ; a run ends after "
+          f"{REENTRIES} re-entries and at least {MIN_RUN_S:g} s, when all blocks are placed, or at "
           f"{horizon:g} s (alternating brisk / cautious styles across trials). d_min RH and T<Sp "
           "are measured to the " + ("tracked (perceived)" if opts.profile == "paper" else "true")
           + " hand keypoints; S_p = 0.35 m (ISO/TS 15066 with the paper's values).\n\n"

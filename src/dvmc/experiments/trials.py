@@ -14,10 +14,21 @@ def run_trial(task: dict[str, Any]) -> dict[str, Any]:
     """Run the scenario ``task["scenario"]`` (a scenario dict); return a flat result row.
 
     ``task["label"]`` (a dict) is copied into the row; ``task["out"]``, if given, receives the
-    run's files.
+    run's files. ``task["until_rests"] = (n, t_min)`` ends the run (reason ``stopped``) once every
+    human has rested and re-entered ``n`` times and ``t_min`` seconds have passed (the Table I
+    protocol); the scenario's time cap still applies.
     """
     sc = scenario_from_dict(task["scenario"], source=task.get("source", "experiment"))
-    res = World(sc).run()
+    world = World(sc)
+    stop = None
+    if task.get("until_rests"):
+        n_rests, t_min = task["until_rests"]
+
+        def stop() -> bool:
+            return world.t >= t_min and all(
+                sum(1 for e in h.events if e[1] == "rest_end") >= n_rests
+                for h in world.humans.values())
+    res = world.run(stop=stop)
     s = summary_dict(res)
     if task.get("out"):
         write_outputs(res, Path(task["out"]))
