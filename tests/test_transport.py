@@ -89,6 +89,9 @@ FACTORIES: dict[type, Callable[[np.random.Generator], m.Message]] = {
     ),
     m.JointTarget: lambda r: m.JointTarget(robot_id=_i(r), t=_f(r), q_d=_floats(r, (6,))),
     m.ClockTick: lambda r: m.ClockTick(t=_f(r), step=_i(r)),
+    m.GripperState: lambda r: m.GripperState(
+        robot_id=_i(r), t=_f(r), width_m=_dist(r), force_n=_f(r), closed=_bool(r),
+    ),
 }
 
 
@@ -130,6 +133,7 @@ def test_type_code_table_is_explicit_complete_and_unique() -> None:
     assert dict(codec.TYPE_CODES) == {
         m.RobotState: 1, m.Claim: 2, m.NegotiationBid: 3, m.PriorityRelease: 4,
         m.HandObservation: 5, m.JointState: 6, m.JointTarget: 7, m.ClockTick: 8,
+        m.GripperState: 9,
     }
 
 
@@ -150,6 +154,7 @@ def test_field_layout_lists_every_dataclass_field_in_order(cls: type) -> None:
     [
         (m.RobotState, 350), (m.NegotiationBid, 79), (m.PriorityRelease, 28),
         (m.HandObservation, 524), (m.JointState, 116), (m.JointTarget, 68), (m.ClockTick, 20),
+        (m.GripperState, 37),
     ],
     ids=lambda x: getattr(x, "__name__", str(x)),
 )
@@ -276,7 +281,7 @@ def test_wrong_version_raises_message_error(version: int) -> None:
         decode(bytes(frame))
 
 
-@pytest.mark.parametrize("code", [0, 9, 100, 255])
+@pytest.mark.parametrize("code", [0, 10, 100, 255])
 def test_unknown_type_code_raises_message_error(code: int) -> None:
     frame = bytearray(encode(_robot_state()))
     frame[3] = code
@@ -387,7 +392,7 @@ def test_garbage_after_a_valid_header_only_ever_raises_message_error() -> None:
     rng = np.random.default_rng(99)
     sizes = {m.RobotState: 346, m.NegotiationBid: 75, m.PriorityRelease: 24,
              m.HandObservation: 520, m.JointState: 112, m.JointTarget: 64, m.ClockTick: 16,
-             m.Claim: 30}
+             m.Claim: 30, m.GripperState: 33}
     accepted = 0
     for cls, size in sizes.items():
         header = b"DV" + bytes([m.SCHEMA_VERSION, codec.TYPE_CODES[cls]])

@@ -8,7 +8,13 @@ of other agents comes from the messages it drains from its transport handle:
 * ``state/robot/<id>`` — other robots' 12 body points, tool, status (:class:`RobotState`);
 * ``claim`` — block and cell claims of every agent, robot or human (:class:`Claim`);
 * ``negotiation/...`` — priority rounds (:mod:`dvmc.negotiation`);
-* ``perception/hand/<id>`` — perceived hand keypoints (:class:`HandObservation`).
+* ``perception/hand/<id>`` — perceived hand keypoints (:class:`HandObservation`);
+* ``gripper/state/<own id>`` — its own gripper's reading (:class:`GripperState`), sent only by a
+  world with a physical gripper (MuJoCo). While the agent holds a block, a closed gripper
+  narrower than the block by more than ``GRIPPER_EMPTY_MARGIN_M`` holds nothing: the block
+  slipped or was never caught. The agent then reports ``block_lost``, marks the block used
+  (it is no longer where anyone would look for it: a DONE claim), releases the cell for another
+  block and goes on with the next pair.
 
 It publishes its own :class:`RobotState` every ``state_period`` cycles and its claims when it
 makes them. The transport is any object with ``publish(topic, msg)`` and ``subscribe(prefix)``
@@ -45,6 +51,7 @@ from dvmc.messages import (
     Claim,
     ClaimAction,
     ClaimKind,
+    GripperState,
     HandObservation,
     NegotiationBid,
     PriorityRelease,
@@ -58,6 +65,7 @@ from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequenc
 log = logging.getLogger(__name__)
 
 MAX_STALE_SHIFT_M = 0.15
+GRIPPER_EMPTY_MARGIN_M = 0.004  # a closed gripper this much narrower than a block holds nothing
 _NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
@@ -163,6 +171,8 @@ class RobotAgent:
         self._sub_claim = transport.subscribe(Claim.TOPIC)
         self._sub_negotiation = transport.subscribe("negotiation")
         self._sub_hand = transport.subscribe(HandObservation.TOPIC)
+        self._sub_gripper = transport.subscribe(f"{GripperState.TOPIC}/{self.id}")
+        self.gripper: GripperState | None = None
         self.negotiator = negotiator
         self.neighbours: dict[int, _Neighbour] = {}
         self.hands: dict[int, _Hand] = {}
@@ -235,6 +245,10 @@ class RobotAgent:
             if old is not None:
                 vel = (msg.keypoints - old.obs.keypoints) / (msg.t_capture - old.obs.t_capture)
             self.hands[msg.human_id] = _Hand(msg, vel, t)
+        for msg in self._sub_gripper.drain():
+            if isinstance(msg, GripperState) and msg.robot_id == self.id and (
+                    self.gripper is None or msg.t >= self.gripper.t):
+                self.gripper = msg
         neg = self._sub_negotiation.drain()
         if neg:
             neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
@@ -288,6 +302,9 @@ class RobotAgent:
                 self.events.append((t, "pair", {"block": b, "cell": c}))
             return
         seq = self.sequence
+        if seq.holding and self._gripper_empty():
+            self._lose_block(t)
+            return
         before = seq.step
         upd = seq.update(t, tool, self.ctrl.goal_settled(t))
         for ev in upd.events:
@@ -300,6 +317,26 @@ class RobotAgent:
             self.sequence = None
         elif seq.step != before and not np.array_equal(upd.target, self.ctrl.target):
             self.ctrl.set_target(upd.target, t)
+
+    def _gripper_empty(self) -> bool:
+        g = self.gripper
+        return (g is not None and g.closed
+                and g.width_m < self.layout.block_size - GRIPPER_EMPTY_MARGIN_M)
+
+    def _lose_block(self, t: float) -> None:
+        """The gripper holds nothing although the sequence holds a block (see the module
+        docstring): mark the block used, release the cell, drop the sequence."""
+        pair = self.selector.current
+        g = self.gripper
+        self.events.append((t, "block_lost", {"block": pair.block, "cell": pair.cell,
+                                              "width_m": round(g.width_m, 4)}))
+        log.warning("robot %d lost block %d (gripper width %.4f m)", self.id, pair.block,
+                    g.width_m)
+        msgs = self.selector.abandon(self.book, t)
+        lost = Claim(self.agent_id, max(t, pair.t), ClaimKind.BLOCK, pair.block, ClaimAction.DONE)
+        self.book.ingest(lost)
+        self._publish((*msgs, lost))
+        self.sequence = None
 
     def _finish(self, t: float) -> None:
         self.finished = True

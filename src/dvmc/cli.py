@@ -47,25 +47,26 @@ def _scenario_from_args(args: argparse.Namespace):
     return scenario_from_options(
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
-        max_time_s=args.max_time,
+        max_time_s=args.max_time, world=getattr(args, "world", None),
     )
 
 
 def summary_table(summary: dict[str, Any]) -> str:
-    keys = ("completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason", "collisions",
-            "d_min_rr_m", "d_min_rh_m", "t_below_sp_s", "priority_counts", "negotiations",
-            "sim_time_s", "wall_time_s", "realtime_factor")
+    keys = ("world", "completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason",
+            "collisions", "d_min_rr_m", "d_min_rh_m", "t_below_sp_s", "priority_counts",
+            "negotiations", "sim_time_s", "wall_time_s", "realtime_factor")
     rows = [(k, summary[k]) for k in keys if k in summary]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
 
-def _simulate(sc, desc: str, out: Path):
-    """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``.
+def _simulate(sc, desc: str, out: Path, video: Path | None = None):
+    """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``
+    (with ``video``, the MuJoCo world also renders the run into that MP4).
     Returns the run result and its summary dict."""
-    from dvmc.sim import World, summary_dict, write_outputs
+    from dvmc.sim import make_world, summary_dict, write_outputs
 
-    world = World(sc)
+    world = make_world(sc, video=video)
     bar, update = _progress_bar(sc.run.max_time_s, desc, world)
     try:
         res = world.run(progress=update)
@@ -79,12 +80,20 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sc = _scenario_from_args(args)
     out = Path(args.out)
-    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}", out)
+    video = out / "workcell.mp4" if args.video else None
+    if video is not None and sc.world != "mujoco":
+        from dvmc.errors import ConfigError
+
+        raise ConfigError("--video", True, "needs the MuJoCo world (--world mujoco)")
+    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}, "
+                                 f"{sc.world} world", out, video)
     if args.figures:
         _figures(out)
     print(f"run finished: {res.blocks_placed}/{sc.layout.n_blocks} blocks placed"
           f"{' (DEADLOCKED: ' + res.deadlock_reason + ')' if res.deadlocked else ''}")
     print(summary_table(summary))
+    if video is not None:
+        print(f"video: {summary.get('mujoco', {}).get('video', 'none')}")
     print(f"outputs written to {out}/")
     return 0
 
@@ -152,6 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
     r.add_argument("--out", default="results/run", help="output folder")
     r.add_argument("--no-figures", dest="figures", action="store_false")
+    r.add_argument("--world", default=None, choices=("kinematic", "mujoco"),
+                   help="physics backend (default: the scenario's, else kinematic)")
+    r.add_argument("--video", action="store_true",
+                   help="MuJoCo world: render the run into DIR/workcell.mp4")
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="two robots place all 16 blocks; figures and report page")

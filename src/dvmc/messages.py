@@ -18,6 +18,8 @@ HandObservation one perceived hand: 21 keypoints at a capture time (from the per
 JointState      measured joint position/velocity of a physical arm (world -> agent)
 JointTarget     the joint target q_d (agent -> world)
 ClockTick       simulated time for lockstep runs (world -> agents)
+GripperState    a gripper's reading: jaw opening, grip force, commanded closed (world -> agent;
+                only a world with a physical gripper sends it)
 """
 
 from __future__ import annotations
@@ -265,11 +267,34 @@ class ClockTick:
         object.__setattr__(self, "step", _int("step", self.step))
 
 
+@dataclass(frozen=True, slots=True)
+class GripperState:
+    """What a parallel-jaw gripper reports, like a real one: the opening between the jaws
+    ``width_m`` [m], the grip force ``force_n`` [N] and whether it is commanded ``closed``
+    (a closed gripper much narrower than a block holds nothing)."""
+
+    TOPIC: ClassVar[str] = "gripper/state"
+    robot_id: int
+    t: float
+    width_m: float
+    force_n: float
+    closed: bool
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "robot_id", _int("robot_id", self.robot_id))
+        object.__setattr__(self, "t", _num("t", self.t))
+        object.__setattr__(self, "width_m", _num("width_m", self.width_m))
+        object.__setattr__(self, "force_n", _num("force_n", self.force_n))
+        if not isinstance(self.closed, bool | np.bool_):
+            raise MessageError(f"closed must be a bool, got {self.closed!r}")
+        object.__setattr__(self, "closed", bool(self.closed))
+
+
 Message = (
     RobotState | Claim | NegotiationBid | PriorityRelease | HandObservation | JointState
-    | JointTarget | ClockTick
+    | JointTarget | ClockTick | GripperState
 )
 MESSAGE_TYPES: tuple[type, ...] = (
     RobotState, Claim, NegotiationBid, PriorityRelease, HandObservation, JointState,
-    JointTarget, ClockTick,
+    JointTarget, ClockTick, GripperState,
 )

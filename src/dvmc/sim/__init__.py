@@ -1,5 +1,6 @@
 """The simulated workcell: scenarios, the world that steps every agent, run outputs."""
 
+from dvmc.sim.interface import WORLDS, make_world
 from dvmc.sim.output import summary_dict, write_outputs
 from dvmc.sim.scenario import (
     RobotSpec,
@@ -13,7 +14,8 @@ from dvmc.sim.scenario import (
 from dvmc.sim.world import RunResult, World, segment_distances
 
 __all__ = [
-    "RobotSpec", "RunResult", "RunSettings", "Scenario", "World", "default_scenario",
+    "WORLDS", "RobotSpec", "RunResult", "RunSettings", "Scenario", "World", "default_scenario",
+    "make_world",
     "load_scenario", "paper_tables", "scenario_from_dict", "segment_distances", "summary_dict",
     "write_outputs",
 ]

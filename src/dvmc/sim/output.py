@@ -108,7 +108,10 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "placements": {str(b): c for b, c in sorted(res.placements.items())},
         "agents": res.agents_info,
         "source": sc.source,
+        "world": res.world,
     }
+    if res.world_info:  # backend figures, e.g. "mujoco": {friction, lost blocks, video, ...}
+        d[res.world] = res.world_info
     return d
 
 

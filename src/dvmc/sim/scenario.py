@@ -6,6 +6,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
     preset = "medium"         # controller parameter set of the paper's Table II/III
     robots = 2                # number of robots when no [[robot]] tables are given (1-4)
+    world = "kinematic"       # "kinematic" (ideal servos, fast) or "mujoco" (physics engine)
     negotiation = true        # stall detection + priority negotiation (dvmc.negotiation), or
                               # a table: {enabled = true, rho_threshold = 4.0, stall_hold_s = 0.3,
                               #  proximity_m = 0.25, alpha = 1.0, local_radius_m = 0.8, ...}
@@ -28,6 +29,9 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     grid_center = [0.0, 0.0, 0.0]
     jitter_m = 0.0            # randomised trials: blocks moved by up to ±jitter_m (seeded)
     blocks = [[x, y, z], ...] # 16 block centres; default: Layout.paper_default()
+
+    [mujoco]                  # the MuJoCo world (dvmc.sim.mujoco_params.MujocoParams)
+    finger_friction = 1.0     # pads' sliding friction; finger_force_n = 20.0, condim = 4, ...
 
     [[robot]]                 # one table per robot (ids 1..n); defaults: the paper's Fig. 4
     id = 1
@@ -62,6 +66,7 @@ from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError, as_points, check_finite, check_int, check_keys
 from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
+from dvmc.sim.mujoco_params import MujocoParams
 from dvmc.task import Grid, Layout
 
 BASE_DISTANCE = 0.5
@@ -229,6 +234,8 @@ class Scenario:
     humans: tuple[HumanSpec, ...] = ()
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
     ssm: dict[str, float] = field(default_factory=lambda: dict(paper_tables()["ssm"]))
+    world: str = "kinematic"                 # the backend: "kinematic" or "mujoco"
+    mujoco: MujocoParams = field(default_factory=MujocoParams)  # used by the MuJoCo world
 
     @property
     def n_robots(self) -> int:
@@ -236,7 +243,8 @@ class Scenario:
 
 
 _TOP_KEYS = ("seed", "scenario", "preset", "robots", "robot", "negotiation", "run", "task",
-             "layout", "humans", "human", "perception", "ssm")
+             "layout", "humans", "human", "perception", "ssm", "world", "mujoco")
+WORLDS = ("kinematic", "mujoco")
 _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
                "reach_distance_m", "reaches")
 
@@ -263,13 +271,25 @@ def scenario_from_options(
     negotiation: bool = True,
     humans: int = 0,
     max_time_s: float | None = None,
+    world: str | None = None,
 ) -> Scenario:
     """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
-    describe the paper's setting.
+    describe the paper's setting. ``world`` (``--world``) overrides the scenario's backend.
     """
+    sc = _scenario_from_options(path, robots=robots, scenario=scenario, seed=seed, preset=preset,
+                                negotiation=negotiation, humans=humans, max_time_s=max_time_s)
+    if world is not None and world != sc.world:
+        if world not in WORLDS:
+            raise ConfigError("--world", world, f"must be one of {', '.join(WORLDS)}")
+        sc = replace(sc, world=world)
+    return sc
+
+
+def _scenario_from_options(path, *, robots, scenario, seed, preset, negotiation, humans,
+                           max_time_s) -> Scenario:
     if path:
         sc = load_scenario(path)
         overrides: dict[str, Any] = {}
@@ -433,9 +453,18 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         if check_finite(f"ssm.{k}", v) < 0:
             raise ConfigError(f"ssm.{k}", v, "must be >= 0")
         ssm[k] = float(v)
+    world = data.get("world", "kinematic")
+    if world not in WORLDS:
+        raise ConfigError("world", world, f"must be one of {', '.join(WORLDS)}")
+    mj_d = data.get("mujoco", {})
+    if not isinstance(mj_d, dict):
+        raise ConfigError("mujoco", mj_d, "must be a table")
+    mj = MujocoParams.from_dict(mj_d)
+    if abs(run.dt / mj.timestep_s - round(run.dt / mj.timestep_s)) > 1e-6:
+        raise ConfigError("mujoco.timestep_s", mj.timestep_s, f"must divide run.dt ({run.dt})")
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
-                    humans=humans, perception=perception, ssm=ssm)
+                    humans=humans, perception=perception, ssm=ssm, world=world, mujoco=mj)
     check_reach(scen)
     return scen
 

@@ -114,6 +114,8 @@ class RunResult:
     d_min_rh_m: float = float("inf")
     t_below_sp_s: float = 0.0
     s_p_m: float = float("nan")
+    world: str = "kinematic"          # the backend that ran it
+    world_info: dict[str, Any] = field(default_factory=dict)
 
     @property
     def realtime_factor(self) -> float:
@@ -272,7 +274,14 @@ class World:
     By default every robot's agent runs in this process on the deterministic in-process bus
     (``dvmc run``); with ``remote_agents=True`` the world only publishes joint states and
     follows joint targets from agents elsewhere (``dvmc world`` over Zenoh).
+
+    This class is the kinematic backend (``world = "kinematic"``): ideal position servos, blocks
+    that follow a tool reporting to hold them, contacts on capsules.
+    :class:`dvmc.sim.mujoco_world.MujocoWorld` is the physical one; both satisfy
+    :class:`dvmc.sim.interface.WorldBackend`.
     """
+
+    name = "kinematic"
 
     def __init__(self, scenario: Scenario, *, bus=None, remote_agents: bool = False) -> None:
         self.scenario = scenario
@@ -465,14 +474,38 @@ class World:
                                 {"a": a, "b": b, "gap_m": float(gap)}))
             log.warning("collision at t=%.3f s: %s / %s (gap %.3f m)", self.t, a, b, gap)
 
+    # ------------------------------------------------------------------ backend hooks
+    # (the world interface of :mod:`dvmc.sim.interface`: a physics backend overrides these)
+    def _advance_arms(self, targets: dict[int, np.ndarray | None]) -> None:
+        """Every arm follows its joint target for one cycle (``None``: hold where it is)."""
+        for rid, q_d in targets.items():
+            arm = self.arms[rid]
+            arm.step(arm.q if q_d is None else q_d, self.dt)
+
+    def _sample_physics(self, dt_check: float) -> None:
+        """The world's physical sampling (every ``collision_check_period`` cycles): body
+        points, blocks (grasp, carry, release), contacts and separations."""
+        self._update_physical_points()
+        self._blocks()
+        for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
+            self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
+        self._safety(dt_check)
+
+    def _end_reason(self) -> str:
+        """Why the run must end now although the task is not complete ('' to go on)."""
+        return ""
+
+    def world_info(self) -> dict[str, Any]:
+        """Backend-specific figures for ``summary.json`` (under the key :attr:`name`)."""
+        return {}
+
     # ------------------------------------------------------------------ loop
     def step(self) -> None:
         """One control cycle: every arm follows its agent's ``q_d``; humans move and are seen."""
         self.bus.advance_to(self.t)
-        for rid, drv in self.drivers.items():
-            arm = self.arms[rid]
-            q_d = drv.command(self.t, arm.q, arm.dq)
-            arm.step(arm.q if q_d is None else q_d, self.dt)
+        arms = self.arms
+        self._advance_arms({rid: drv.command(self.t, arms[rid].q, arms[rid].dq)
+                            for rid, drv in self.drivers.items()})
         for hid, h in self.humans.items():
             h.step(self.t, self.dt)
             vis = bool(h.visible)
@@ -499,11 +532,7 @@ class World:
         for k in range(n_max):
             self.step()
             if k % check == 0:  # the world's physical sampling: points, blocks, safety
-                self._update_physical_points()
-                self._blocks()
-                for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
-                    self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
-                self._safety(check * self.dt)
+                self._sample_physics(check * self.dt)
             if k % log_every == 0:
                 rec.sample()
             placed = self.n_placed
@@ -525,6 +554,9 @@ class World:
                 break
             if stop is not None and k % 50 == 0 and stop():
                 reason = "stopped"
+                break
+            if k % 50 == 0 and (why := self._end_reason()):
+                reason = why
                 break
         else:
             if completion is None:
@@ -548,6 +580,7 @@ class World:
             double_takes=self.double_takes,
             agents_info={f"robot/{i}": d.info() for i, d in self.drivers.items()},
             d_min_rh_m=self.d_min_rh, t_below_sp_s=self.t_below_sp, s_p_m=self.s_p,
+            world=self.name, world_info=self.world_info(),
         )
 
 

@@ -36,6 +36,7 @@ code message
 6    JointState
 7    JointTarget
 8    ClockTick
+9    GripperState
 ==== =================
 
 Enum codes (fixed; never renumber, only append)
@@ -110,6 +111,14 @@ ClockTick (code 8, 16 bytes payload)::
     0    f64        t
     8    i64        step
 
+GripperState (code 9, 33 bytes payload)::
+
+    0    i64        robot_id
+    8    f64        t
+    16   f64        width_m
+    24   f64        force_n
+    32   bool       closed
+
 Errors
 ------
 :func:`decode` raises :class:`~dvmc.errors.MessageError` and nothing else for any input it
@@ -140,6 +149,7 @@ from dvmc.messages import (
     ClaimAction,
     ClaimKind,
     ClockTick,
+    GripperState,
     HandObservation,
     JointState,
     JointTarget,
@@ -179,6 +189,7 @@ TYPE_CODES: Mapping[type, int] = MappingProxyType({
     JointState: 6,
     JointTarget: 7,
     ClockTick: 8,
+    GripperState: 9,
 })
 
 # The explicit, documented enum-code tables (value -> u8 code).
@@ -225,6 +236,8 @@ FIELD_LAYOUTS: Mapping[type, tuple[tuple[str, FieldKind], ...]] = MappingProxyTy
     JointState: (("robot_id", "i64"), ("t", "f64"), ("q", (6,)), ("dq", (6,))),
     JointTarget: (("robot_id", "i64"), ("t", "f64"), ("q_d", (6,))),
     ClockTick: (("t", "f64"), ("step", "i64")),
+    GripperState: (("robot_id", "i64"), ("t", "f64"), ("width_m", "f64"), ("force_n", "f64"),
+                   ("closed", "bool")),
 })
 
 _MAX_STR_BYTES = 0xFFFF

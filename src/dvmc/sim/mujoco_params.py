@@ -1,0 +1,84 @@
+"""Parameters of the MuJoCo workcell (``[mujoco]`` table of a scenario; no ``mujoco`` import here,
+so scenarios validate them without loading the physics engine).
+
+Arm drive (one MuJoCo ``general`` actuator per joint, standing for the UR5's joint controller):
+``τ = clip(k_p (q_ref - q) + k_d (q̇_ref - q̇), ±τ_max)`` with gravity compensated (the UR5's
+controller does that too), ``τ_max`` the URDF's effort limits (150 N m shoulder/elbow, 28 N m
+wrists). ``q_ref`` is the agent's ``q_d`` rate-limited to the URDF's joint speed limits
+(3.15 / 3.2 rad/s) and ``q̇_ref`` its rate of change, so the arm never moves faster than a UR5.
+The default gains give a stiff servo (natural frequency ≈ 30-60 rad/s for the arm's inertia
+plus ``armature``, damping ratio ≈ 1), the physical counterpart of the kinematic world's
+first-order servo of gain 100 /s.
+
+Gripper: two fingers on slide joints across the tool axis, each driven by a position actuator of
+stiffness ``finger_kp`` whose force is limited to ``finger_force_n`` (a parallel-jaw gripper's
+grip force). A block is carried only by the friction of the finger pads: the pads have geom
+``priority`` 1, so a finger-block contact uses the pads' ``finger_friction`` (sliding, torsional,
+rolling), ``condim`` and ``solref``; with ``finger_force_n = 20`` N and friction 1.0 the grip holds
+2·20·1.0 = 40 N against a 0.3 N block weight. ``finger_friction = 0.005`` is a deliberately weak
+grasp (0.2 N < 0.3 N: the block slips).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+from dvmc.errors import ConfigError, as_vector, check_int, check_keys, check_positive
+
+#: the UR5's joint drive gains [N m/rad], [N m s/rad] and reflected rotor inertia [kg m²]
+DEFAULT_KP = (4000.0, 4000.0, 2500.0, 300.0, 300.0, 100.0)
+DEFAULT_KD = (250.0, 250.0, 120.0, 12.0, 12.0, 4.0)
+DEFAULT_ARMATURE = (0.5, 0.5, 0.3, 0.05, 0.05, 0.03)
+
+
+@dataclass(frozen=True)
+class MujocoParams:
+    """See the module docstring. Units: SI (m, s, N, kg, rad)."""
+
+    timestep_s: float = 0.002        # physics step; the control cycle must be a multiple of it
+    kp: tuple[float, ...] = DEFAULT_KP
+    kd: tuple[float, ...] = DEFAULT_KD
+    armature: tuple[float, ...] = DEFAULT_ARMATURE
+    finger_force_n: float = 20.0
+    finger_kp: float = 2000.0
+    finger_kd: float = 20.0
+    finger_friction: float = 1.0     # sliding friction of the pads (priority over the block's)
+    block_friction: float = 0.6      # block-table and block-block
+    block_mass_kg: float = 0.03
+    condim: int = 4                  # 4: sliding + torsional friction (no spinning in the grip)
+    solref: tuple[float, float] = (0.01, 1.0)  # contact time constant [s], damping ratio
+    gripper_open_m: float = 0.05     # opening between the pads when open (block: 0.03 m)
+    impratio: float = 10.0           # friction-to-normal impedance ratio (elliptic cones)
+    lost_width_m: float = 0.004      # a closed gripper this much narrower than a block: empty
+
+    def __post_init__(self) -> None:
+        for name in ("timestep_s", "finger_force_n", "finger_kp", "block_mass_kg",
+                     "gripper_open_m", "impratio", "lost_width_m"):
+            check_positive(f"mujoco.{name}", getattr(self, name))
+        for name in ("finger_kd", "finger_friction", "block_friction"):
+            check_positive(f"mujoco.{name}", getattr(self, name), allow_zero=True)
+        for name in ("kp", "kd", "armature"):
+            v = as_vector(f"mujoco.{name}", getattr(self, name), 6)
+            if (v < 0).any() or (name == "kp" and (v == 0).any()):
+                raise ConfigError(f"mujoco.{name}", getattr(self, name),
+                                  "must be 6 numbers > 0" if name == "kp" else
+                                  "must be 6 numbers >= 0")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+        sr = as_vector("mujoco.solref", self.solref, 2)
+        if sr[0] < 2 * self.timestep_s or sr[1] <= 0:
+            raise ConfigError("mujoco.solref", self.solref,
+                              f"needs a time constant >= 2 timesteps ({2 * self.timestep_s:g} s) "
+                              "and a damping ratio > 0")
+        object.__setattr__(self, "solref", (float(sr[0]), float(sr[1])))
+        c = check_int("mujoco.condim", self.condim, minimum=1)
+        if c not in (1, 3, 4, 6):
+            raise ConfigError("mujoco.condim", self.condim, "must be 1, 3, 4 or 6")
+        if self.timestep_s > 0.005:
+            raise ConfigError("mujoco.timestep_s", self.timestep_s, "must be <= 0.005 s")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> MujocoParams:
+        """From a scenario's ``[mujoco]`` table (unknown keys refused, naming them)."""
+        check_keys("mujoco", values, [f.name for f in fields(cls)])
+        return cls(**values)

@@ -1,0 +1,599 @@
+"""The physical workcell: the same agents, drivers, recorder and outputs, with MuJoCo underneath.
+
+:class:`MujocoWorld` is the ``"mujoco"`` backend of :mod:`dvmc.sim.interface` (a subclass of
+:class:`dvmc.sim.world.World` that overrides its physics hooks). The model is built at run time,
+offline, by :mod:`dvmc.sim.mujoco_model` from the agents' own Pinocchio UR5s; its parameters
+(gains, friction, grip force) are :class:`dvmc.sim.mujoco_params.MujocoParams`, the ``[mujoco]``
+table of a scenario.
+
+Each control cycle (``dt``, 500 Hz by default):
+
+1. the agents' ``q_d`` (unchanged agents: they get their arm's measured joints, return ``q_d``)
+   becomes each arm's reference ``q_ref``, rate-limited to the UR5's joint speeds; the joint
+   actuators drive toward it (``τ = k_p (q_ref - q) + k_d (q̇_ref - q̇)``, clipped to the UR5's
+   torques, gravity compensated);
+2. every gripper moves toward its command (closed while the agent's published status is
+   ``grasping`` or ``holding``, open otherwise) at ``FINGER_SPEED_MPS``; blocks held by a
+   simulated *human* are moved with the hand (people are not simulated physically); the hands'
+   keypoints move their mocap spheres;
+3. ``mj_step`` (``dt / timestep_s`` times).
+
+Every ``collision_check_period`` cycles (100 Hz) the world reads MuJoCo:
+
+* **blocks** from their body poses. A block is *in* cell ``c`` when its centre lies in the
+  cell (xy), it rests on the table (centre within 5 mm of ``table + size/2``) and no pad touches
+  it; ``blocks_placed`` and completion count cells holding a block. Nothing is attached: a block
+  moves with a gripper only while the pads' friction holds it.
+* **grasps**: a block is *gripped* by robot ``i`` when both of ``i``'s pads touch it. When an
+  agent starts reporting ``holding = b`` the world records ``grasped`` (or ``grasp_missed`` if
+  ``b`` is not gripped); a gripped block that leaves the pads while the agent still holds it is
+  ``slipped``; when the agent stops holding, the block is ``placed`` (in a cell) or ``dropped``.
+* **the gripper reading** each agent gets (:class:`dvmc.messages.GripperState`: jaw opening,
+  grip force, commanded closed) on ``gripper/state/<id>`` — how the agent learns a block was
+  lost (:mod:`dvmc.agent`).
+* **contacts** from MuJoCo's contact list, named like the kinematic world's
+  (``robot/1/upper_arm``, ``robot/2/pad_l``, ``table``, ``human/1/hand``): robot-robot (any two
+  geoms of different robots), robot-table (every robot geom but the fingers, which grasp on the
+  table), robot-human. A contact that starts is one collision event.
+* **separations** from the body points (computed with Pinocchio from MuJoCo's joint angles, the
+  same 12 points the kinematic world uses): ``d_min_rr`` (tool to tool), ``d_min_rh`` (tool to
+  visible keypoints), ``t_below_sp``.
+
+A block pushed off the table (its centre outside the table top or below it) is reported
+(``block_off_table``). The run ends like the kinematic one (complete + 1 s, no progress, time
+cap), and also when every robot has finished while some block is lost (the reason lists them).
+
+``video``: a path for an MP4 of the run rendered offscreen (``MUJOCO_GL=egl``, or ``osmesa``) from
+the ``workcell`` camera at ``VIDEO_FPS``; if no OpenGL context can be made the run goes on without
+video and ``world_info()["video"]`` says why.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvmc.errors import DvmcError
+from dvmc.messages import GripperState, Status
+from dvmc.sim.mujoco_model import LINK_NAMES as _LINKS
+from dvmc.sim.mujoco_model import TABLE_HALF
+from dvmc.sim.mujoco_params import MujocoParams
+from dvmc.sim.world import CollisionEvent, World
+
+log = logging.getLogger(__name__)
+
+FINGER_SPEED_MPS = 0.1         # each jaw's closing/opening speed (a Robotiq 2F-85: 0.02-0.15)
+REST_TOLERANCE_M = 0.005       # a block rests on the table: centre within this of size/2
+VIDEO_FPS = 25
+VIDEO_SIZE = (640, 480)
+_CLOSED = (Status.GRASPING.value, Status.HOLDING.value)
+
+
+class MujocoArm:
+    """One UR5 in MuJoCo as the loop sees it: the measured ``q`` [rad] and ``dq`` [rad/s]."""
+
+    def __init__(self, q0: np.ndarray) -> None:
+        self.q = np.array(q0, dtype=float)
+        self.dq = np.zeros(6)
+
+
+class MujocoWorld(World):
+    """The workcell of a :class:`~dvmc.sim.scenario.Scenario` in MuJoCo (module docstring)."""
+
+    name = "mujoco"
+
+    def __init__(self, scenario, *, bus=None, remote_agents: bool = False,
+                 video: str | Path | None = None,
+                 params: MujocoParams | None = None) -> None:
+        super().__init__(scenario, bus=bus, remote_agents=remote_agents)
+        self._init_mujoco(params if params is not None
+                          else getattr(scenario, "mujoco", None) or MujocoParams(), video)
+
+    def _init_mujoco(self, params: MujocoParams, video: str | Path | None) -> None:
+        import mujoco
+
+        from dvmc.sim.mujoco_model import build_workcell
+
+        self._mj = mujoco
+        self.params = params
+        n_sub = self.dt / params.timestep_s
+        if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
+            raise DvmcError(f"mujoco.timestep_s ({params.timestep_s}) must divide run.dt "
+                            f"({self.dt})")
+        self._n_sub = int(round(n_sub))
+        wc = build_workcell(self.models, self.layout, list(self.humans), params, self.dt)
+        self.wc = wc
+        self.model = m = wc.model
+        self.data = d = mujoco.MjData(m)
+        for rid, h in wc.robots.items():
+            q0 = self.arms[rid].q
+            d.qpos[h.qpos] = q0
+            d.ctrl[h.actuators] = q0
+        mujoco.mj_forward(m, d)
+        self.arms = {rid: MujocoArm(self.arms[rid].q) for rid in self.arms}
+        rids = list(self.arms)  # the drivers' order, which is the order of the targets
+        self._arm_list = [self.arms[r] for r in rids]
+        self._q_ref = np.array([self.arms[r].q for r in rids])          # (R, 6) drive reference
+        self._lim = np.array([self.models[r].v_max * self.dt for r in rids])  # [rad per cycle]
+        self._act_idx = np.array([wc.robots[r].actuators for r in rids])
+        self._qpos_idx = np.array([wc.robots[r].qpos for r in rids])
+        self._dof_idx = np.array([wc.robots[r].dof for r in rids])
+        self._finger_act = {r: wc.robots[r].finger_actuators for r in rids}
+        self._fingers_moving = False
+        # body points: link body of each point and its offset, all robots stacked (R*12)
+        self._pt_rids = rids
+        self._pt_body = np.concatenate([
+            [m.body(f"r{r}_{_LINKS[int(j) - 1]}").id for j in self.models[r].point_geometry[:, 0]]
+            for r in rids])
+        self._pt_off = np.concatenate([self.models[r].point_geometry[:, 1:] for r in rids])
+        # ctrl = q_ref + (k_d / k_p) q̇_ref with q̇_ref = Δq_ref / dt (velocity feed-forward)
+        self._kd_over_kp_dt = np.asarray(params.kd) / np.asarray(params.kp) / self.dt
+        self._open_half = params.gripper_open_m / 2
+        # finger command: q = 0 open, q = open_half (+ 1 cm, so it squeezes) closed
+        self._finger_cmd = {rid: 0.0 for rid in self.arms}
+        self._finger_ref = {rid: 0.0 for rid in self.arms}
+        assert list(self.drivers) == rids
+        self._closed = {rid: False for rid in self.arms}
+        self._status: dict[int, str] = {rid: "idle" for rid in self.arms}
+        self._agent_holding: dict[int, int] = {rid: -1 for rid in self.arms}
+        self._gripped = np.full(self.layout.n_blocks, -1)  # robot whose pads hold the block
+        self._human_held = np.full(self.layout.n_blocks, -1)
+        self._off_table = np.zeros(self.layout.n_blocks, dtype=bool)
+        self._lost: list[dict[str, Any]] = []
+        self._all_finished_t: float | None = None
+        self._contact_counts = {"robot_robot": 0, "robot_human": 0, "robot_table": 0}
+        # geom classification arrays (for vectorised contact sorting)
+        ng = m.ngeom
+        self._g_kind = np.zeros(ng, dtype=int)     # 0 other, 1 robot, 2 table, 3 block, 4 hand
+        self._g_agent = np.zeros(ng, dtype=int)
+        self._g_finger = np.zeros(ng, dtype=bool)  # pads and finger bodies
+        self._g_pad = np.full(ng, -1)              # robot id for a pad
+        kinds = {"robot": 1, "table": 2, "block": 3, "human": 4}
+        self._g_part: dict[int, str] = {}
+        for gid, (kind, num, part) in wc.owner.items():
+            self._g_kind[gid] = kinds[kind]
+            self._g_agent[gid] = num
+            self._g_part[gid] = part
+            if kind == "robot" and (part.startswith("finger") or part.startswith("pad")):
+                self._g_finger[gid] = True
+                if part.startswith("pad"):
+                    self._g_pad[gid] = num
+        self._block_of_geom = np.full(ng, -1)
+        self._block_of_geom[wc.block_geoms] = np.arange(self.layout.n_blocks)
+        # the same as plain lists, for the per-sample Python loops
+        self._g_kind_l = self._g_kind.tolist()
+        self._g_agent_l = self._g_agent.tolist()
+        self._g_finger_l = self._g_finger.tolist()
+        self._g_pad_l = self._g_pad.tolist()
+        self._block_of_geom_l = self._block_of_geom.tolist()
+        self._pad_bit = [0] * ng
+        self._g_name = [""] * ng
+        for h in wc.robots.values():
+            self._pad_bit[h.finger_geoms[0]], self._pad_bit[h.finger_geoms[1]] = 1, 2
+        for gid, (kind, num, part) in wc.owner.items():
+            self._g_name[gid] = (f"robot/{num}/{part}" if kind == "robot" else
+                                 f"human/{num}/hand" if kind == "human" else kind)
+        self._gripped_l = [-1] * self.layout.n_blocks
+        self._half = self.layout.block_size / 2
+        self._table_z = float(self.layout.grid.center[2])
+        self._centres = self.layout.cell_centers()
+        self._table_c = np.asarray(self.layout.grid.center, dtype=float)
+        self._table_h = np.array(TABLE_HALF[:2])
+        self._gripper_topic = {rid: f"{GripperState.TOPIC}/{rid}" for rid in self.arms}
+        self._read_blocks()
+        self._video = None
+        self._video_note = "no video requested"
+        if video:
+            self._video = _VideoWriter.open(m, Path(video), self)
+            self._video_note = self._video.note if isinstance(self._video, _NoVideo) else ""
+            if isinstance(self._video, _NoVideo):
+                self._video = None
+
+    # ------------------------------------------------------------------ hooks
+    def _advance_arms(self, targets: dict[int, np.ndarray | None]) -> None:
+        d = self.data
+        dt = self.dt
+        # every arm at once, (R, 6): q_ref moves toward q_d at most v_max·dt per cycle
+        ref = self._q_ref
+        q_d = np.array([ref[k] if q is None else q for k, q in enumerate(targets.values())])
+        step = np.minimum(np.maximum(q_d - ref, -self._lim), self._lim)
+        ref += step
+        d.ctrl[self._act_idx] = ref + self._kd_over_kp_dt * step
+        # the jaws move toward their command at FINGER_SPEED_MPS
+        if self._fingers_moving:
+            v = FINGER_SPEED_MPS * dt
+            moving = False
+            for rid, cmd in self._finger_cmd.items():
+                fr = self._finger_ref[rid]
+                if fr != cmd:
+                    fr = min(cmd, fr + v) if cmd > fr else max(cmd, fr - v)
+                    self._finger_ref[rid] = fr
+                    d.ctrl[self._finger_act[rid]] = fr
+                    moving = True
+            self._fingers_moving = moving
+        if self.humans:
+            self._move_hands()
+        mj_step = self._mj.mj_step
+        m = self.model
+        for _ in range(self._n_sub):
+            mj_step(m, d)
+        q = d.qpos[self._qpos_idx]
+        dq = d.qvel[self._dof_idx]
+        for k, arm in enumerate(self._arm_list):
+            arm.q = q[k]
+            arm.dq = dq[k]
+        if self._video is not None:
+            self._video.maybe_frame(self.t + dt, d)
+
+    def _update_physical_points(self) -> None:
+        """The 12 body points of every arm from MuJoCo's link frames: ``p = x_j + R_j o``
+        (link ``j`` and offset ``o`` of :data:`dvmc.robot.DEFAULT_BODY_POINTS`; the same points
+        Pinocchio gives for the measured joints, since the model is built from it)."""
+        d = getattr(self, "data", None)
+        if d is None:  # World.__init__, before the MuJoCo model exists
+            super()._update_physical_points()
+            return
+        P = d.xpos[self._pt_body] + np.einsum("kij,kj->ki",
+                                               d.xmat[self._pt_body].reshape(-1, 3, 3),
+                                               self._pt_off)
+        for k, rid in enumerate(self._pt_rids):
+            self._phys_points[rid] = P[12 * k:12 * (k + 1)]
+
+    def _move_hands(self) -> None:
+        d = self.data
+        for hid, h in self.humans.items():
+            ids = self.wc.hand_mocap[hid]
+            if h.visible:
+                d.mocap_pos[ids] = h.keypoints
+            else:
+                d.mocap_pos[ids] = (0.0, 0.0, -5.0)
+        for b in np.flatnonzero(self._human_held >= 0):  # people carry blocks kinematically
+            hid = int(self._human_held[b])
+            adr = self.wc.block_qpos[b]
+            d.qpos[adr:adr + 3] = self.humans[hid].grasp_point
+            d.qpos[adr + 3:adr + 7] = (1.0, 0.0, 0.0, 0.0)
+            dadr = self.model.jnt_dofadr[self.model.body_jntadr[self.wc.block_bodies[b]]]
+            d.qvel[dadr:dadr + 6] = 0.0
+
+    def _sample_physics(self, dt_check: float) -> None:
+        self._mj.mj_kinematics(self.model, self.data)  # frames of the joints the agents measured
+        self._update_physical_points()
+        self._read_robot_states()
+        self._read_contacts()
+        self._read_blocks()
+        self._robot_holding()
+        self._human_holding()
+        self._publish_grippers()
+        self._separations(dt_check)
+
+    def _end_reason(self) -> str:
+        agents = self.agents
+        if not agents or len(agents) < len(self.drivers) or not self._lost:
+            return ""
+        if not all(a.finished for a in agents.values()):
+            self._all_finished_t = None
+            return ""
+        if self._all_finished_t is None:
+            self._all_finished_t = self.t
+            return ""
+        if self.t - self._all_finished_t < 2.0:
+            return ""
+        lost = ", ".join(f"block {e['block']} ({e['by']}, t={e['t']:.1f} s)" for e in self._lost)
+        return (f"every robot finished with {self.n_placed}/{self.layout.n_blocks} blocks "
+                f"in cells; lost from the gripper: {lost}")
+
+    def world_info(self) -> dict[str, Any]:
+        if self._video is not None:
+            self._video_note = self._video.close()
+            self._video = None
+        p = self.params
+        err = self.placement_errors()
+        err = err[np.isfinite(err)]
+        return {
+            "timestep_s": p.timestep_s, "finger_force_n": p.finger_force_n,
+            "finger_friction": p.finger_friction, "block_friction": p.block_friction,
+            "block_mass_kg": p.block_mass_kg, "condim": p.condim, "solref": list(p.solref),
+            "blocks_lost": len(self._lost), "lost": self._lost,
+            "blocks_off_table": int(self._off_table.sum()),
+            "placement_error_max_m": round(float(err.max()), 6) if err.size else None,
+            "contacts": dict(self._contact_counts),
+            "video": self._video_note,
+        }
+
+    # ------------------------------------------------------------------ reading MuJoCo
+    def _read_robot_states(self) -> None:
+        from dvmc.messages import RobotState
+        from dvmc.sim.world import RemoteDriver
+
+        for msg in self._states.drain():
+            if isinstance(msg, RobotState) and msg.robot_id in self.drivers:
+                rid = msg.robot_id
+                drv = self.drivers[rid]
+                if isinstance(drv, RemoteDriver):
+                    drv.state = msg
+                self._status[rid] = msg.status.value
+                self._holding_changed(rid, msg.holding)
+        for rid in self.arms:
+            closed = self._status[rid] in _CLOSED
+            if closed != self._closed[rid]:
+                self._closed[rid] = closed
+                self._finger_cmd[rid] = self._open_half + 0.01 if closed else -0.005
+                self._fingers_moving = True
+
+    def _holding_changed(self, rid: int, now: int) -> None:
+        prev = self._agent_holding[rid]
+        if now == prev:
+            return
+        who = f"robot/{rid}"
+        self._agent_holding[rid] = now
+        if prev >= 0:  # the agent let go (released, or learnt it lost the block)
+            self._judge_block(who, prev)
+        if now >= 0:
+            if not 0 <= now < self.layout.n_blocks:
+                self.events.append((self.t, who, "grasp_unknown_block", {"block": int(now)}))
+            elif self._gripped[now] == rid:
+                self.events.append((self.t, who, "grasped", {"block": int(now)}))
+            else:
+                miss = float(np.linalg.norm(self.block_pos[now] - self._phys_points[rid][11]))
+                self.events.append((self.t, who, "grasp_missed",
+                                    {"block": int(now), "miss_m": round(miss, 4)}))
+
+    def _judge_block(self, who: str, b: int) -> None:
+        """The holder let go of block ``b``: where is it now?"""
+        if not 0 <= b < self.layout.n_blocks:
+            return
+        cell = self._cell_of_block(b)
+        info = {"block": int(b), "cell": cell,
+                "pos": [round(float(x), 4) for x in self.block_pos[b]]}
+        if cell >= 0:
+            self.events.append((self.t, who, "placed", info))
+        else:
+            self.events.append((self.t, who, "dropped", info))
+
+    def _cell_of_block(self, b: int) -> int:
+        p = self.data.xpos[self.wc.block_bodies[b]]
+        if abs(p[2] - (self._table_z + self._half)) > REST_TOLERANCE_M or self._gripped[b] >= 0:
+            return -1
+        return int(self.layout.grid.cell_of(p))
+
+    def _read_contacts(self) -> None:
+        """Sort MuJoCo's contact list: pads on blocks (grips) and named robot contacts.
+
+        Plain Python over the (typically 5-20) contacts: cheaper than numpy at that size."""
+        d = self.data
+        gripped = [-1] * self.layout.n_blocks
+        contacts: set[tuple[str, str]] = set()
+        n = d.ncon
+        if n:
+            kind, pad, blk_of = self._g_kind_l, self._g_pad_l, self._block_of_geom_l
+            touch: dict[tuple[int, int], int] = {}   # (block, robot) -> bitmask of pads seen
+            robot_contacts = []
+            for c, (g1, g2) in enumerate(d.contact.geom[:n].tolist()):
+                k1, k2 = kind[g1], kind[g2]
+                if k1 == 3 or k2 == 3:
+                    blk, other = (g1, g2) if k1 == 3 else (g2, g1)
+                    r = pad[other]
+                    if r >= 0:
+                        key = (blk_of[blk], r)
+                        touch[key] = touch.get(key, 0) | self._pad_bit[other]
+                elif k1 == 1 or k2 == 1:
+                    robot_contacts.append((c, g1, g2, k1, k2))
+            for (b, r), mask in touch.items():
+                if mask == 3:  # both pads of robot r
+                    gripped[b] = r
+            for c, g1, g2, a1, a2 in robot_contacts:
+                if a1 != 1:
+                    g1, g2, a1, a2 = g2, g1, a2, a1
+                r1 = self._g_agent_l[g1]
+                name1 = self._g_name[g1]
+                if a2 == 1:
+                    if self._g_agent_l[g2] == r1:
+                        continue
+                    pair = tuple(sorted((name1, self._g_name[g2])))
+                    what = "robot_robot"
+                elif a2 == 2:
+                    if self._g_finger_l[g1]:
+                        continue  # fingers grasp on the table
+                    pair = (name1, "table")
+                    what = "robot_table"
+                elif a2 == 4:
+                    pair = (name1, self._g_name[g2])
+                    what = "robot_human"
+                else:
+                    continue
+                contacts.add(pair)
+                if pair not in self._in_contact:
+                    self._in_contact.add(pair)
+                    self._contact_counts[what] += 1
+                    gap = float(d.contact.dist[c])
+                    self.collisions.append(CollisionEvent(self.t, pair[0], pair[1], gap))
+                    self.events.append((self.t, "world", "collision",
+                                        {"a": pair[0], "b": pair[1], "gap_m": gap,
+                                         "kind": what}))
+                    log.warning("contact at t=%.3f s: %s / %s (%s)", self.t, pair[0], pair[1],
+                                what)
+        self._in_contact = contacts
+        # a gripped block that left the pads while its robot still holds it: slipped
+        old = self._gripped_l
+        for b, r in enumerate(old):
+            if r >= 0 and gripped[b] != r and self._agent_holding.get(r, -1) == b \
+                    and self._closed.get(r, False):
+                info = {"block": b, "by": f"robot/{r}", "t": round(self.t, 3),
+                        "pos": [round(float(x), 4) for x in d.xpos[self.wc.block_bodies[b]]]}
+                self._lost.append(info)
+                self.events.append((self.t, f"robot/{r}", "slipped", info))
+        self._gripped_l = gripped
+        self._gripped = np.array(gripped)
+
+    def _read_blocks(self) -> None:
+        """Block poses; which cell each block rests in (one block per cell, lowest id first)."""
+        pos = self.data.xpos[self.wc.block_bodies]
+        self.block_pos = pos
+        g = self.layout.grid
+        z0 = self._table_z + self._half
+        half = g.half_size
+        cells = [-1] * len(pos)
+        filled = [-1] * g.n_cells
+        for b, (x, y, z) in enumerate(pos.tolist()):
+            if abs(z - z0) > REST_TOLERANCE_M or self._gripped_l[b] >= 0:
+                continue
+            col = math.floor((x - self._table_c[0] + half) / g.cell_size)
+            row = math.floor((y - self._table_c[1] + half) / g.cell_size)
+            if 0 <= col < g.n and 0 <= row < g.n:
+                c = row * g.n + col
+                if filled[c] < 0:
+                    filled[c] = b
+                    cells[b] = c
+        self.cell_filled_by = np.array(filled)
+        self.block_cell = np.array(cells)
+        self.n_placed = sum(1 for c in cells if c >= 0)
+        off = ((pos[:, 2] < self._table_z)
+               | (np.abs(pos[:, 0] - self._table_c[0]) > self._table_h[0])
+               | (np.abs(pos[:, 1] - self._table_c[1]) > self._table_h[1]))
+        if (off & ~self._off_table).any():
+            for b in np.flatnonzero(off & ~self._off_table):
+                self.events.append((self.t, "world", "block_off_table",
+                                    {"block": int(b), "pos": [round(float(x), 4) for x in pos[b]]}))
+            self._off_table |= off
+        self.block_held_by = np.where(self._gripped >= 0, self._gripped,
+                                      np.where(self._human_held >= 0,
+                                               -1000 - self._human_held, -1))
+
+    def placement_errors(self) -> np.ndarray:
+        """(B,) xy distance [m] of each block in a cell to that cell's centre (NaN: none)."""
+        err = np.full(self.layout.n_blocks, np.nan)
+        placed = self.block_cell >= 0
+        err[placed] = np.hypot(*(self.block_pos[placed, :2]
+                                 - self._centres[self.block_cell[placed], :2]).T)
+        return err
+
+    def _robot_holding(self) -> None:
+        pass  # grasp/release events come with the agents' states (_holding_changed)
+
+    def _human_holding(self) -> None:
+        """People (simulated hands) carry blocks kinematically: grasp within tolerance of the
+        grasp point, set down on the table under it."""
+        from dvmc.sim.world import GRASP_TOLERANCE_M
+
+        for hid, h in self.humans.items():
+            who = f"human/{hid}"
+            now = int(h.holding)
+            prev = self._last_holding[who]
+            if now == prev:
+                continue
+            self._last_holding[who] = now
+            if prev >= 0 and self._human_held[prev] == hid:
+                self._human_held[prev] = -1
+                p = np.asarray(h.grasp_point, dtype=float)
+                self._set_block(prev, np.array([p[0], p[1], self._table_z + self._half]))
+                self.block_pos[prev] = self.data.xpos[self.wc.block_bodies[prev]]
+                self._judge_block(who, prev)
+            if now >= 0 and 0 <= now < self.layout.n_blocks:
+                miss = float(np.linalg.norm(self.block_pos[now] - h.grasp_point))
+                if miss <= GRASP_TOLERANCE_M and self._gripped[now] < 0:
+                    self._human_held[now] = hid
+                    self.events.append((self.t, who, "grasped", {"block": now}))
+                else:
+                    self.events.append((self.t, who, "grasp_missed",
+                                        {"block": now, "miss_m": round(miss, 4)}))
+
+    def _set_block(self, b: int, pos: np.ndarray) -> None:
+        m, d = self.model, self.data
+        adr = self.wc.block_qpos[b]
+        d.qpos[adr:adr + 3] = pos
+        d.qpos[adr + 3:adr + 7] = (1.0, 0.0, 0.0, 0.0)
+        dadr = m.jnt_dofadr[m.body_jntadr[self.wc.block_bodies[b]]]
+        d.qvel[dadr:dadr + 6] = 0.0
+        self._mj.mj_forward(m, d)
+
+    def gripper_reading(self, rid: int) -> tuple[float, float]:
+        """``(width [m], grip force [N])`` of robot ``rid``'s gripper."""
+        h = self.wc.robots[rid]
+        d = self.data
+        a, b = d.qpos[h.finger_qpos].tolist()
+        fa, fb = d.actuator_force[h.finger_actuators].tolist()
+        return self.params.gripper_open_m - a - b, 0.5 * (abs(fa) + abs(fb))
+
+    def _publish_grippers(self) -> None:
+        for rid in self.arms:
+            w, f = self.gripper_reading(rid)
+            self._world_ep.publish(self._gripper_topic[rid],
+                                   GripperState(rid, self.t, max(w, 0.0), f, self._closed[rid]))
+
+    def _separations(self, dt_check: float) -> None:
+        """Tool-to-tool and tool-to-hand distances, time below S_p (as the kinematic world)."""
+        ids = list(self._phys_points)
+        tools = np.array([self._phys_points[i][11] for i in ids])
+        if len(ids) > 1:
+            dd = np.linalg.norm(tools[:, None, :] - tools[None, :, :], axis=-1)
+            dd[np.diag_indices(len(ids))] = np.inf
+            self.d_min_rr = min(self.d_min_rr, float(dd.min()))
+        below = False
+        for h in self.humans.values():
+            if not h.visible:
+                continue
+            kp = np.asarray(h.keypoints, dtype=float)
+            dk = np.linalg.norm(kp[None, :, :] - tools[:, None, :], axis=-1).min()
+            self.d_min_rh = min(self.d_min_rh, float(dk))
+            below = below or dk < self.s_p
+        if below:
+            self.t_below_sp += dt_check
+
+
+class _NoVideo:
+    def __init__(self, note: str) -> None:
+        self.note = note
+
+
+class _VideoWriter:
+    """Offscreen frames from the ``workcell`` camera into an MP4 (imageio-ffmpeg's ffmpeg)."""
+
+    def __init__(self, model, path: Path, renderer, writer) -> None:
+        self.model = model
+        self.path = path
+        self.renderer = renderer
+        self.writer = writer
+        self.period = 1.0 / VIDEO_FPS
+        self.t_next = 0.0
+        self.frames = 0
+
+    @classmethod
+    def open(cls, model, path: Path, world: MujocoWorld) -> _VideoWriter | _NoVideo:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        try:
+            import imageio_ffmpeg
+        except ImportError as exc:
+            return _NoVideo(f"no video: imageio-ffmpeg is not installed ({exc})")
+        try:
+            renderer = world._mj.Renderer(model, VIDEO_SIZE[1], VIDEO_SIZE[0])
+        except Exception as exc:  # no OpenGL context (no EGL/OSMesa library, no device)
+            msg = (f"no video: offscreen rendering is unavailable with MUJOCO_GL="
+                   f"{os.environ.get('MUJOCO_GL')} ({type(exc).__name__}: {exc})")
+            log.warning(msg)
+            return _NoVideo(msg)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        writer = imageio_ffmpeg.write_frames(str(path), VIDEO_SIZE, fps=VIDEO_FPS,
+                                             codec="libx264", pix_fmt_out="yuv420p",
+                                             macro_block_size=16, quality=6,
+                                             ffmpeg_log_level="error")
+        writer.send(None)
+        return cls(model, path, renderer, writer)
+
+    def maybe_frame(self, t: float, data) -> None:
+        if t + 1e-9 < self.t_next:
+            return
+        self.t_next += self.period
+        self.renderer.update_scene(data, camera="workcell")
+        self.writer.send(np.ascontiguousarray(self.renderer.render()))
+        self.frames += 1
+
+    def close(self) -> str:
+        self.writer.close()
+        self.renderer.close()
+        return f"{self.path.name}: {self.frames} frames at {VIDEO_FPS} fps ({VIDEO_SIZE[0]}x" \
+               f"{VIDEO_SIZE[1]}, camera 'workcell')"
