@@ -7,7 +7,14 @@ OUT    ?= results/demo
 
 .PHONY: demo test lint bench clean
 
+# Debian libraries of MuJoCo's offscreen renderer (EGL + Mesa; videos of the MuJoCo world).
+# A no-op when they are installed; without apt-get (or root) runs still work, without video.
+GL_PKGS := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0
+
 $(STAMP): pyproject.toml
+	@dpkg -s $(GL_PKGS) >/dev/null 2>&1 || { command -v apt-get >/dev/null && \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(GL_PKGS)) \
+	  || echo "note: could not install $(GL_PKGS): MuJoCo videos unavailable"; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev]'
 	$(BIN)/python -c "import dvmc.kernels"  # compile the numba kernels once, into __pycache__

@@ -65,7 +65,7 @@ from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequenc
 log = logging.getLogger(__name__)
 
 MAX_STALE_SHIFT_M = 0.15
-GRIPPER_EMPTY_MARGIN_M = 0.004  # a closed gripper this much narrower than a block holds nothing
+GRIPPER_EMPTY_MARGIN_M = 0.01  # a closed gripper this much narrower than a block holds nothing
 _NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
@@ -454,7 +454,10 @@ class RobotAgent:
         self._mode = (goal_active, avoid_active)
         self._holding = holding = self.holding
         self._z_tool = None
-        if holding >= 0 and (self.sequence is None or self.sequence.step != 5):
+        # the held block clears the table, except on the way down to the place position and
+        # while releasing it there (steps 5 and 6): a barrier raised during the release dwell
+        # would lift the block off the table before the gripper opens
+        if holding >= 0 and (self.sequence is None or self.sequence.step not in (5, 6)):
             self._z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
         self.status = self.current_status()
         self._prioritised = self.negotiator is not None and self.negotiator.prioritised

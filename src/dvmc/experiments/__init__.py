@@ -35,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=float, default=None,
                    help="cap on simulated seconds per trial (smoke runs)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--world", default="kinematic", choices=("kinematic", "mujoco"),
+                   help="world backend of every trial (default kinematic: fast)")
 
 
 def run_one(name: str, opts: Options) -> dict:
@@ -49,7 +51,8 @@ def main(args: argparse.Namespace) -> int:
         out = Path(args.out or "results") / name if (args.name == "all" or not args.out) \
             else Path(args.out)
         opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
-                       horizon_s=args.horizon, progress=args.progress)
+                       horizon_s=args.horizon, progress=args.progress,
+                       world=getattr(args, "world", "kinematic"))
         print(f"experiment {name} -> {out}/", file=sys.stderr)
         summary = run_one(name, opts)
         (out / "experiment.json").write_text(json.dumps(

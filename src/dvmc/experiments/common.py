@@ -28,6 +28,7 @@ class Options:
     jobs: int = 0            # 0: all cores
     horizon_s: float | None = None   # cap on simulated time per trial (smoke runs)
     progress: bool = True
+    world: str = "kinematic"         # the world backend every trial runs in (--world)
 
     @property
     def n_jobs(self) -> int:
@@ -46,6 +47,7 @@ def run_parallel(
     """
     from tqdm import tqdm
 
+    tasks = [{**t, "world": opts.world} for t in tasks]  # every trial in the chosen world
     results: list[dict[str, Any] | None] = [None] * len(tasks)
     bar = tqdm(total=len(tasks), desc=desc, unit="trial", disable=not opts.progress)
     if opts.n_jobs == 1 or len(tasks) == 1:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from dvmc.experiments.common import Options, markdown_table, write_text
-from dvmc.sim import World, load_scenario, write_outputs
+from dvmc.sim import load_scenario, make_world, write_outputs
 
 
 def conflict_scenario():
@@ -37,7 +37,7 @@ def run(opts: Options) -> dict[str, Any]:
     summary: dict[str, Any] = {}
     for neg in (False, True):
         sc = replace(base, negotiation=neg, seed=opts.seed)
-        res = World(sc).run()
+        res = make_world(sc, world=opts.world).run()
         d = opts.out / ("with_negotiation" if neg else "without_negotiation")
         write_outputs(res, d)
         s = json.loads((d / "summary.json").read_text())

@@ -31,6 +31,8 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--humans", type=int, default=0, help="number of simulated humans")
     p.add_argument("--no-negotiation", action="store_true", help="turn stall negotiation off")
     p.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
+    p.add_argument("--world", default=None, choices=("kinematic", "mujoco"),
+                   help="physics backend of the world (default: the scenario's, else kinematic)")
 
 
 def _zenoh_args(p: argparse.ArgumentParser, *, world: bool) -> None:
@@ -121,7 +123,7 @@ def scenario_from_args(args: argparse.Namespace):
     return scenario_from_options(
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
-        max_time_s=args.max_time,
+        max_time_s=args.max_time, world=getattr(args, "world", None),
     )
 
 
@@ -140,7 +142,7 @@ def _faults(args: argparse.Namespace, seed: int):
     return FaultConfig(delay_s=args.delay_ms / 1e3, loss=args.loss, seed=seed)
 
 
-SUMMARY_KEYS = ("completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason",
+SUMMARY_KEYS = ("world", "completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason",
                 "collisions", "double_takes", "d_min_rr_m", "d_min_rh_m", "t_below_sp_s",
                 "priority_counts", "negotiations", "sim_time_s", "wall_time_s",
                 "realtime_factor")

@@ -108,6 +108,8 @@ def scenario_argv(args: Any) -> list[str]:
             out.append("--no-negotiation")
         if args.max_time is not None:
             out += ["--max-time", repr(float(args.max_time))]
+        if getattr(args, "world", None):
+            out += ["--world", args.world]
         return out
     out += ["--robots", str(args.robots), "--scenario", args.scenario, "--preset", args.preset]
     if args.seed is not None:
@@ -118,6 +120,8 @@ def scenario_argv(args: Any) -> list[str]:
         out.append("--no-negotiation")
     if args.max_time is not None:
         out += ["--max-time", repr(float(args.max_time))]
+    if getattr(args, "world", None):
+        out += ["--world", args.world]
     return out
 
 

@@ -63,7 +63,7 @@ from dvmc.runtime.common import (
     write_json_atomic,
 )
 from dvmc.runtime.faults import FaultConfig, FaultyTransport
-from dvmc.sim import Scenario, World, summary_dict, write_outputs
+from dvmc.sim import Scenario, World, make_world, summary_dict, write_outputs
 from dvmc.sim.world import RemoteDriver, RunResult
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
@@ -371,7 +371,7 @@ class WorldProcess:
         self._open_sessions()
         main = self.main
         assert main is not None
-        world = World(sc, bus=_WorldBus(self), remote_agents=True)
+        world = make_world(sc, bus=_WorldBus(self), remote_agents=True)
         self.world = world
         if self.lockstep:
             for rid in list(world.drivers):

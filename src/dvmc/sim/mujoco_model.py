@@ -44,8 +44,9 @@ from dvmc.task import Layout
 
 ROBOT_BIT, TABLE_BIT, BLOCK_BIT, HAND_BIT, FINGER_BIT = 1, 2, 4, 8, 16
 TABLE_HALF = (0.8, 0.8, 0.02)
-FINGER_HALF = (0.005, 0.03, 0.012)   # pad thickness (across), half-length along the tool, width
-PALM_HALF = (0.045, 0.015, 0.02)
+FINGER_HALF = (0.003, 0.03, 0.012)   # jaw half-thickness (across), half-length along the tool,
+#                                     half-width
+PALM_HALF = (0.045, 0.015, 0.02)    # along wrist_3 x (the closing axis), y (the tool axis), z
 FINGER_TIP_BELOW_TCP = 0.012         # pads end this far beyond the tool centre point
 FINGER_MASS = 0.05
 HAND_RADIUS = 0.01
@@ -70,9 +71,12 @@ class RobotHandles:
     dof: np.ndarray                      # (6,) dof addresses
     actuators: np.ndarray                # (6,) arm actuator ids
     finger_qpos: np.ndarray              # (2,) qpos addresses of the finger slides
-    finger_actuators: np.ndarray         # (2,)
+    finger_actuators: np.ndarray         # (1,) the gripper's actuator (coupled jaws)
     finger_geoms: np.ndarray             # (2,) pad geom ids
     tcp_site: int = -1
+    yaw_qpos: int = -1                   # the gripper's yaw stage
+    yaw_actuator: int = -1
+    wrist_body: int = -1                 # wrist_3's body id
     geoms: dict[int, str] = field(default_factory=dict)   # geom id -> part name
 
 
@@ -178,9 +182,12 @@ def build_workcell(models: dict[int, UR5Model], layout: Layout, human_ids: list[
             dof=np.array([m.jnt_dofadr[j] for j in jid]),
             actuators=np.array([m.actuator(n).id for n in jn]),
             finger_qpos=np.array([m.jnt_qposadr[j] for j in fj]),
-            finger_actuators=np.array([m.actuator(f"r{rid}_finger_{s}").id for s in ("l", "r")]),
+            finger_actuators=np.array([m.actuator(f"r{rid}_gripper").id]),
             finger_geoms=np.array([m.geom(f"r{rid}_pad_{s}").id for s in ("l", "r")]),
             tcp_site=m.site(f"r{rid}_tcp").id,
+            yaw_qpos=int(m.jnt_qposadr[m.joint(f"r{rid}_yaw").id]),
+            yaw_actuator=m.actuator(f"r{rid}_yaw").id,
+            wrist_body=m.body(f"r{rid}_wrist_3").id,
         )
         for gid in range(m.ngeom):
             name = m.geom(gid).name
@@ -272,7 +279,8 @@ def _add_robot(spec: mujoco.MjSpec, rid: int, ur5: UR5Model, params: MujocoParam
                                        | FINGER_BIT), group=1, density=0)
         parent = body
     _add_gripper(spec, rid, parent, ur5, params, tint)
-    bodies = [f"r{rid}_{n}" for n in LINK_NAMES] + [f"r{rid}_finger_{s}" for s in "lr"]
+    bodies = ([f"r{rid}_{n}" for n in LINK_NAMES] + [f"r{rid}_gripper"]
+              + [f"r{rid}_finger_{s}" for s in "lr"])
     for a in range(len(bodies)):
         for b in range(a + 1, len(bodies)):
             spec.add_exclude(bodyname1=bodies[a], bodyname2=bodies[b])
@@ -280,11 +288,26 @@ def _add_robot(spec: mujoco.MjSpec, rid: int, ur5: UR5Model, params: MujocoParam
 
 def _add_gripper(spec: mujoco.MjSpec, rid: int, wrist3, ur5: UR5Model, params: MujocoParams,
                  tint: tuple[float, ...]) -> None:
-    """Palm and two fingers on ``wrist_3`` (tool axis = its +y axis; fingers close along x)."""
+    """A yaw stage on ``wrist_3`` (a hinge about the tool axis, its +y axis) carrying the palm and
+    two jaws closing along the stage's x axis.
+
+    The agents control the tool's position and keep it pointing down; its yaw about the tool
+    axis is free. The stage keeps the jaws square to the grid (the world drives it to the nearest
+    multiple of 90° of the table's x axis), as a pick-and-place cell squares its gripper to the
+    parts: a cube is then gripped face to face, not turned (and shifted) by the closing jaws.
+    """
     flange = 0.0823
     tcp = float(ur5.point_offsets[11, 1])   # 0.0823 + tool length
     wrist3.add_site(name=f"r{rid}_tcp", pos=[0, tcp, 0], size=[0.004, 0, 0],
                     rgba=[1, 0, 0, 0.0])
+    stage = wrist3.add_body(name=f"r{rid}_gripper", pos=[0, 0, 0])
+    stage.add_joint(name=f"r{rid}_yaw", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
+                    range=[-math.pi, math.pi], armature=1e-3, damping=0.01)
+    spec.add_actuator(name=f"r{rid}_yaw", target=f"r{rid}_yaw", trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                      gaintype=mujoco.mjtGain.mjGAIN_FIXED, gainprm=[20.0] + [0] * 9,
+                      biastype=mujoco.mjtBias.mjBIAS_AFFINE, biasprm=[0, -20.0, -0.4] + [0] * 7,
+                      forcelimited=True, forcerange=[-5.0, 5.0])
+    wrist3 = stage  # the palm and the jaws ride on the stage
     wrist3.add_geom(name=f"r{rid}_palm", type=mujoco.mjtGeom.mjGEOM_BOX,
                     size=list(PALM_HALF), pos=[0, flange + PALM_HALF[1], 0],
                     rgba=list(tint), contype=ROBOT_BIT,
@@ -310,19 +333,26 @@ def _add_gripper(spec: mujoco.MjSpec, rid: int, wrist3, ur5: UR5Model, params: M
         # the pad: the part that touches the block, with the grip's contact parameters
         pad_half[1] = min(FINGER_HALF[1], half_len)
         f.add_geom(name=f"r{rid}_pad_{side}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                   size=list(pad_half), pos=[0, y_tip - pad_half[1], 0],
+                   size=pad_half, pos=[0, y_tip - pad_half[1], 0],
                    rgba=[0.1, 0.1, 0.1, 1], mass=0.0, contype=ROBOT_BIT, conaffinity=BLOCK_BIT,
                    friction=[params.finger_friction, 0.02 * max(params.finger_friction, 1e-3),
                              0.0001],
                    condim=params.condim, solref=list(params.solref), priority=1)
-        spec.add_actuator(name=jname, target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT,
-                          gaintype=mujoco.mjtGain.mjGAIN_FIXED,
-                          gainprm=[params.finger_kp] + [0] * 9,
-                          biastype=mujoco.mjtBias.mjBIAS_AFFINE,
-                          biasprm=[0, -params.finger_kp, -params.finger_kd] + [0] * 7,
-                          forcelimited=True,
-                          forcerange=[-params.finger_force_n, params.finger_force_n],
-                          ctrlrange=[-0.02, open_half + 0.02], ctrllimited=True)
+    # the jaws are coupled like a real parallel gripper's (q_r = q_l: a block is centred between
+    # them) and driven by one position actuator on the left jaw; its force limit is twice the
+    # grip force, since the coupling passes half of it to the right jaw
+    spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=f"r{rid}_finger_r",
+                      name2=f"r{rid}_finger_l", data=[0, 1, 0, 0, 0] + [0] * 7,
+                      solref=[0.005, 1.0])
+    jname = f"r{rid}_finger_l"
+    spec.add_actuator(name=f"r{rid}_gripper", target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                      gaintype=mujoco.mjtGain.mjGAIN_FIXED,
+                      gainprm=[params.finger_kp] + [0] * 9,
+                      biastype=mujoco.mjtBias.mjBIAS_AFFINE,
+                      biasprm=[0, -params.finger_kp, -params.finger_kd] + [0] * 7,
+                      forcelimited=True,
+                      forcerange=[-2 * params.finger_force_n, 2 * params.finger_force_n],
+                      ctrlrange=[-0.02, open_half + 0.02], ctrllimited=True)
 
 
 def tcp_rotation_error(m: mujoco.MjModel, d: mujoco.MjData, site: int) -> float:

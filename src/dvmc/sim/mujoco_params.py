@@ -10,9 +10,14 @@ The default gains give a stiff servo (natural frequency ≈ 30-60 rad/s for the 
 plus ``armature``, damping ratio ≈ 1), the physical counterpart of the kinematic world's
 first-order servo of gain 100 /s.
 
-Gripper: two fingers on slide joints across the tool axis, each driven by a position actuator of
-stiffness ``finger_kp`` whose force is limited to ``finger_force_n`` (a parallel-jaw gripper's
-grip force). A block is carried only by the friction of the finger pads: the pads have geom
+Gripper: two jaws on slide joints across the tool axis, coupled (``q_r = q_l``, a joint equality:
+a block is centred between them, as in a real parallel-jaw gripper) and driven by one position
+actuator of stiffness ``finger_kp`` whose force limit makes each jaw press with at most
+``finger_force_n`` (the grip force). Jaws move at ``FINGER_SPEED_MPS`` and open to
+``gripper_open_m`` approaching a pick (6 cm for a 3 cm block: 1.5 cm each side for the tool's
+lateral swing on the way down, up to 2 cm with the paper's goal speeds; the ring's blocks are
+7 cm apart) and to ``release_open_m`` after a release (4 cm: the 6 mm jaws then stay 2.6 cm from
+the tool, clear of a block in the next cell, 4.5 cm away), opening wide again above the blocks. A block is carried only by the friction of the finger pads: the pads have geom
 ``priority`` 1, so a finger-block contact uses the pads' ``finger_friction`` (sliding, torsional,
 rolling), ``condim`` and ``solref``; with ``finger_force_n = 20`` N and friction 1.0 the grip holds
 2·20·1.0 = 40 N against a 0.3 N block weight. ``finger_friction = 0.005`` is a deliberately weak
@@ -48,13 +53,13 @@ class MujocoParams:
     block_mass_kg: float = 0.03
     condim: int = 4                  # 4: sliding + torsional friction (no spinning in the grip)
     solref: tuple[float, float] = (0.01, 1.0)  # contact time constant [s], damping ratio
-    gripper_open_m: float = 0.05     # opening between the pads when open (block: 0.03 m)
+    gripper_open_m: float = 0.06     # opening between the pads approaching a pick (block 0.03 m)
+    release_open_m: float = 0.04     # opening after a release (neighbours 0.03 m away)
     impratio: float = 10.0           # friction-to-normal impedance ratio (elliptic cones)
-    lost_width_m: float = 0.004      # a closed gripper this much narrower than a block: empty
 
     def __post_init__(self) -> None:
         for name in ("timestep_s", "finger_force_n", "finger_kp", "block_mass_kg",
-                     "gripper_open_m", "impratio", "lost_width_m"):
+                     "gripper_open_m", "release_open_m", "impratio"):
             check_positive(f"mujoco.{name}", getattr(self, name))
         for name in ("finger_kd", "finger_friction", "block_friction"):
             check_positive(f"mujoco.{name}", getattr(self, name), allow_zero=True)
@@ -74,6 +79,9 @@ class MujocoParams:
         c = check_int("mujoco.condim", self.condim, minimum=1)
         if c not in (1, 3, 4, 6):
             raise ConfigError("mujoco.condim", self.condim, "must be 1, 3, 4 or 6")
+        if not 0.0 < self.release_open_m <= self.gripper_open_m:
+            raise ConfigError("mujoco.release_open_m", self.release_open_m,
+                              f"must be in (0, gripper_open_m = {self.gripper_open_m}]")
         if self.timestep_s > 0.005:
             raise ConfigError("mujoco.timestep_s", self.timestep_s, "must be <= 0.005 s")
 

@@ -13,7 +13,11 @@ Each control cycle (``dt``, 500 Hz by default):
    actuators drive toward it (``τ = k_p (q_ref - q) + k_d (q̇_ref - q̇)``, clipped to the UR5's
    torques, gravity compensated);
 2. every gripper moves toward its command (closed while the agent's published status is
-   ``grasping`` or ``holding``, open otherwise) at ``FINGER_SPEED_MPS``; blocks held by a
+   ``grasping`` or ``holding``, open otherwise) at ``FINGER_SPEED_MPS``; it starts closing
+   ``GRIP_DELAY_FRACTION`` into the grasp dwell (0.2 s of 0.5 s: the tool has settled on the
+   block, which the jaws then centre) and opening as far into the release dwell, to
+   ``release_open_m`` (clear of the blocks in the next cells), then wide (``gripper_open_m``,
+   for the next pick) once the tool is ``WIDE_ABOVE_M`` above the table; blocks held by a
    simulated *human* are moved with the hand (people are not simulated physically); the hands'
    keypoints move their mocap spheres;
 3. ``mj_step`` (``dt / timestep_s`` times).
@@ -26,7 +30,8 @@ Every ``collision_check_period`` cycles (100 Hz) the world reads MuJoCo:
   moves with a gripper only while the pads' friction holds it.
 * **grasps**: a block is *gripped* by robot ``i`` when both of ``i``'s pads touch it. When an
   agent starts reporting ``holding = b`` the world records ``grasped`` (or ``grasp_missed`` if
-  ``b`` is not gripped); a gripped block that leaves the pads while the agent still holds it is
+  ``b`` is not gripped); a block the agent still holds while its closed gripper reads
+  narrower than a block by more than ``GRIPPER_EMPTY_MARGIN_M`` (the agent's own test) has
   ``slipped``; when the agent stops holding, the block is ``placed`` (in a cell) or ``dropped``.
 * **the gripper reading** each agent gets (:class:`dvmc.messages.GripperState`: jaw opening,
   grip force, commanded closed) on ``gripper/state/<id>`` — how the agent learns a block was
@@ -58,6 +63,7 @@ from typing import Any
 
 import numpy as np
 
+from dvmc.agent import GRIPPER_EMPTY_MARGIN_M
 from dvmc.errors import DvmcError
 from dvmc.messages import GripperState, Status
 from dvmc.sim.mujoco_model import LINK_NAMES as _LINKS
@@ -68,6 +74,8 @@ from dvmc.sim.world import CollisionEvent, World
 log = logging.getLogger(__name__)
 
 FINGER_SPEED_MPS = 0.1         # each jaw's closing/opening speed (a Robotiq 2F-85: 0.02-0.15)
+GRIP_DELAY_FRACTION = 0.4      # the jaws move this far into the grasp / release dwell
+WIDE_ABOVE_M = 0.05            # an open gripper opens wide once its tool is this high
 REST_TOLERANCE_M = 0.005       # a block rests on the table: centre within this of size/2
 VIDEO_FPS = 25
 VIDEO_SIZE = (640, 480)
@@ -134,17 +142,23 @@ class MujocoWorld(World):
         # ctrl = q_ref + (k_d / k_p) q̇_ref with q̇_ref = Δq_ref / dt (velocity feed-forward)
         self._kd_over_kp_dt = np.asarray(params.kd) / np.asarray(params.kp) / self.dt
         self._open_half = params.gripper_open_m / 2
+        self._release_q = (params.gripper_open_m - params.release_open_m) / 2
         # finger command: q = 0 open, q = open_half (+ 1 cm, so it squeezes) closed
         self._finger_cmd = {rid: 0.0 for rid in self.arms}
         self._finger_ref = {rid: 0.0 for rid in self.arms}
         assert list(self.drivers) == rids
         self._closed = {rid: False for rid in self.arms}
         self._status: dict[int, str] = {rid: "idle" for rid in self.arms}
+        self._status_since = {rid: 0.0 for rid in self.arms}
+        task = self.scenario.task
+        self._grip_delay = {Status.GRASPING.value: GRIP_DELAY_FRACTION * task.grasp_time_s,
+                            Status.RELEASING.value: GRIP_DELAY_FRACTION * task.release_time_s}
         self._agent_holding: dict[int, int] = {rid: -1 for rid in self.arms}
         self._gripped = np.full(self.layout.n_blocks, -1)  # robot whose pads hold the block
         self._human_held = np.full(self.layout.n_blocks, -1)
         self._off_table = np.zeros(self.layout.n_blocks, dtype=bool)
         self._lost: list[dict[str, Any]] = []
+        self._slipped: set[int] = set()
         self._all_finished_t: float | None = None
         self._contact_counts = {"robot_robot": 0, "robot_human": 0, "robot_table": 0}
         # geom classification arrays (for vectorised contact sorting)
@@ -269,6 +283,7 @@ class MujocoWorld(World):
         self._robot_holding()
         self._human_holding()
         self._publish_grippers()
+        self._square_grippers()
         self._separations(dt_check)
 
     def _end_reason(self) -> str:
@@ -316,13 +331,23 @@ class MujocoWorld(World):
                 drv = self.drivers[rid]
                 if isinstance(drv, RemoteDriver):
                     drv.state = msg
-                self._status[rid] = msg.status.value
+                st = msg.status.value
+                if st != self._status[rid]:
+                    self._status[rid] = st
+                    self._status_since[rid] = self.t
                 self._holding_changed(rid, msg.holding)
         for rid in self.arms:
-            closed = self._status[rid] in _CLOSED
-            if closed != self._closed[rid]:
+            st = self._status[rid]
+            closed = st in _CLOSED
+            if closed != self._closed[rid] and (
+                    self.t - self._status_since[rid] >= self._grip_delay.get(st, 0.0) - 1e-9):
                 self._closed[rid] = closed
-                self._finger_cmd[rid] = self._open_half + 0.01 if closed else -0.005
+                # closing: squeeze (aim 1 cm past the centre); opening: to the release width
+                self._finger_cmd[rid] = self._open_half + 0.01 if closed else self._release_q
+                self._fingers_moving = True
+            elif not closed and self._finger_cmd[rid] != 0.0 and (
+                    self._phys_points[rid][11][2] > self._table_z + WIDE_ABOVE_M):
+                self._finger_cmd[rid] = 0.0   # clear of the blocks: open wide for the next pick
                 self._fingers_moving = True
 
     def _holding_changed(self, rid: int, now: int) -> None:
@@ -418,11 +443,13 @@ class MujocoWorld(World):
                     log.warning("contact at t=%.3f s: %s / %s (%s)", self.t, pair[0], pair[1],
                                 what)
         self._in_contact = contacts
-        # a gripped block that left the pads while its robot still holds it: slipped
-        old = self._gripped_l
-        for b, r in enumerate(old):
-            if r >= 0 and gripped[b] != r and self._agent_holding.get(r, -1) == b \
-                    and self._closed.get(r, False):
+        # a block its robot still holds while the closed gripper is narrower than a block by
+        # more than GRIPPER_EMPTY_MARGIN_M (the agent's own test): slipped
+        for r, b in self._agent_holding.items():
+            if b < 0 or not self._closed[r] or b in self._slipped:
+                continue
+            if self.gripper_reading(r)[0] < self.layout.block_size - GRIPPER_EMPTY_MARGIN_M:
+                self._slipped.add(b)
                 info = {"block": b, "by": f"robot/{r}", "t": round(self.t, 3),
                         "pos": [round(float(x), 4) for x in d.xpos[self.wc.block_bodies[b]]]}
                 self._lost.append(info)
@@ -511,13 +538,29 @@ class MujocoWorld(World):
         d.qvel[dadr:dadr + 6] = 0.0
         self._mj.mj_forward(m, d)
 
+    def _square_grippers(self) -> None:
+        """Drive every gripper's yaw stage so its jaws stay square to the table's axes:
+        stage angle ``φ = ψ - k·90°`` with ``ψ`` the yaw of ``wrist_3``'s x axis and ``k`` the
+        alignment nearest to the jaws' present yaw (no flip in mid-grasp)."""
+        d = self.data
+        quarter = math.pi / 2
+        for h in self.wc.robots.values():
+            R = d.xmat[h.wrist_body]
+            psi = math.atan2(R[3], R[0])   # yaw of wrist_3's x axis (R row-major: R[1,0], R[0,0])
+            phi = float(d.qpos[h.yaw_qpos])
+            k = round((psi - phi) / quarter)
+            target = psi - k * quarter
+            if abs(target) > math.pi - 0.1:   # keep inside the stage's ±180°
+                target -= math.copysign(2 * quarter, target)
+            d.ctrl[h.yaw_actuator] = target
+
     def gripper_reading(self, rid: int) -> tuple[float, float]:
         """``(width [m], grip force [N])`` of robot ``rid``'s gripper."""
         h = self.wc.robots[rid]
         d = self.data
         a, b = d.qpos[h.finger_qpos].tolist()
-        fa, fb = d.actuator_force[h.finger_actuators].tolist()
-        return self.params.gripper_open_m - a - b, 0.5 * (abs(fa) + abs(fb))
+        return self.params.gripper_open_m - a - b, 0.5 * abs(float(
+            d.actuator_force[h.finger_actuators[0]]))
 
     def _publish_grippers(self) -> None:
         for rid in self.arms:
@@ -545,6 +588,25 @@ class MujocoWorld(World):
             self.t_below_sp += dt_check
 
 
+def _offscreen_gl() -> None:
+    """Make MuJoCo's renderer use an offscreen context (EGL, or OSMesa with MUJOCO_GL=osmesa).
+
+    MuJoCo picks its GL backend once, when ``mujoco`` is first imported, from ``MUJOCO_GL``
+    (:mod:`dvmc.sim.mujoco_model` sets ``egl`` if unset). If something imported ``mujoco`` before
+    that (so GLFW, which needs a display, was picked) and there is no display, switch the
+    renderer's context class to the offscreen one.
+    """
+    import importlib
+
+    from mujoco.rendering.classic import gl_context
+
+    chosen = getattr(gl_context, "_MUJOCO_GL", "")
+    want = os.environ.get("MUJOCO_GL", "egl").lower().strip()
+    if chosen in ("egl", "osmesa") or os.environ.get("DISPLAY") or want not in ("egl", "osmesa"):
+        return
+    gl_context.GLContext = importlib.import_module(f"mujoco.{want}").GLContext
+
+
 class _NoVideo:
     def __init__(self, note: str) -> None:
         self.note = note
@@ -570,6 +632,7 @@ class _VideoWriter:
         except ImportError as exc:
             return _NoVideo(f"no video: imageio-ffmpeg is not installed ({exc})")
         try:
+            _offscreen_gl()
             renderer = world._mj.Renderer(model, VIDEO_SIZE[1], VIDEO_SIZE[0])
         except Exception as exc:  # no OpenGL context (no EGL/OSMesa library, no device)
             msg = (f"no video: offscreen rendering is unavailable with MUJOCO_GL="

@@ -1,0 +1,250 @@
+"""The MuJoCo workcell (issue 13): model, contacts, full tasks, agreement with the kinematic
+world, a weak grasp, video, and the bad inputs of the new keys and flags.
+
+CPU budget: two full two-robot tasks in MuJoCo (scenarios A and B, ~53 s simulated each,
+≈ 5-10 s CPU each) and their two kinematic twins, shared by the tests through module fixtures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import mujoco
+import numpy as np
+import pytest
+from helpers import assert_config_error
+
+from dvmc.cli import main
+from dvmc.errors import ConfigError
+from dvmc.messages import GripperState
+from dvmc.sim import default_scenario, make_world, scenario_from_dict, summary_dict
+from dvmc.sim.mujoco_world import MujocoWorld
+from dvmc.sim.world import World
+
+#: completion times of the two worlds agree within this fraction (README, "The MuJoCo world")
+COMPLETION_MARGIN = 0.15
+
+
+def _mujoco(sc):
+    return dataclasses.replace(sc, world="mujoco")
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Scenario A and B, seed 0, two robots, in both worlds: {(scenario, world): (res, summary)}."""
+    out = {}
+    for scen in ("A", "B"):
+        sc = default_scenario(robots=2, scenario=scen, seed=0)
+        for world in ("kinematic", "mujoco"):
+            w = make_world(dataclasses.replace(sc, world=world))
+            res = w.run()
+            out[scen, world] = (w, res, summary_dict(res))
+    return out
+
+
+# ------------------------------------------------------------------------------ the model
+
+
+def test_mujoco_model_has_the_agents_kinematics_and_the_ur5_limits():
+    """Body points from MuJoCo's link frames equal Pinocchio's for random joint angles, and the
+    actuators carry the URDF's torque limits."""
+    w = MujocoWorld(default_scenario(robots=2, seed=0))
+    rng = np.random.default_rng(7)
+    m, d = w.model, w.data
+    for _ in range(5):
+        qs = {rid: rng.uniform(-2.5, 2.5, 6) for rid in w.arms}
+        for rid, q in qs.items():
+            d.qpos[w.wc.robots[rid].qpos] = q
+        mujoco.mj_kinematics(m, d)
+        w._update_physical_points()
+        for rid, q in qs.items():
+            model = w.models[rid]
+            ref = model.body_points(model.create_data(), q)
+            np.testing.assert_allclose(w._phys_points[rid], ref, atol=1e-9)
+    for rid, h in w.wc.robots.items():
+        limits = m.actuator_forcerange[h.actuators, 1]
+        np.testing.assert_allclose(limits, w.models[rid].model.effortLimit)
+        assert limits.tolist() == [150.0, 150.0, 150.0, 28.0, 28.0, 28.0]
+    assert len(w.wc.block_bodies) == 16
+    assert np.allclose(m.body_mass[w.wc.block_bodies], w.params.block_mass_kg)
+
+
+def test_contacts_from_mujoco_are_named_and_counted_by_kind():
+    """Arms put into each other and into the table, and a hand keypoint onto a link, give one
+    collision event per new contact, named like the kinematic world's, counted by kind."""
+    sc = scenario_from_dict({"robots": 2, "humans": 1, "world": "mujoco"})
+    w = MujocoWorld(sc)
+    m, d = w.model, w.data
+    # both tools to the same point above the grid centre: the grippers overlap
+    for rid in w.arms:
+        model = w.models[rid]
+        q = model.inverse_kinematics(np.array([0.0, 0.0, 0.12]), w.arms[rid].q)
+        d.qpos[w.wc.robots[rid].qpos] = q
+    mujoco.mj_forward(m, d)
+    w._read_contacts()
+    kinds = {e[3]["kind"] for e in w.events if e[2] == "collision"}
+    assert kinds == {"robot_robot"}
+    assert all(c.body_a.startswith("robot/1/") and c.body_b.startswith("robot/2/")
+               for c in w.collisions)
+    n = len(w.collisions)
+    w._read_contacts()  # the same contacts continuing: no new events
+    assert len(w.collisions) == n
+    # robot 1's tool 9 cm under the table top (its palm in the table), a hand on robot 2's
+    # forearm
+    model = w.models[1]
+    q = model.inverse_kinematics(np.array([-0.25, 0.0, -0.09]), w.arms[1].q)
+    d.qpos[w.wc.robots[1].qpos] = q
+    d.qpos[w.wc.robots[2].qpos] = w.arms[2].q
+    mujoco.mj_kinematics(m, d)
+    forearm = d.xpos[m.body("r2_forearm").id] + d.xmat[m.body("r2_forearm").id].reshape(3, 3) \
+        @ np.array([0.0, 0.0, 0.2])
+    d.mocap_pos[w.wc.hand_mocap[1]] = forearm
+    mujoco.mj_forward(m, d)
+    w._read_contacts()
+    counts = w.world_info()["contacts"]
+    assert counts["robot_table"] >= 1 and counts["robot_human"] >= 1 and counts["robot_robot"] >= 1
+    assert sum(counts.values()) == len(w.collisions)
+    names = {(c.body_a, c.body_b) for c in w.collisions}
+    assert any(b == "table" and a.startswith("robot/1/") for a, b in names)
+    assert any(b == "human/1/hand" and a.startswith("robot/2/") for a, b in names)
+
+
+# ------------------------------------------------------------------------------ full tasks
+
+
+@pytest.mark.parametrize("scen", ["A", "B"])
+def test_two_robots_place_all_blocks_in_mujoco(runs, scen):
+    """All 16 blocks end in their cells within 1 cm (MuJoCo body poses), no robot-robot
+    contact, no block knocked off the table, nothing lost."""
+    w, res, s = runs[scen, "mujoco"]
+    assert s["world"] == "mujoco"
+    assert not s["deadlocked"], s["deadlock_reason"]
+    assert s["blocks_placed"] == 16
+    # from MuJoCo's body poses, independently of the world's own bookkeeping
+    pos = w.data.xpos[w.wc.block_bodies]
+    centres = w.layout.cell_centers()
+    cells = w.layout.grid.cell_of(pos)
+    assert sorted(cells.tolist()) == list(range(16))
+    err = np.hypot(*(pos[:, :2] - centres[cells, :2]).T)
+    assert err.max() < 0.01, err
+    assert np.abs(pos[:, 2] - centres[cells, 2]).max() < 0.005
+    # the cell each block was claimed for is the cell it is in
+    for b, c in res.placements.items():
+        assert cells[b] == c
+    mj = s["mujoco"]
+    assert mj["contacts"]["robot_robot"] == 0
+    assert s["collisions"] == 0
+    assert mj["blocks_off_table"] == 0 and mj["blocks_lost"] == 0
+    kinds = [e[2] for e in res.events]
+    assert kinds.count("grasped") == 16 and kinds.count("placed") == 16
+    assert "grasp_missed" not in kinds and "slipped" not in kinds
+
+
+@pytest.mark.parametrize("scen", ["A", "B"])
+def test_kinematic_and_mujoco_worlds_agree(runs, scen):
+    """Same seed: same outcome (complete, no contact) and completion times within
+    COMPLETION_MARGIN of each other."""
+    _, _, k = runs[scen, "kinematic"]
+    _, _, m = runs[scen, "mujoco"]
+    assert k["world"] == "kinematic"
+    for s in (k, m):
+        assert not s["deadlocked"] and s["blocks_placed"] == 16 and s["collisions"] == 0
+    tk, tm = k["completion_time_s"], m["completion_time_s"]
+    assert abs(tm - tk) <= COMPLETION_MARGIN * tk, (tk, tm)
+
+
+def test_weak_grasp_is_noticed_and_the_run_ends_with_the_reason():
+    """Pads of friction 0.005 cannot lift a 30 g block with 20 N: the block slips, the agent
+    notices from its gripper reading (closed, narrower than a block), gives the block up, and
+    the run ends with the reason (not at the time cap)."""
+    sc = scenario_from_dict({
+        "robots": 1, "world": "mujoco", "seed": 3,
+        "robot": [{"id": 1, "blocks": [13, 14], "cells": [5, 6]}],
+        "mujoco": {"finger_friction": 0.005}, "run": {"max_time_s": 60.0}})
+    w = make_world(sc)
+    res = w.run()
+    s = summary_dict(res)
+    assert s["deadlocked"] and s["blocks_placed"] == 0
+    assert "lost from the gripper" in s["deadlock_reason"] and "block 13" in s["deadlock_reason"]
+    assert res.t_end < 30.0  # ended by the reason, not by the 60 s cap
+    lost = [e for e in res.events if e[2] == "agent_block_lost"]
+    assert [e[3]["block"] for e in lost] == [13, 14]
+    assert all(e[3]["width_m"] < 0.03 - 0.01 for e in lost)
+    assert s["mujoco"]["blocks_lost"] == 2
+    # the blocks stay where physics put them: on the table, not in a cell
+    assert (w.block_cell < 0).all()
+    assert s["mujoco"]["blocks_off_table"] == 0
+    # and the agent knew it from a gripper reading
+    agent = w.agents[1]
+    assert isinstance(agent.gripper, GripperState) and not agent.gripper.closed
+
+
+def test_a_firm_grasp_keeps_the_block_for_the_same_task():
+    """The same two-block task with the default pads places both blocks: the weak-grasp result
+    above comes from the friction, not from the task. (Completion counts all 16 blocks, so this
+    two-block run ends at its time cap.)"""
+    sc = scenario_from_dict({
+        "robots": 1, "world": "mujoco", "seed": 3,
+        "robot": [{"id": 1, "blocks": [13, 14], "cells": [5, 6]}], "run": {"max_time_s": 10.0}})
+    res = make_world(sc).run()
+    s = summary_dict(res)
+    assert s["blocks_placed"] == 2 and s["mujoco"]["blocks_lost"] == 0
+    assert res.placements == {13: 5, 14: 6}
+    assert s["mujoco"]["placement_error_max_m"] < 0.01
+
+
+# ------------------------------------------------------------------------------ user view
+
+
+def test_run_with_video_writes_an_mp4(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["run", "--world", "mujoco", "--video", "--max-time", "1.0", "--no-figures",
+               "--out", str(out)])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["world"] == "mujoco"
+    video = out / "workcell.mp4"
+    assert video.is_file(), s["mujoco"]["video"]
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(video))
+    meta = next(reader)
+    frames = [np.frombuffer(f, np.uint8) for f in reader]
+    assert meta["size"] == (640, 480) and len(frames) >= 20
+    assert frames[-1].std() > 10  # a picture, not a blank frame
+    assert "frames" in s["mujoco"]["video"]
+    assert "video: workcell.mp4" in capsys.readouterr().out
+
+
+def test_bad_world_inputs_are_refused_with_the_field(tmp_path, capsys):
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict({"world": "bullet"})
+    assert_config_error(exc, "world", "bullet")
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict({"mujoco": {"finger_friction": -1.0}})
+    assert_config_error(exc, "mujoco.finger_friction", "-1.0")
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict({"mujoco": {"grip": 3}})
+    assert exc.value.field == "mujoco"
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict({"mujoco": {"timestep_s": 0.0015}})
+    assert_config_error(exc, "mujoco.timestep_s", "0.0015")
+    # the CLI: one line, exit status 2
+    assert main(["run", "--video", "--max-time", "0.1", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dvmc: error: --video") and "mujoco" in err
+    toml = tmp_path / "bad.toml"
+    toml.write_text('world = "mujoco"\n[mujoco]\ncondim = 5\n')
+    assert main(["run", str(toml), "--out", str(tmp_path)]) == 2
+    assert "mujoco.condim" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as sysexit:
+        main(["run", "--world", "bullet"])
+    assert sysexit.value.code == 2
+
+
+def test_scenario_world_key_and_the_flag_override():
+    sc = scenario_from_dict({"world": "mujoco", "mujoco": {"finger_friction": 0.8}})
+    assert sc.world == "mujoco" and sc.mujoco.finger_friction == 0.8
+    assert isinstance(make_world(sc, world="kinematic"), World)
+    assert not isinstance(make_world(sc, world="kinematic"), MujocoWorld)
