@@ -17,7 +17,9 @@ actuator of stiffness ``finger_kp`` whose force limit makes each jaw press with 
 ``gripper_open_m`` approaching a pick (6 cm for a 3 cm block: 1.5 cm each side for the tool's
 lateral swing on the way down, up to 2 cm with the paper's goal speeds; the ring's blocks are
 7 cm apart) and to ``release_open_m`` after a release (4 cm: the 6 mm jaws then stay 2.6 cm from
-the tool, clear of a block in the next cell, 4.5 cm away), opening wide again above the blocks. A block is carried only by the friction of the finger pads: the pads have geom
+the tool, clear of a block in the next cell, 4.5 cm away), opening wide again above the blocks.
+
+A block is carried only by the friction of the finger pads: the pads have geom
 ``priority`` 1, so a finger-block contact uses the pads' ``finger_friction`` (sliding, torsional,
 rolling), ``condim`` and ``solref``; with ``finger_force_n = 20`` N and friction 1.0 the grip holds
 2·20·1.0 = 40 N against a 0.3 N block weight. ``finger_friction = 0.005`` is a deliberately weak
