@@ -83,13 +83,12 @@ def test_contacts_from_mujoco_are_named_and_counted_by_kind():
         d.qpos[w.wc.robots[rid].qpos] = q
     mujoco.mj_forward(m, d)
     w._read_contacts()
-    kinds = {e[3]["kind"] for e in w.events if e[2] == "collision"}
-    assert kinds == {"robot_robot"}
-    assert all(c.body_a.startswith("robot/1/") and c.body_b.startswith("robot/2/")
-               for c in w.collisions)
-    n = len(w.collisions)
-    w._read_contacts()  # the same contacts continuing: no new events
-    assert len(w.collisions) == n
+    assert {c.kind for c in w.mj_contacts} == {"robot_robot"}
+    assert all(c.a.startswith("robot/1/") and c.b.startswith("robot/2/") and c.gap_m < 0
+               for c in w.mj_contacts)
+    n = len(w.mj_contacts)
+    w._read_contacts()  # the same contacts continuing: no new onsets
+    assert len(w.mj_contacts) == n
     # robot 1's tool 9 cm under the table top (its palm in the table), a hand on robot 2's
     # forearm
     model = w.models[1]
@@ -102,10 +101,9 @@ def test_contacts_from_mujoco_are_named_and_counted_by_kind():
     d.mocap_pos[w.wc.hand_mocap[1]] = forearm
     mujoco.mj_forward(m, d)
     w._read_contacts()
-    counts = w.world_info()["contacts"]
-    assert counts["robot_table"] >= 1 and counts["robot_human"] >= 1 and counts["robot_robot"] >= 1
-    assert sum(counts.values()) == len(w.collisions)
-    names = {(c.body_a, c.body_b) for c in w.collisions}
+    kinds = [c.kind for c in w.mj_contacts]
+    assert kinds.count("robot_table") >= 1 and kinds.count("robot_human") >= 1
+    names = {(c.a, c.b) for c in w.mj_contacts}
     assert any(b == "table" and a.startswith("robot/1/") for a, b in names)
     assert any(b == "human/1/hand" and a.startswith("robot/2/") for a, b in names)
 
@@ -133,7 +131,7 @@ def test_two_robots_place_all_blocks_in_mujoco(runs, scen):
     for b, c in res.placements.items():
         assert cells[b] == c
     mj = s["mujoco"]
-    assert mj["contacts"]["robot_robot"] == 0
+    assert s["contacts"]["robot_robot"] == 0
     assert s["collisions"] == 0
     assert mj["blocks_off_table"] == 0 and mj["blocks_lost"] == 0
     kinds = [e[2] for e in res.events]

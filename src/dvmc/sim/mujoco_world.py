@@ -39,10 +39,13 @@ Every ``collision_check_period`` cycles (100 Hz) the world reads MuJoCo:
 * **contacts** from MuJoCo's contact list, named like the kinematic world's
   (``robot/1/upper_arm``, ``robot/2/pad_l``, ``table``, ``human/1/hand``): robot-robot (any two
   geoms of different robots), robot-table (every robot geom but the fingers, which grasp on the
-  table), robot-human. A contact that starts is one collision event.
-* **separations** from the body points (computed with Pinocchio from MuJoCo's joint angles, the
-  same 12 points the kinematic world uses): ``d_min_rr`` (tool to tool), ``d_min_rh`` (tool to
-  visible keypoints), ``t_below_sp``.
+  table), robot-human. A contact that starts is one collision event (the loop turns the
+  onsets of :meth:`MujocoWorld.safety` into ``collision`` events and ``collisions``).
+* **body points** of every arm from MuJoCo's link frames (the same 12 points the agents and the
+  kinematic world use), recorded in the body series: every distance figure of the summary
+  (``d_min_rr_m``, ``d_min_rr_body_m``, ``d_min_rh_m``, ``t_below_sp_s``, ...) is
+  :func:`dvmc.metrics.body_safety` of them, as in the kinematic world; only the contacts
+  (``contacts``, ``collisions``) come from MuJoCo instead of the capsule model.
 
 A block pushed off the table (its centre outside the table top or below it) is reported
 (``block_off_table``). The run ends like the kinematic one (complete + 1 s, no progress, time
@@ -55,6 +58,7 @@ video and ``world_info()["video"]`` says why.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -66,10 +70,11 @@ import numpy as np
 from dvmc.agent import GRIPPER_EMPTY_MARGIN_M
 from dvmc.errors import DvmcError
 from dvmc.messages import GripperState, Status
+from dvmc.metrics import BodySafety, Contact
 from dvmc.sim.mujoco_model import LINK_NAMES as _LINKS
 from dvmc.sim.mujoco_model import TABLE_HALF
 from dvmc.sim.mujoco_params import MujocoParams
-from dvmc.sim.world import CollisionEvent, World
+from dvmc.sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -159,6 +164,8 @@ class MujocoWorld(World):
         self._off_table = np.zeros(self.layout.n_blocks, dtype=bool)
         self._lost: list[dict[str, Any]] = []
         self._slipped: set[int] = set()
+        self.mj_contacts: list[Contact] = []   # contact onsets from MuJoCo's contact list
+        self._in_contact: set[tuple[str, str]] = set()
         self._all_finished_t: float | None = None
         self._contact_counts = {"robot_robot": 0, "robot_human": 0, "robot_table": 0}
         # geom classification arrays (for vectorised contact sorting)
@@ -284,7 +291,6 @@ class MujocoWorld(World):
         self._human_holding()
         self._publish_grippers()
         self._square_grippers()
-        self._separations(dt_check)
 
     def _end_reason(self) -> str:
         agents = self.agents
@@ -302,6 +308,12 @@ class MujocoWorld(World):
         return (f"every robot finished with {self.n_placed}/{self.layout.n_blocks} blocks "
                 f"in cells; lost from the gripper: {lost}")
 
+    def safety(self, series: dict[str, np.ndarray]) -> BodySafety:
+        """Distances and T_<Sp from the recorded body series (the kinematic world's functions,
+        :func:`dvmc.sim.world.safety_of_series`); contacts from MuJoCo's contact list."""
+        base = super().safety(series)
+        return dataclasses.replace(base, contacts=tuple(self.mj_contacts))
+
     def world_info(self) -> dict[str, Any]:
         if self._video is not None:
             self._video_note = self._video.close()
@@ -316,7 +328,6 @@ class MujocoWorld(World):
             "blocks_lost": len(self._lost), "lost": self._lost,
             "blocks_off_table": int(self._off_table.sum()),
             "placement_error_max_m": round(float(err.max()), 6) if err.size else None,
-            "contacts": dict(self._contact_counts),
             "video": self._video_note,
         }
 
@@ -432,16 +443,11 @@ class MujocoWorld(World):
                 else:
                     continue
                 contacts.add(pair)
-                if pair not in self._in_contact:
+                if pair not in self._in_contact:  # an onset (not the same one continuing)
                     self._in_contact.add(pair)
                     self._contact_counts[what] += 1
-                    gap = float(d.contact.dist[c])
-                    self.collisions.append(CollisionEvent(self.t, pair[0], pair[1], gap))
-                    self.events.append((self.t, "world", "collision",
-                                        {"a": pair[0], "b": pair[1], "gap_m": gap,
-                                         "kind": what}))
-                    log.warning("contact at t=%.3f s: %s / %s (%s)", self.t, pair[0], pair[1],
-                                what)
+                    self.mj_contacts.append(Contact(self.t, what, pair[0], pair[1],
+                                                    float(d.contact.dist[c])))
         self._in_contact = contacts
         # a block its robot still holds while the closed gripper is narrower than a block by
         # more than GRIPPER_EMPTY_MARGIN_M (the agent's own test): slipped
@@ -567,25 +573,6 @@ class MujocoWorld(World):
             w, f = self.gripper_reading(rid)
             self._world_ep.publish(self._gripper_topic[rid],
                                    GripperState(rid, self.t, max(w, 0.0), f, self._closed[rid]))
-
-    def _separations(self, dt_check: float) -> None:
-        """Tool-to-tool and tool-to-hand distances, time below S_p (as the kinematic world)."""
-        ids = list(self._phys_points)
-        tools = np.array([self._phys_points[i][11] for i in ids])
-        if len(ids) > 1:
-            dd = np.linalg.norm(tools[:, None, :] - tools[None, :, :], axis=-1)
-            dd[np.diag_indices(len(ids))] = np.inf
-            self.d_min_rr = min(self.d_min_rr, float(dd.min()))
-        below = False
-        for h in self.humans.values():
-            if not h.visible:
-                continue
-            kp = np.asarray(h.keypoints, dtype=float)
-            dk = np.linalg.norm(kp[None, :, :] - tools[:, None, :], axis=-1).min()
-            self.d_min_rh = min(self.d_min_rh, float(dk))
-            below = below or dk < self.s_p
-        if below:
-            self.t_below_sp += dt_check
 
 
 def _offscreen_gl() -> None:
