@@ -224,7 +224,7 @@ def test_bad_world_inputs_are_refused_with_the_field(tmp_path, capsys):
     assert_config_error(exc, "mujoco.finger_friction", "-1.0")
     with pytest.raises(ConfigError) as exc:
         scenario_from_dict({"mujoco": {"grip": 3}})
-    assert exc.value.field == "mujoco"
+    assert exc.value.field == "mujoco.grip"
     with pytest.raises(ConfigError) as exc:
         scenario_from_dict({"mujoco": {"timestep_s": 0.0015}})
     assert_config_error(exc, "mujoco.timestep_s", "0.0015")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -124,9 +125,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     _figures(out)
     plots.animate_top_view(out)
+    _demo_mujoco(args.seed, out / "mujoco")
     page = report.build_report(out)
     print(f"outputs written to {out}/  —  open {page}")
     return 0
+
+
+def _demo_mujoco(seed: int, out: Path, horizon_s: float = 12.0) -> None:
+    """The physical world on the demo page: the same two-robot task in MuJoCo for its first
+    ``horizon_s`` simulated seconds, rendered offscreen into ``out/workcell.mp4``."""
+    from dvmc.sim import default_scenario, make_world, write_outputs
+
+    sc = default_scenario(robots=2, scenario="A", seed=seed, max_time_s=horizon_s)
+    sc = replace(sc, world="mujoco")
+    print(f"MuJoCo world: the first {horizon_s:g} s of the same task, rendered offscreen")
+    world = make_world(sc, video=out / "workcell.mp4", video_fps=20, video_size=(512, 384))
+    res = world.run()
+    write_outputs(res, out)
+    print(f"  {res.blocks_placed} blocks placed by t = {res.t_end:.1f} s; video: "
+          f"{res.world_info.get('video')}")
 
 
 def cmd_report(args: argparse.Namespace) -> int:

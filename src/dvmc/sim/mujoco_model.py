@@ -47,7 +47,8 @@ TABLE_HALF = (0.8, 0.8, 0.02)
 FINGER_HALF = (0.003, 0.03, 0.012)   # jaw half-thickness (across), half-length along the tool,
 #                                     half-width
 PALM_HALF = (0.045, 0.015, 0.02)    # along wrist_3 x (the closing axis), y (the tool axis), z
-FINGER_TIP_BELOW_TCP = 0.012         # pads end this far beyond the tool centre point
+FINGER_TIP_BELOW_TCP = 0.006         # pads end this far beyond the tool centre point (clear of the
+#                                      table when the tool settles a few mm low on a block)
 FINGER_MASS = 0.05
 HAND_RADIUS = 0.01
 _LINK_RGBA = {1: (0.55, 0.65, 0.8, 1), 2: (0.85, 0.85, 0.88, 1), 3: (0.85, 0.85, 0.88, 1),

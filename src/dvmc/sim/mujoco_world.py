@@ -102,8 +102,11 @@ class MujocoWorld(World):
 
     def __init__(self, scenario, *, bus=None, remote_agents: bool = False,
                  video: str | Path | None = None,
-                 params: MujocoParams | None = None) -> None:
+                 params: MujocoParams | None = None, video_fps: int = VIDEO_FPS,
+                 video_size: tuple[int, int] = VIDEO_SIZE) -> None:
         super().__init__(scenario, bus=bus, remote_agents=remote_agents)
+        self._video_fps, self._video_size = int(video_fps), (int(video_size[0]),
+                                                              int(video_size[1]))
         self._init_mujoco(params if params is not None
                           else getattr(scenario, "mujoco", None) or MujocoParams(), video)
 
@@ -602,12 +605,14 @@ class _NoVideo:
 class _VideoWriter:
     """Offscreen frames from the ``workcell`` camera into an MP4 (imageio-ffmpeg's ffmpeg)."""
 
-    def __init__(self, model, path: Path, renderer, writer) -> None:
+    def __init__(self, model, path: Path, renderer, writer, fps: int,
+                 size: tuple[int, int]) -> None:
         self.model = model
         self.path = path
         self.renderer = renderer
         self.writer = writer
-        self.period = 1.0 / VIDEO_FPS
+        self.fps, self.size = fps, size
+        self.period = 1.0 / fps
         self.t_next = 0.0
         self.frames = 0
 
@@ -620,19 +625,19 @@ class _VideoWriter:
             return _NoVideo(f"no video: imageio-ffmpeg is not installed ({exc})")
         try:
             _offscreen_gl()
-            renderer = world._mj.Renderer(model, VIDEO_SIZE[1], VIDEO_SIZE[0])
+            renderer = world._mj.Renderer(model, world._video_size[1], world._video_size[0])
         except Exception as exc:  # no OpenGL context (no EGL/OSMesa library, no device)
             msg = (f"no video: offscreen rendering is unavailable with MUJOCO_GL="
                    f"{os.environ.get('MUJOCO_GL')} ({type(exc).__name__}: {exc})")
             log.warning(msg)
             return _NoVideo(msg)
         path.parent.mkdir(parents=True, exist_ok=True)
-        writer = imageio_ffmpeg.write_frames(str(path), VIDEO_SIZE, fps=VIDEO_FPS,
+        writer = imageio_ffmpeg.write_frames(str(path), world._video_size, fps=world._video_fps,
                                              codec="libx264", pix_fmt_out="yuv420p",
                                              macro_block_size=16, quality=6,
                                              ffmpeg_log_level="error")
         writer.send(None)
-        return cls(model, path, renderer, writer)
+        return cls(model, path, renderer, writer, world._video_fps, world._video_size)
 
     def maybe_frame(self, t: float, data) -> None:
         if t + 1e-9 < self.t_next:
@@ -645,5 +650,5 @@ class _VideoWriter:
     def close(self) -> str:
         self.writer.close()
         self.renderer.close()
-        return f"{self.path.name}: {self.frames} frames at {VIDEO_FPS} fps ({VIDEO_SIZE[0]}x" \
-               f"{VIDEO_SIZE[1]}, camera 'workcell')"
+        return (f"{self.path.name}: {self.frames} frames at {self.fps} fps ({self.size[0]}x"
+                f"{self.size[1]}, camera 'workcell')")
