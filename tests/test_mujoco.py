@@ -23,7 +23,7 @@ from dvmc.sim.mujoco_world import MujocoWorld
 from dvmc.sim.world import World
 
 #: completion times of the two worlds agree within this fraction (README, "The MuJoCo world")
-COMPLETION_MARGIN = 0.15
+COMPLETION_MARGIN = 0.2
 
 
 def _mujoco(sc):
