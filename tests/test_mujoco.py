@@ -236,9 +236,11 @@ def test_bad_world_inputs_are_refused_with_the_field(tmp_path, capsys):
     toml.write_text('world = "mujoco"\n[mujoco]\ncondim = 5\n')
     assert main(["run", str(toml), "--out", str(tmp_path)]) == 2
     assert "mujoco.condim" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as sysexit:
-        main(["run", "--world", "bullet"])
-    assert sysexit.value.code == 2
+    try:
+        rc = main(["run", "--world", "bullet"])
+    except SystemExit as exc:  # argparse's own exit
+        rc = exc.code
+    assert rc == 2
 
 
 def test_scenario_world_key_and_the_flag_override():
