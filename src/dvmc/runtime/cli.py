@@ -44,6 +44,8 @@ def _zenoh_args(p: argparse.ArgumentParser, *, world: bool) -> None:
     g.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
     g.add_argument("--run-id", default="default", help="key chunk isolating this run")
     g.add_argument("--key-prefix", default="dvmc")
+    g.add_argument("--tls", default=None, metavar="DIR",
+                   help="Zenoh over TLS with access control: a `dvmc certs` folder")
 
 
 def _runtime_args(p: argparse.ArgumentParser) -> None:
@@ -108,6 +110,8 @@ def add_runtime_commands(sub: Any) -> None:
     ln.add_argument("--router", default=None, help="a zenohd router endpoint")
     ln.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
     ln.add_argument("--run-id", default=None, help="default: a fresh unique id")
+    ln.add_argument("--tls", default=None, metavar="DIR",
+                    help="Zenoh over TLS with access control: a `dvmc certs` folder")
     ln.add_argument("--hardware", default=None, metavar="HARDWARE.toml",
                     help="run the agents on real UR arms ([[arm]] robot, host): one bridge "
                          "per arm replaces the world (docs/hardware.md)")
@@ -132,13 +136,24 @@ def scenario_from_args(args: argparse.Namespace):
     )
 
 
-def _zcfg(args: argparse.Namespace, *, world: bool):
+def security_from_args(args: argparse.Namespace, name: str, robots):
+    """The TLS identity ``name`` of the ``--tls`` folder and the run's access control."""
+    if getattr(args, "tls", None) is None:
+        return None
+    from dvmc.transport.tls import Security, TlsIdentity
+
+    return Security(TlsIdentity.from_dir(args.tls, name), tuple(robots),
+                    namespace=f"{getattr(args, 'key_prefix', 'dvmc')}/*")
+
+
+def _zcfg(args: argparse.Namespace, *, world: bool, name: str = "world", robots=()):
     from dvmc.runtime.common import zenoh_config
 
     listen = (args.listen or None) if world else None
     return zenoh_config(run_id=args.run_id, listen=listen, connect=args.connect,
                         router=args.router, mode=args.zenoh_mode, key_prefix=args.key_prefix,
-                        lockstep=args.mode == "lockstep")
+                        lockstep=args.mode == "lockstep",
+                        security=security_from_args(args, name, robots))
 
 
 def _faults(args: argparse.Namespace, seed: int):
@@ -189,7 +204,10 @@ def cmd_agent(args: argparse.Namespace) -> int:
         raise ConfigError("--connect", args.connect, "is required (the world's endpoint)")
     opts = RuntimeOptions(mode=args.mode, startup_timeout_s=args.startup_timeout,
                           world_timeout_s=args.world_timeout)
-    return run_agent(sc, args.robot, _zcfg(args, world=False), options=opts,
+    from dvmc.transport.tls import robot_name
+
+    zc = _zcfg(args, world=False, name=robot_name(args.robot), robots=[s.id for s in sc.robots])
+    return run_agent(sc, args.robot, zc, options=opts,
                      faults=_faults(args, sc.seed), out_dir=Path(args.out),
                      exit_with_parent=args.exit_with_parent, late=args.late)
 
@@ -201,7 +219,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     opts = RuntimeOptions(mode=args.mode, startup_timeout_s=args.startup_timeout,
                           cycle_timeout_s=args.cycle_timeout_ms / 1e3)
-    summary = run_world(sc, _zcfg(args, world=True), options=opts,
+    zc = _zcfg(args, world=True, robots=[s.id for s in sc.robots])
+    summary = run_world(sc, zc, options=opts,
                         faults=_faults(args, sc.seed), out_dir=Path(args.out), late=args.late,
                         exit_with_parent=args.exit_with_parent,
                         observers=("launch",) if args.await_launcher else ())
@@ -230,7 +249,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
         kill=_pairs(args.kill_agent, args.kill_at, "kill"),
         join=_pairs(args.join_agent, args.join_at, "join"), timeout_s=args.timeout,
         listen=args.listen, router=args.router, zenoh_mode=args.zenoh_mode, run_id=args.run_id,
-        cycle_timeout_ms=args.cycle_timeout_ms,
+        cycle_timeout_ms=args.cycle_timeout_ms, tls=args.tls,
     )
     out = Path(args.out)
     print(f"dvmc launch: world + {sc.n_robots - len(opts.join)} agent process(es), scenario "

@@ -159,7 +159,7 @@ class RuntimeOptions:
 def zenoh_config(
     *, run_id: str, listen: Sequence[str] | None = None, connect: Sequence[str] = (),
     router: str | None = None, mode: str = "peer", key_prefix: str = "dvmc",
-    lockstep: bool = True,
+    lockstep: bool = True, security: Any = None,
 ) -> ZenohConfig:
     """The runtime's Zenoh configuration: peer on loopback, multicast scouting off, explicit
     endpoints, the runtime's control topics lossless.
@@ -167,10 +167,15 @@ def zenoh_config(
     In lockstep the clock and the arm streams are lossless too (a lost tick or target would
     cost a cycle timeout; the world waits for them anyway); in real time they use ``DROP``
     (the next sample supersedes a lost one, and a publisher never blocks).
+
+    ``security`` (:class:`dvmc.transport.tls.Security`): TLS and access control; the default
+    listen endpoint is then ``tls/127.0.0.1:0``.
     """
-    kw: dict[str, Any] = {}
+    kw: dict[str, Any] = {"security": security}
     if listen is not None:
         kw["listen"] = tuple(listen)
+    elif security is not None:
+        kw["listen"] = ("tls/127.0.0.1:0",)
     if mode == "client":
         kw["listen"] = ()
     return ZenohConfig(mode=mode, connect=tuple(connect), router=router, key_prefix=key_prefix,
@@ -183,7 +188,7 @@ def resolve_listen_endpoint(endpoint: str) -> str:
     """``endpoint`` with a ``tcp/127.0.0.1:0`` (loopback, port 0) replaced by a port free now,
     so that it can be handed to other processes before the listener opens; else unchanged."""
     ZenohConfig(listen=(endpoint,))  # validates the endpoint
-    m = re.fullmatch(r"(tcp|udp)/(127\.\d+\.\d+\.\d+|localhost):0", endpoint)
+    m = re.fullmatch(r"(tcp|udp|tls)/(127\.\d+\.\d+\.\d+|localhost):0", endpoint)
     if m is None:
         return endpoint
     kind = socket.SOCK_DGRAM if m[1] == "udp" else socket.SOCK_STREAM
@@ -202,7 +207,7 @@ def wait_until_listening(endpoints: Sequence[str], timeout_s: float) -> bool:
     """
     deadline = time.monotonic() + timeout_s
     for ep in endpoints:
-        m = re.fullmatch(r"tcp/(\[[0-9A-Fa-f:.]+\]|[^\[\]:/]+):(\d+)", ep)
+        m = re.fullmatch(r"(?:tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[^\[\]:/]+):(\d+)", ep)
         if m is None:
             continue
         host, port = m[1].strip("[]"), int(m[2])

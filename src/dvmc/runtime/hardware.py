@@ -146,7 +146,7 @@ def _last_error(p: _Proc) -> str:
 def launch_hardware(
     scenario: Scenario, scen_argv: Sequence[str], hw: HardwareConfig, out_dir: str | Path, *,
     timeout_s: float = 1800.0, listen: str = "tcp/127.0.0.1:0", run_id: str | None = None,
-    echo: bool = True,
+    echo: bool = True, tls: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run ``scenario`` on the arms of ``hw`` (see the module docstring); returns the summary
     (also ``out_dir/summary.json``). Raises :class:`HardwareError` when an arm cannot be
@@ -160,10 +160,19 @@ def launch_hardware(
     for old in (out / "runtime").glob("arm_*.json"):
         old.unlink()
     run_id = run_id or f"hw-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    security = None
+    common = ["--run-id", run_id, "--out", str(out), "--exit-with-parent"]
+    if tls is not None:
+        from dvmc.transport.tls import Security, TlsIdentity
+
+        security = Security(TlsIdentity.from_dir(tls, "world"),
+                            tuple(s.id for s in scenario.robots))
+        common += ["--tls", str(Path(tls).resolve())]
+        if listen.startswith("tcp/"):
+            listen = "tls/" + listen.removeprefix("tcp/")
     listen = resolve_listen_endpoint(listen)
     epoch = time.time()
     py = [sys.executable, "-m", "dvmc.cli", "-v"]
-    common = ["--run-id", run_id, "--out", str(out), "--exit-with-parent"]
     say = print if echo else (lambda *a, **k: None)
     procs: list[_Proc] = []
     bridges: dict[int, _Proc] = {}
@@ -184,7 +193,7 @@ def launch_hardware(
     signal.signal(signal.SIGTERM, _on_term)
     try:
         tr = ZenohTransport("world", zenoh_config(run_id=run_id, listen=[listen],
-                                                  lockstep=False))
+                                                  lockstep=False, security=security))
         claims = tr.subscribe(Claim.TOPIC)
         states = tr.subscribe(RobotState.TOPIC, queue_maxlen=256)
         fault_sub = tr.subscribe(FAULT_TOPIC)

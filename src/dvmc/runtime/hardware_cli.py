@@ -49,9 +49,37 @@ def add_hardware_commands(sub: Any, scenario_args: Any) -> None:
     b.add_argument("--epoch", type=float, default=None,
                    help="the run's time origin (unix time; default: now)")
     b.add_argument("--out", default="results/hardware")
+    b.add_argument("--tls", default=None, metavar="DIR",
+                   help="Zenoh over TLS with access control: a `dvmc certs` folder")
     b.add_argument("--max-cycles", type=int, default=None, help=argparse.SUPPRESS)
     b.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bridge)
+
+    c = sub.add_parser("certs", help="a CA and one TLS certificate per participant of a run "
+                                     "(Zenoh over TLS with access control, --tls DIR)")
+    c.add_argument("--out", required=True, help="folder to write ca.pem/ca.key and NAME.pem/.key")
+    c.add_argument("--robots", type=int, default=2, help="robots 1..N (default 2)")
+    c.add_argument("--perception", type=int, default=1, help="perception processes (default 1)")
+    c.add_argument("--hosts", default="127.0.0.1,localhost",
+                   help="comma-separated names/addresses the sessions listen on (SAN)")
+    c.add_argument("--days", type=int, default=365)
+    c.add_argument("--ca", default=None, help="reuse the CA of this folder (ca.pem, ca.key)")
+    c.set_defaults(func=cmd_certs)
+
+
+def cmd_certs(args: argparse.Namespace) -> int:
+    from dvmc.transport.tls import make_certificates, participant_names
+
+    if args.robots < 1:
+        raise ConfigError("--robots", args.robots, "must be >= 1")
+    if args.perception < 0:
+        raise ConfigError("--perception", args.perception, "must be >= 0")
+    names = participant_names(range(1, args.robots + 1), args.perception)
+    hosts = [h.strip() for h in args.hosts.split(",") if h.strip()]
+    files = make_certificates(args.out, names, hosts=hosts, days=args.days, ca_dir=args.ca)
+    print(f"wrote {len(files)} files to {args.out}/: CA + {', '.join(names)}")
+    print("give each machine ca.pem and only its own NAME.pem/NAME.key; keep ca.key offline")
+    return 0
 
 
 def cmd_fake_ur(args: argparse.Namespace) -> int:
@@ -91,8 +119,14 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     if not isinstance(servo_d, dict):
         raise ConfigError("--servo-json", args.servo_json, "must be a JSON object")
     servo = ServoConfig.from_mapping(servo_d, "servo")
-    zcfg = zenoh_config(run_id=args.run_id, listen=["tcp/127.0.0.1:0"], connect=args.connect,
-                        key_prefix=args.key_prefix, lockstep=False)
+    from dvmc.runtime.cli import security_from_args
+    from dvmc.transport.tls import arm_name
+
+    security = security_from_args(args, arm_name(args.robot), [args.robot])
+    proto = "tcp" if security is None else "tls"
+    zcfg = zenoh_config(run_id=args.run_id, listen=[f"{proto}/127.0.0.1:0"],
+                        connect=args.connect, key_prefix=args.key_prefix, lockstep=False,
+                        security=security)
     return ArmBridge(args.robot, host, zcfg, servo=servo, epoch=args.epoch,
                      out_dir=Path(args.out), exit_with_parent=args.exit_with_parent,
                      max_cycles=args.max_cycles).run()
@@ -108,7 +142,7 @@ def cmd_launch_hardware(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     out = Path(args.out)
     summary = launch_hardware(sc, scenario_argv(args), hw, out, timeout_s=args.timeout,
-                              listen=args.listen, run_id=args.run_id)
+                              listen=args.listen, run_id=args.run_id, tls=args.tls)
     print(f"run finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed"
           f" ({summary['stop_reason']})")
     for f in summary["faults"]:

@@ -70,6 +70,7 @@ class LaunchOptions:
     cycle_timeout_ms: float | None = None
     verbose_children: bool = True
     echo: bool = True          # print progress lines
+    tls: str | None = None     # a `dvmc certs` folder: TLS + access control (transport.tls)
 
 
 @dataclass
@@ -208,6 +209,15 @@ def launch(
               "--zenoh-mode", opts.zenoh_mode, "--exit-with-parent"]
     if opts.router:
         common += ["--router", opts.router]
+    security = None
+    if opts.tls is not None:
+        from dvmc.transport.tls import Security, TlsIdentity
+
+        common += ["--tls", str(Path(opts.tls).resolve())]
+        security = Security(TlsIdentity.from_dir(opts.tls, "launch"),
+                            tuple(s.id for s in scenario.robots))
+        if listen.startswith("tcp/"):
+            listen = resolve_listen_endpoint("tls/" + opts.listen.removeprefix("tcp/"))
     # a robot that joins without having been killed before is started late; a killed one that
     # joins again is a restart (started at the beginning, killed, started again)
     late = sorted({rid for rid, tj in opts.join
@@ -247,7 +257,7 @@ def launch(
                 agents[s.id] = _spawn(s.agent_id, agent_argv(s.id), logs, s.id)
                 procs.append(agents[s.id])
         ocfg = zenoh_config(run_id=run_id, connect=connect, router=opts.router,
-                            mode=opts.zenoh_mode, lockstep=lockstep)
+                            mode=opts.zenoh_mode, lockstep=lockstep, security=security)
         # the observer: the simulated time (for the faults) from the clock; the world waits for
         # its hello before the first cycle, so it sees every tick
         listen_deadline = time.monotonic() + 120.0

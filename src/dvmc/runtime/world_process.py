@@ -197,7 +197,8 @@ class WorldProcess:
         self.main = ZenohTransport("world", self.zcfg)
         side = dataclasses.replace(
             self.zcfg, connect=tuple(self.main.listen_endpoints) + tuple(self.zcfg.connect),
-            listen=("tcp/127.0.0.1:0",) if self.zcfg.mode == "peer" else (),
+            listen=((("tls" if self.zcfg.security is not None else "tcp") + "/127.0.0.1:0",)
+                    if self.zcfg.mode == "peer" else ()),
         )
         for h in self.scenario.humans:
             if h.kind == "task":  # only task humans talk (they claim blocks like robots)

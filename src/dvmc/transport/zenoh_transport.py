@@ -132,10 +132,21 @@ def _free_port(proto: str, host: str) -> int:
         return int(s.getsockname()[1])
 
 
+def _check_identity(key: str, msg: Message) -> None:
+    """With security on: a message naming a robot must be on that robot's key (the key is
+    what the access control authenticates)."""
+    rid = getattr(msg, "robot_id", None)
+    if rid is None:
+        return
+    last = key.rsplit("/", 1)[-1]
+    if last.isdigit() and int(last) != rid:
+        raise MessageError(f"robot_id {rid} on another robot's key (…/{last})")
+
+
 def _resolve_port_zero(endpoint: str) -> str:
     """``endpoint`` with a loopback ``:0`` tcp/udp port replaced by a free port; else unchanged."""
     m = _ENDPOINT_RE.match(endpoint)
-    if m is None or m["proto"] not in ("tcp", "udp"):
+    if m is None or m["proto"] not in ("tcp", "udp", "tls"):
         return endpoint
     hp = _HOST_PORT_RE.match(m["addr"])
     if hp is None or int(hp["port"]) != 0 or not _is_loopback_host(hp["host"]):
@@ -193,6 +204,12 @@ class ZenohConfig:
     warn_interval_s:
         Minimum interval between two warnings for the same ``(key, reason)`` of dropped
         malformed payloads.
+    security:
+        A :class:`dvmc.transport.tls.Security` (TLS identity + the run's access control), or
+        None (default: plain TCP on loopback). With it every endpoint must be ``tls/...``,
+        sessions authenticate each other (mutual TLS), every session refuses puts its
+        identity may not make, and a message whose ``robot_id`` differs from its key's
+        trailing id is dropped as malformed.
     """
 
     mode: str = "peer"
@@ -207,6 +224,7 @@ class ZenohConfig:
     express: bool = False
     lossless_prefixes: tuple[str, ...] = ("claim", "negotiation")
     warn_interval_s: float = 10.0
+    security: Any = None
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -255,6 +273,13 @@ class ZenohConfig:
             self, "warn_interval_s",
             check_positive("warn_interval_s", self.warn_interval_s, allow_zero=True),
         )
+        if self.security is not None:
+            for name in ("listen", "connect"):
+                for ep in getattr(self, name):
+                    if not ep.startswith("tls/"):
+                        raise ConfigError(name, ep, "must be a tls/ endpoint with security on")
+            if self.router is not None and not self.router.startswith("tls/"):
+                raise ConfigError("router", self.router, "must be a tls/ endpoint with security")
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> ZenohConfig:
@@ -309,6 +334,10 @@ class ZenohConfig:
         cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect_endpoints)))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         cfg.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip))
+        if self.security is not None:
+            from dvmc.transport.tls import insert_security
+
+            insert_security(cfg, self.security)
         return cfg
 
 
@@ -415,6 +444,7 @@ class ZenohSubscription:
                 return out
             recv = self._try_recv
             t = self._transport
+            bind_ids = t.config.security is not None
             malformed: list[tuple[str, str]] = []
             while True:
                 try:
@@ -428,7 +458,10 @@ class ZenohSubscription:
                 try:
                     if sample.kind != _PUT:
                         raise MessageError("not a PUT sample")
-                    out.append(decode(sample.payload.to_bytes()))
+                    msg = decode(sample.payload.to_bytes())
+                    if bind_ids:
+                        _check_identity(str(sample.key_expr), msg)
+                    out.append(msg)
                 except MessageError as exc:
                     malformed.append((str(sample.key_expr), _WarnLimiter.reason_of(exc)))
                 except Exception as exc:  # defensive: drain never raises on received data
