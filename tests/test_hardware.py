@@ -6,6 +6,8 @@ process on its own loopback address, since ``ur_rtde`` holds the interpreter whi
 from __future__ import annotations
 
 import json
+import os
+import re
 import signal
 import socket
 import subprocess
@@ -27,6 +29,14 @@ pytest.importorskip("rtde_control")
 
 Q0 = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
 CONFLICT = Path(__file__).resolve().parents[1] / "src/dvmc/configs/conflict.toml"
+# the UR ports are fixed, so every fake needs its own address; derived from the pid so that
+# concurrent runs of this file (other worktrees, other workers) never share one
+_PID = os.getpid()
+_NET = f"127.{100 + _PID % 150}.{(_PID // 150) % 250}"
+
+
+def addr(i: int) -> str:
+    return f"{_NET}.{i}"
 #: lenient timing for a loaded, shared 2-core test machine, where a process can wait 0.7 s for a
 #: core (seen during the full suite); a lab uses the defaults (10 Hz, 0.2 s)
 LENIENT = {"watchdog_hz": 0.5, "stale_limit_s": 3.0, "connect_timeout_s": 5.0}
@@ -61,6 +71,9 @@ class Fake:
                 return False
 
         _wait(up, 60.0, f"the fake UR on {host}")
+        # ours, not another process's on the same address (it prints this once bound)
+        _wait(lambda: f"fake UR controller on {host}" in self.text(), 30.0, "its banner")
+        assert self.p.poll() is None, self.text()
 
     def text(self) -> str:
         return self.log.read_text(errors="replace")
@@ -210,19 +223,19 @@ def test_servo_config_and_hardware_file_validation():
 # ------------------------------------------------------------------ connection guard
 def test_wrong_address_and_silent_peer_fail_clearly_within_the_timeout():
     t0 = time.monotonic()
-    with pytest.raises(HardwareError, match=r"127\.0\.16\.9:29999: .*nothing listening"):
-        URArmDriver("127.0.16.9", ServoConfig(connect_timeout_s=1.0)).connect()
-    peer = SilentPeer("127.0.16.8")
+    with pytest.raises(HardwareError, match=re.escape(addr(9)) + r":29999: .*nothing listening"):
+        URArmDriver(addr(9), ServoConfig(connect_timeout_s=1.0)).connect()
+    peer = SilentPeer(addr(8))
     try:
-        with pytest.raises(HardwareError, match=r"127\.0\.16\.8:29999: accepted the connection "
-                                                r"but did not answer within 1 s"):
-            URArmDriver("127.0.16.8", ServoConfig(connect_timeout_s=1.0)).connect()
+        with pytest.raises(HardwareError, match=re.escape(addr(8)) + r":29999: accepted the "
+                                                r"connection but did not answer within 1 s"):
+            URArmDriver(addr(8), ServoConfig(connect_timeout_s=1.0)).connect()
         # the dashboard greets but RTDE stays silent: named too
         peer.close()
-        peer = SilentPeer("127.0.16.7", ports=(rp.RTDE_PORT,))
+        peer = SilentPeer(addr(7), ports=(rp.RTDE_PORT,))
         greeter = socket.socket()
         greeter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        greeter.bind(("127.0.16.7", rp.DASHBOARD_PORT))
+        greeter.bind((addr(7), rp.DASHBOARD_PORT))
         greeter.listen(2)
 
         def greet():
@@ -231,8 +244,8 @@ def test_wrong_address_and_silent_peer_fail_clearly_within_the_timeout():
             peer.conns.append(c)
 
         threading.Thread(target=greet, daemon=True).start()
-        with pytest.raises(HardwareError, match=r"127\.0\.16\.7:30004: accepted"):
-            URArmDriver("127.0.16.7", ServoConfig(connect_timeout_s=1.0)).connect()
+        with pytest.raises(HardwareError, match=re.escape(addr(7)) + r":30004: accepted"):
+            URArmDriver(addr(7), ServoConfig(connect_timeout_s=1.0)).connect()
         peer.socks.append(greeter)
     finally:
         peer.close()
@@ -241,19 +254,19 @@ def test_wrong_address_and_silent_peer_fail_clearly_within_the_timeout():
 
 def test_bridge_command_on_a_wrong_address_exits_2_with_one_line(tmp_path):
     p = subprocess.run([sys.executable, "-m", "dvmc.cli", "bridge", "--robot", "1", "--host",
-                        "127.0.16.9", "--servo-json", json.dumps({"connect_timeout_s": 1.0}),
+                        addr(9), "--servo-json", json.dumps({"connect_timeout_s": 1.0}),
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2
     assert "Traceback" not in p.stderr + p.stdout
-    assert "127.0.16.9:29999" in p.stdout
+    assert f"{addr(9)}:29999" in p.stdout
     rep = json.loads((tmp_path / "runtime" / "arm_1.json").read_text())
     assert "nothing listening" in rep["exit_reason"]
 
 
 # ------------------------------------------------------------------ ur_rtde against the fake
 def test_ur_rtde_streams_to_the_fake_with_watchdog_and_stops_on_close(fake):
-    f = fake("127.0.16.2")
-    d = URArmDriver("127.0.16.2", ServoConfig(**LENIENT))
+    f = fake(addr(2))
+    d = URArmDriver(addr(2), ServoConfig(**LENIENT))
     first = d.connect()
     np.testing.assert_allclose(first.q, Q0, atol=1e-12)
     _wait(lambda: f.has("watchdog armed at 0.5 Hz"), 10, "the watchdog")
@@ -280,8 +293,8 @@ def test_ur_rtde_streams_to_the_fake_with_watchdog_and_stops_on_close(fake):
 
 
 def test_protective_stop_is_latched_reported_and_never_unlocked(fake):
-    f = fake("127.0.16.3")
-    d = URArmDriver("127.0.16.3", ServoConfig(**LENIENT))
+    f = fake(addr(3))
+    d = URArmDriver(addr(3), ServoConfig(**LENIENT))
     d.connect()
     for _ in range(50):
         d.read()
@@ -296,13 +309,13 @@ def test_protective_stop_is_latched_reported_and_never_unlocked(fake):
         d.command(Q0)
     assert d.report()["cycles"] == n and d.fault == "protective stop"
     d.close()
-    assert dashboard("127.0.16.3", "safetystatus") == "Safetystatus: PROTECTIVE_STOP"
+    assert dashboard(addr(3), "safetystatus") == "Safetystatus: PROTECTIVE_STOP"
     assert not f.has("unlocked")
 
 
 def test_watchdog_expiry_stops_the_program_and_is_latched(fake):
-    f = fake("127.0.16.4")
-    d = URArmDriver("127.0.16.4", ServoConfig(**{**LENIENT, "watchdog_hz": 5.0}))
+    f = fake(addr(4))
+    d = URArmDriver(addr(4), ServoConfig(**{**LENIENT, "watchdog_hz": 5.0}))
     d.connect()
     for _ in range(20):
         d.read()
@@ -316,8 +329,8 @@ def test_watchdog_expiry_stops_the_program_and_is_latched(fake):
 
 
 def test_lost_link_is_latched_and_close_does_not_hang(fake):
-    f = fake("127.0.16.5")
-    d = URArmDriver("127.0.16.5", ServoConfig(**LENIENT))
+    f = fake(addr(5))
+    d = URArmDriver(addr(5), ServoConfig(**LENIENT))
     d.connect()
     for _ in range(20):
         d.read()
@@ -331,10 +344,10 @@ def test_lost_link_is_latched_and_close_does_not_hang(fake):
 
 
 def test_silent_peer_mid_run_ends_the_bridge_with_link_lost(fake, tmp_path):
-    f = fake("127.0.16.6")
+    f = fake(addr(6))
     servo = json.dumps({**LENIENT, "stale_limit_s": 1.0})
     p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "bridge", "--robot", "1", "--host",
-                          "127.0.16.6", "--servo-json", servo, "--max-cycles", "2000",
+                          addr(6), "--servo-json", servo, "--max-cycles", "2000",
                           "--out", str(tmp_path)], stdout=subprocess.PIPE, text=True)
     line = p.stdout.readline()
     assert json.loads(line)["event"] == "connected"
@@ -368,7 +381,7 @@ def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
     from dvmc.runtime.hardware import launch_hardware
     from dvmc.sim.scenario import load_scenario
 
-    hosts = ("127.0.16.12", "127.0.16.13")
+    hosts = (addr(12), addr(13))
     for i, h in enumerate(hosts, start=1):
         fake(h, q0=_start_q(i))
     sc = load_scenario(CONFLICT)
@@ -391,7 +404,7 @@ def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
 
 
 def test_protective_stop_mid_run_holds_that_robot_and_the_other_finishes(fake, tmp_path):
-    hosts = ("127.0.16.22", "127.0.16.23")
+    hosts = (addr(22), addr(23))
     fakes = [fake(h, q0=_start_q(i)) for i, h in enumerate(hosts, start=1)]
     p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "launch", "--hardware",
                           str(_hw_file(tmp_path, hosts)), str(CONFLICT), "--out",
