@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= results/demo
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean perception
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,7 +20,29 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/lint-imports
 
-test: lint
+# Hand perception in its own environment: MediaPipe 0.10.21 (the last release with the hand
+# model in the wheel) needs numpy < 2; dvmc itself goes in without its dependencies (perception
+# uses only its messages and Zenoh transport). The real hand photos of Debian's opencv-doc
+# (handSrc.jpg, handDst.jpg) are extracted from the package into .cache/opencv-doc/.
+PVENV  ?= .venv-perception
+PSTAMP := $(PVENV)/.installed-stamp
+HANDS  := .cache/opencv-doc/handSrc.jpg
+
+$(PSTAMP): pyproject.toml
+	test -x $(PVENV)/bin/python || $(PYTHON) -m venv $(PVENV)
+	$(PVENV)/bin/python -m pip install --disable-pip-version-check -q "mediapipe==0.10.21" "numpy>=1.26,<2" "eclipse-zenoh>=1.0,<2"
+	$(PVENV)/bin/python -m pip install --disable-pip-version-check -q --no-deps -e .
+	touch $(PSTAMP)
+
+$(HANDS):
+	mkdir -p .cache/opencv-doc/deb
+	cd .cache/opencv-doc/deb && (apt-get download opencv-doc || (apt-get update -qq && apt-get download opencv-doc))
+	dpkg-deb --fsys-tarfile .cache/opencv-doc/deb/opencv-doc_*.deb | tar -x -C .cache/opencv-doc --strip-components=7 ./usr/share/doc/opencv-doc/opencv4/html/handSrc.jpg ./usr/share/doc/opencv-doc/opencv4/html/handDst.jpg
+	rm -rf .cache/opencv-doc/deb
+
+perception: $(PSTAMP) $(HANDS)
+
+test: lint perception
 	$(BIN)/python -c "import dvmc.kernels"  # (re)compile the kernels before workers start
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 

@@ -28,7 +28,44 @@ def _q0_arg(text: str) -> list[float]:
     return q
 
 
+def perception_python() -> str:
+    """The interpreter of the perception environment: ``$DVMC_PERCEPTION_PYTHON``, else
+    ``.venv-perception`` beside the source tree (``make perception``), else this one if it has
+    MediaPipe."""
+    import importlib.util
+    import os
+    import sys
+
+    env = os.environ.get("DVMC_PERCEPTION_PYTHON")
+    if env:
+        return env
+    root = Path(__file__).resolve().parents[3]
+    cand = root / ".venv-perception" / "bin" / "python"
+    if cand.exists():
+        return str(cand)
+    if importlib.util.find_spec("mediapipe") is not None:
+        return sys.executable
+    raise ConfigError("perception environment", str(cand),
+                      "does not exist: run `make perception` (MediaPipe 0.10.21, numpy < 2)")
+
+
+def cmd_perception(args: argparse.Namespace) -> int:
+    import subprocess
+
+    return subprocess.call([perception_python(), "-m", "dvmc.perception", args.command,
+                            *args.rest])
+
+
 def add_hardware_commands(sub: Any, scenario_args: Any) -> None:
+    for name, what in (("perceive", "hand perception process: --camera N | --video FILE, "
+                                    "publishes HandObservation over Zenoh"),
+                       ("calibrate", "the camera's world pose from a ChArUco board")):
+        pp = sub.add_parser(name, help=f"{what} (runs in .venv-perception; "
+                                       f"`dvmc {name} -h` there)", add_help=False,
+                            prefix_chars="+")
+        pp.add_argument("rest", nargs=argparse.REMAINDER)
+        pp.set_defaults(func=cmd_perception)
+
     f = sub.add_parser("fake-ur", help="a fake UR controller on one loopback address "
                                        "(RTDE 30004, dashboard 29999, script 30001-30003)")
     f.add_argument("--host", required=True, help="address to serve on, e.g. 127.0.0.2")
