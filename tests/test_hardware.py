@@ -39,7 +39,7 @@ def addr(i: int) -> str:
     return f"{_NET}.{i}"
 #: lenient timing for a loaded, shared 2-core test machine, where a process can wait 0.7 s for a
 #: core (seen during the full suite); a lab uses the defaults (10 Hz, 0.2 s)
-LENIENT = {"watchdog_hz": 0.5, "stale_limit_s": 3.0, "connect_timeout_s": 5.0}
+LENIENT = {"watchdog_hz": 0.2, "stale_limit_s": 8.0, "connect_timeout_s": 5.0}
 
 
 # ------------------------------------------------------------------ helpers
@@ -269,7 +269,7 @@ def test_ur_rtde_streams_to_the_fake_with_watchdog_and_stops_on_close(fake):
     d = URArmDriver(addr(2), ServoConfig(**LENIENT))
     first = d.connect()
     np.testing.assert_allclose(first.q, Q0, atol=1e-12)
-    _wait(lambda: f.has("watchdog armed at 0.5 Hz"), 10, "the watchdog")
+    _wait(lambda: f.has("watchdog armed at 0.2 Hz"), 10, "the watchdog")
     target = Q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
     sent = []
     next_t = time.monotonic()
