@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -50,26 +51,27 @@ def _scenario_from_args(args: argparse.Namespace):
     return scenario_from_options(
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
-        max_time_s=args.max_time, profile=args.profile,
+        max_time_s=args.max_time, profile=args.profile, world=getattr(args, "world", None),
     )
 
 
 def summary_table(summary: dict[str, Any]) -> str:
-    keys = ("completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason", "collisions",
-            "contacts", "d_min_rr_m", "d_min_rr_body_m", "d_min_rh_m", "d_min_rh_body_m",
-            "t_below_sp_s", "priority_counts", "negotiations",
+    keys = ("world", "completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason",
+            "collisions", "contacts", "d_min_rr_m", "d_min_rr_body_m", "d_min_rh_m",
+            "d_min_rh_body_m", "t_below_sp_s", "priority_counts", "negotiations",
             "sim_time_s", "wall_time_s", "realtime_factor")
     rows = [(k, summary[k]) for k in keys if k in summary]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
 
-def _simulate(sc, desc: str, out: Path):
-    """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``.
+def _simulate(sc, desc: str, out: Path, video: Path | None = None):
+    """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``
+    (with ``video``, the MuJoCo world also renders the run into that MP4).
     Returns the run result and its summary dict."""
-    from dvmc.sim import World, summary_dict, write_outputs
+    from dvmc.sim import make_world, summary_dict, write_outputs
 
-    world = World(sc)
+    world = make_world(sc, video=video)
     bar, update = _progress_bar(sc.run.max_time_s, desc, world)
     try:
         res = world.run(progress=update)
@@ -82,12 +84,18 @@ def _simulate(sc, desc: str, out: Path):
 def cmd_run(args: argparse.Namespace) -> int:
     sc = _scenario_from_args(args)
     out = writable_dir("--out", args.out)
-    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}", out)
+    video = out / "workcell.mp4" if args.video else None
+    if video is not None and sc.world != "mujoco":
+        raise ConfigError("--video", True, "needs the MuJoCo world (--world mujoco)")
+    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}, "
+                                 f"{sc.world} world", out, video)
     if args.figures:
         _figures(out)
     print(f"run finished: {res.blocks_placed}/{sc.layout.n_blocks} blocks placed"
           f"{' (DEADLOCKED: ' + res.deadlock_reason + ')' if res.deadlocked else ''}")
     print(summary_table(summary))
+    if video is not None:
+        print(f"video: {summary.get('mujoco', {}).get('video', 'none')}")
     print(f"outputs written to {out}/")
     return 0
 
@@ -117,9 +125,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     _figures(out)
     plots.animate_top_view(out)
+    _demo_mujoco(args.seed, out / "mujoco")
     page = report.build_report(out)
     print(f"outputs written to {out}/  —  open {page}")
     return 0
+
+
+def _demo_mujoco(seed: int, out: Path, horizon_s: float = 12.0) -> None:
+    """The physical world on the demo page: the same two-robot task in MuJoCo for its first
+    ``horizon_s`` simulated seconds, rendered offscreen into ``out/workcell.mp4``."""
+    from dvmc.sim import default_scenario, make_world, write_outputs
+
+    sc = default_scenario(robots=2, scenario="A", seed=seed, max_time_s=horizon_s)
+    sc = replace(sc, world="mujoco")
+    print(f"MuJoCo world: the first {horizon_s:g} s of the same task, rendered offscreen")
+    world = make_world(sc, video=out / "workcell.mp4", video_fps=20, video_size=(512, 384))
+    res = world.run()
+    write_outputs(res, out)
+    print(f"  {res.blocks_placed} blocks placed by t = {res.t_end:.1f} s; video: "
+          f"{res.world_info.get('video')}")
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -199,6 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "scenario file's, else dvmc; see docs/paper-map.md)")
     r.add_argument("--out", default="results/run", help="output folder")
     r.add_argument("--no-figures", dest="figures", action="store_false")
+    r.add_argument("--world", default=None, choices=("kinematic", "mujoco"),
+                   help="physics backend (default: the scenario's, else kinematic)")
+    r.add_argument("--video", action="store_true",
+                   help="MuJoCo world: render the run into DIR/workcell.mp4")
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="two robots place all 16 blocks; figures and report page")

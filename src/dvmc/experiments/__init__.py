@@ -43,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the paper's rules (default) or dvmc's defaults where they differ "
                         "(docs/paper-map.md); every table states which")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--world", default="kinematic", choices=("kinematic", "mujoco"),
+                   help="world backend of every trial (default kinematic: fast)")
 
 
 def run_one(name: str, opts: Options) -> dict:
@@ -58,7 +60,8 @@ def main(args: argparse.Namespace) -> int:
             else Path(args.out)
         opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
                        horizon_s=args.horizon, progress=args.progress,
-                       scheduler=args.scheduler, profile=args.profile)
+                       scheduler=args.scheduler, profile=args.profile,
+                       world=getattr(args, "world", "kinematic"))
         writable_dir("--out", out)
         print(f"experiment {name} -> {out}/", file=sys.stderr)
         summary = run_one(name, opts)

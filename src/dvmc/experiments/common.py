@@ -32,6 +32,7 @@ class Options:
     progress: bool = True
     scheduler: str | None = None     # a Dask scheduler address instead of local workers
     profile: str = "paper"   # the paper's rules, or "dvmc" (dvmc.sim.scenario.PROFILES)
+    world: str = "kinematic"  # the world backend every trial runs in (--world)
 
     def __post_init__(self) -> None:
         n = check_int("--trials", self.trials, minimum=1)
@@ -72,6 +73,7 @@ def run_parallel(
     Results come back in the order of ``tasks`` (each is a flat dict: a CSV row); a trial that
     raises ends the experiment with its error.
     """
+    tasks = [{**t, "world": opts.world} for t in tasks]  # every trial in the chosen world
     return run_trials(fn, tasks, opts.engine, desc)
 
 
