@@ -32,23 +32,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from dvmc.kernels import N_POINTS, TOOL_INDEX
-
 #: (C, 2) body-point indices of each link capsule's ends
 CAPSULES = np.array([[0, 1], [1, 4], [4, 8], [8, 9], [9, 10], [10, 11]])
 CAPSULE_RADII = np.array([0.06, 0.055, 0.045, 0.045, 0.045, 0.03])
 CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool")
 CAP0 = CAPSULES[:, 0].copy()
 CAP1 = CAPSULES[:, 1].copy()
-TOOL_POINT = TOOL_INDEX
-"""Index of the tool centre point among the 12 body points (:data:`dvmc.kernels.TOOL_INDEX`)."""
+TOOL_POINT = 11
+"""Index of the tool centre point among the 12 body points (the one home of this number;
+:data:`dvmc.kernels.TOOL_INDEX` and :data:`dvmc.robot.TOOL_INDEX` are this)."""
 HAND_KEYPOINT_RADIUS_M = 0.01
 """A hand keypoint is a 1 cm sphere for contacts and body distances."""
 TABLE_TOLERANCE_M = 1e-3
 """A non-tool capsule may dip this far below the table top before it counts as a contact."""
 
-N_BODY_POINTS = N_POINTS
-"""Body points per arm (:data:`dvmc.kernels.N_POINTS`)."""
+N_BODY_POINTS = 12
+"""Body points per arm (paper Sec. III-A: "twelve virtual points are distributed over each robot
+body"); :data:`dvmc.kernels.N_POINTS` and :data:`dvmc.robot.N_POINTS` are this. This module
+imports numpy only, so processes without numba (the perception process) can use it."""
 N_HAND_KEYPOINTS = 21
 """Keypoints of one tracked hand (MediaPipe's hand landmarks; paper Sec. IV)."""
 

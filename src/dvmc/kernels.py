@@ -56,6 +56,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, types
 
+from dvmc.capsules import N_BODY_POINTS, TOOL_POINT
+
 # Every kernel is compiled once, eagerly, for one signature: inputs as read-only arrays of any
 # layout (a writable or a read-only message array converts to it without a copy), outputs as
 # writable C arrays. One signature means no second compilation in the middle of a run (the
@@ -70,10 +72,10 @@ _F = types.float64
 _B = types.boolean
 _I = types.int64
 
-#: number of body points per robot and the tool centre point's index among them (paper Sec. III-A:
-#: "twelve virtual points are distributed over each robot body"); :mod:`dvmc.robot` re-exports them
-N_POINTS = 12
-TOOL_INDEX = N_POINTS - 1
+#: number of body points per robot and the tool centre point's index among them, defined once in
+#: :mod:`dvmc.capsules` (numpy only); :mod:`dvmc.robot` re-exports them
+N_POINTS = N_BODY_POINTS
+TOOL_INDEX = TOOL_POINT
 
 GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
           "table")
