@@ -124,9 +124,10 @@ class MiniWorld:
 # Layers
 
 
-def test_human_imports_only_task_messages_errors_numpy_stdlib() -> None:
+def test_human_imports_only_task_messages_errors_capsules_numpy_stdlib() -> None:
     pkg = Path(human_pkg.__file__).parent
-    allowed = ("dvmc.task", "dvmc.messages", "dvmc.errors", "dvmc.human")
+    allowed = ("dvmc.task", "dvmc.messages", "dvmc.errors", "dvmc.human", "dvmc.capsules",
+               "dvmc.kernels")
     for path in pkg.glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             names: list[str] = []
@@ -372,14 +373,34 @@ def test_simulated_human_stops_mid_reach_when_a_robot_arrives() -> None:
 
 def test_patience_runs_out_and_the_person_goes_anyway() -> None:
     bus = FakeTransport()
-    h = make_human(cells=(5,), blocks=(1,), style=HumanStyle(patience_s=1.0, rest_every=None),
-                   bus=bus)
-    bus.publish("state/robot/1", robot_at(h.layout.blocks[1]))
+    # a robot 0.25 m beside the block: inside this person's wide waiting margin (the spot
+    # rule), out of the hand's way (the body rule never holds it back)
+    h = make_human(cells=(5,), blocks=(1,), bus=bus,
+                   style=HumanStyle(patience_s=1.0, rest_every=None, wait_margin_m=0.3))
+    bus.publish("state/robot/1", robot_at(h.layout.blocks[1] + np.array([0.25, 0.0, 0.0])))
     w = MiniWorld(h)
     w.run(20.0, until=lambda x: x.finished)
     waits = [e[0] for e in h.events if e[1] == "wait"]
     proceeds = [e[0] for e in h.events if e[1] == "proceed"]
     assert waits and proceeds and proceeds[0] - waits[0] == pytest.approx(1.0, abs=0.02)
+    assert h.placed == 1
+    assert not any(e[1] in ("blocked", "back_off") for e in h.events)
+
+
+def test_a_person_does_not_push_into_a_robot_sitting_on_the_block() -> None:
+    """The spot rule's patience runs out, but the body rule still keeps the hand off the robot:
+    it waits and backs off, and grasps only once the robot has left."""
+    bus = FakeTransport()
+    h = make_human(cells=(5,), blocks=(1,), style=HumanStyle(patience_s=1.0, rest_every=None),
+                   bus=bus)
+    bus.publish("state/robot/1", robot_at(h.layout.blocks[1]))
+    w = MiniWorld(h)
+    w.run(8.0)
+    kinds = [e[1] for e in h.events]
+    assert "proceed" in kinds and "blocked" in kinds and "back_off" in kinds
+    assert h.holding == -1 and h.placed == 0 and h.body_gap() > 0
+    bus.publish("state/robot/1", robot_at(h.layout.blocks[1] + np.array([0.0, 0.0, 1.0]), seq=1))
+    w.run(20.0, until=lambda x: x.finished)
     assert h.placed == 1
 
 

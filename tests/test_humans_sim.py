@@ -174,12 +174,11 @@ def test_human_scenario_errors():
     from dvmc.errors import ConfigError
 
     for data, field in [
-        ({"humans": 3}, "humans"),
+        ({"robots": 4, "humans": 5}, "humans"),
         ({"human": [{"id": 1, "style": "sleepy"}]}, "human[0].style"),
         ({"human": [{"id": 1, "kind": "recorded"}]}, "human[0].recording"),
         ({"human": [{"id": 1, "peak_speed_mps": 5.0}]}, "human[0].peak_speed_mps"),
         ({"perception": {"rate_hz": 0.0}}, "perception.rate_hz"),
-        ({"scenario": "checkerboard"}, "scenario"),
     ]:
         with pytest.raises(ConfigError) as err:
             scenario_from_dict(data)

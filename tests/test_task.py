@@ -357,8 +357,6 @@ def test_checkerboard() -> None:
         ([("robot/1", (1, 0, 0))], "A", "anchors"),
         ({"": (1, 0, 0)}, "A", "anchors"),
         ({"robot/1": (1, 0, 0)}, "C", "scenario"),
-        ({"robot/1": (1, 0, 0), "robot/2": (-1, 0, 0)}, "checkerboard", "anchors"),
-        ({"human/1": (1, 0, 0)}, "checkerboard", "anchors"),
         ({"robot/1": (1, 0, 0), "drone/1": (-1, 0, 0)}, "checkerboard", "anchors[drone/1]"),
     ],
 )

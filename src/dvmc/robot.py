@@ -67,6 +67,9 @@ DEFAULT_BODY_POINTS: tuple[tuple[int, tuple[float, float, float]], ...] = (
     (6, (0.0, 0.0823, 0.0)),
 )
 
+PAN_RANGE_RAD = 1.4
+"""Shoulder pan range in the workcell, ±1.4 rad about facing the grid (the URDF allows ±2π)."""
+
 #: A comfortable elbow-up configuration with the tool pointing down in front of the robot.
 Q_HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
 
@@ -195,6 +198,10 @@ class UR5Model:
         self._wrench_map = wm
         self.q_lower = model.lowerPositionLimit.copy()
         self.q_upper = model.upperPositionLimit.copy()
+        # the workcell's range of the shoulder pan (a safety setting of the real arm): the arm
+        # works in the half-space in front of its base and never turns its back to the table
+        self.q_lower[0] = max(self.q_lower[0], -PAN_RANGE_RAD)
+        self.q_upper[0] = min(self.q_upper[0], PAN_RANGE_RAD)
         self.v_max = model.velocityLimit.copy()
 
     def create_data(self) -> pin.Data:

@@ -15,7 +15,9 @@
 Every hand source offers ``step(t, dt)`` (afterwards describing time ``t + dt``) and the
 properties ``keypoints`` (21, 3), ``grasp_point``, ``velocity``, ``visible``, ``holding``,
 ``finished``, ``events``. This layer imports only :mod:`dvmc.task`, :mod:`dvmc.messages`,
-:mod:`dvmc.errors`, numpy and the standard library: humans are seen, never controlled.
+:mod:`dvmc.errors`, the capsule model (:mod:`dvmc.capsules`, :mod:`dvmc.kernels`: a person keeps
+the hand off the robots' links), numpy and the standard library: humans are seen, never
+controlled.
 """
 
 from dvmc.human.hand import (
@@ -35,6 +37,7 @@ from dvmc.human.participant import (
     ReachingHuman,
     ReachPhase,
     SimulatedHuman,
+    task_rest_pose,
 )
 from dvmc.human.perception import HandPerception, validate_hand_frame
 from dvmc.human.replay import RecordedHand, save_csv, save_npz
@@ -61,5 +64,6 @@ __all__ = [
     "place_hand",
     "save_csv",
     "save_npz",
+    "task_rest_pose",
     "validate_hand_frame",
 ]

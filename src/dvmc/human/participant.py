@@ -38,6 +38,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from dvmc.capsules import CAP0, CAP1, CAPSULE_RADII, HAND_KEYPOINT_RADIUS_M
 from dvmc.errors import (
     ConfigError,
     as_vector,
@@ -47,6 +48,7 @@ from dvmc.errors import (
 )
 from dvmc.human.hand import APERTURE_MAX, APERTURE_MIN, hand_shape, place_hand
 from dvmc.human.motion import MinJerkMotion, min_jerk
+from dvmc.kernels import capsule_gaps
 from dvmc.messages import Claim, ClaimAction, ClaimKind, RobotState
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, TaskSelector
 
@@ -99,6 +101,17 @@ class HumanStyle:
     After waiting ``patience_s`` in total on one approach the person goes anyway at rate
     ``bold_rate`` (the robots avoid hands); ``math.inf`` waits forever.
 
+    Body rule (above the hesitation rule, never overridden by patience): the hand does not move
+    into a robot. With ``g(x)`` the smallest surface gap between the hand's keypoints (1 cm
+    spheres) at grasp point ``x`` and the link capsules of every robot
+    (:mod:`dvmc.capsules`, from the robots' latest published body points), a step along the
+    leg direction ``ê`` is held back (rate 0) when the point ``lookahead_m`` ahead is too close
+    and closer than now: ``g(x + lookahead_m·ê) < body_margin_m`` and ``g(x + lookahead_m·ê) <
+    g(x)``. A hand can always move away from an arm, never toward one that is within the
+    margin: it waits for the arm (which avoids hands) to move. After ``patience_s`` held back by
+    an arm the person goes around it: the hand backs off ``backoff_m`` (up and back toward the
+    person, event ``back_off``) and then takes the rest of its path again from there.
+
     ``grasp_time_s`` / ``release_time_s``: dwell at the block / cell (the fingers close / open).
     ``approach_height_m``: the hand comes down onto blocks and cells vertically from this height.
     ``open_aperture_m``: thumb-index distance of the open hand.
@@ -130,6 +143,9 @@ class HumanStyle:
     rest_interval_s: tuple[float, float] | None = None
     rest_duration_s: tuple[float, float] = (2.0, 4.0)
     dwell_s: tuple[float, float] = (0.3, 1.0)
+    body_margin_m: float = 0.05
+    lookahead_m: float = 0.03
+    backoff_m: float = 0.10
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -166,6 +182,9 @@ class HumanStyle:
         object.__setattr__(self, "rest_duration_s",
                            _range("rest_duration_s", self.rest_duration_s, positive=False))
         object.__setattr__(self, "dwell_s", _range("dwell_s", self.dwell_s, positive=False))
+        check_positive("body_margin_m", self.body_margin_m, allow_zero=True)
+        check_positive("lookahead_m", self.lookahead_m)
+        check_positive("backoff_m", self.backoff_m)
 
     def rest_due_after(self, n: int) -> bool:
         """True if the count schedule asks for a rest after the ``n``-th placement (or reach)."""
@@ -185,14 +204,14 @@ class HumanStyle:
 CAUTIOUS = HumanStyle(
     name="cautious", peak_speed_mps=0.45, wait_margin_m=0.15, slow_band_m=0.10, patience_s=8.0,
     bold_rate=0.4, grasp_time_s=0.6, release_time_s=0.5, rest_duration_s=(3.0, 6.0),
-    dwell_s=(0.5, 1.5),
+    dwell_s=(0.5, 1.5), body_margin_m=0.08,
 )
 """A participant who moves slowly (0.45 m/s) and keeps well clear of the robots."""
 
 BRISK = HumanStyle(
     name="brisk", peak_speed_mps=0.8, wait_margin_m=0.06, slow_band_m=0.04, patience_s=2.5,
     bold_rate=0.7, grasp_time_s=0.3, release_time_s=0.25, rest_duration_s=(1.5, 3.0),
-    dwell_s=(0.2, 0.6),
+    dwell_s=(0.2, 0.6), body_margin_m=0.04,
 )
 """A participant at the SSM speed (0.8 m/s) who lets robots come close before waiting."""
 
@@ -287,6 +306,20 @@ def _check_step(t: Any, dt: Any, t_now: float) -> tuple[float, float]:
     return t, dt
 
 
+def task_rest_pose(layout: Layout, anchor: Any, rest_offset_m: float = 0.35,
+                   rest_height_m: float = 0.15) -> np.ndarray:
+    """The rest pose of a :class:`SimulatedHuman` standing at ``anchor`` (module doc):
+    ``g + (r_edge + rest_offset_m)·u`` at ``table_z + rest_height_m``."""
+    g = layout.grid.center_array
+    a = as_vector("anchor", anchor, 3)
+    u = _unit_xy(a - g, "anchor", anchor)
+    r_edge = max(layout.grid.half_size,
+                 float(np.max((layout.blocks - g) @ u)) + 0.5 * layout.block_size)
+    p = g + (r_edge + rest_offset_m) * u
+    p[2] = g[2] + rest_height_m
+    return p
+
+
 # ------------------------------------------------------------------------------------------------
 # The task-doing participant
 
@@ -309,6 +342,7 @@ class Phase(StrEnum):
 class _Leg:
     target: np.ndarray
     spot: tuple[ClaimKind, int, np.ndarray] | None  # what the person watches on this leg
+    retreat: bool = False   # a back-off leg (see HumanStyle's body rule)
 
 
 class SimulatedHuman:
@@ -342,9 +376,12 @@ class SimulatedHuman:
     robot point's distance ``d`` to that spot, evaluated at every step — so a robot near the spot
     before the move keeps the hand where it is (it does not start), a robot arriving during the
     move slows and then stops the hand mid-way, and the hand resumes along the same path when the
-    robot leaves (events ``wait`` and ``resume``; ``proceed`` when patience ran out). Withdrawing,
-    returning and dwelling are never held up. The world moves the held block with
-    ``grasp_point`` and decides placements; this class only reports ``holding``.
+    robot leaves (events ``wait`` and ``resume``; ``proceed`` when patience ran out). Withdrawing
+    and returning are not held up by the spot; dwelling never is. On every leg the body rule of
+    :class:`HumanStyle` keeps the hand from moving into a robot's links (the arm it reaches
+    past, a shoulder): it waits, and after ``patience_s`` it backs off and comes again
+    (``back_off``). The world moves the held block with ``grasp_point`` and decides
+    placements; this class only reports ``holding``.
 
     While it holds a pair the person re-publishes its two claims (same time stamps, harmless
     for every book) every ``claim_refresh_s`` (0.5 s), because humans publish nothing else and
@@ -392,8 +429,7 @@ class SimulatedHuman:
         s = layout.block_size
         r_edge = max(grid.half_size, float(np.max((layout.blocks - g) @ u)) + 0.5 * s)
         self.table_z = float(g[2])
-        self.rest_pose = g + (r_edge + rest_offset_m) * u
-        self.rest_pose[2] = self.table_z + rest_height_m
+        self.rest_pose = task_rest_pose(layout, self.anchor, rest_offset_m, rest_height_m)
         r_anchor = float(np.hypot(*(self.anchor - g)[:2]))
         shoulder = g + (max(r_anchor, r_edge + rest_offset_m) + SHOULDER_BACK_M) * u
         shoulder[2] = self.table_z
@@ -407,6 +443,12 @@ class SimulatedHuman:
         }
         self._robots: dict[int, RobotState] = {}
         self._robot_pts = np.zeros((0, 3))
+        self._seg0 = np.zeros((0, 3))      # link capsules of every robot: ends and radii
+        self._seg1 = np.zeros((0, 3))
+        self._seg_r = np.zeros(0)
+        self._kp_r = np.full(21, HAND_KEYPOINT_RADIUS_M)
+        self._blocked_s = 0.0
+        self._body_blocked = False
 
         self._t = check_finite("t0", t0)
         self._phase = Phase.IDLE
@@ -507,6 +549,10 @@ class SimulatedHuman:
         if changed:
             self._robot_pts = np.concatenate(
                 [np.vstack([s.points, s.tool[None, :]]) for s in self._robots.values()])
+            bodies = [s.points for s in self._robots.values()]
+            self._seg0 = np.ascontiguousarray(np.concatenate([b[CAP0] for b in bodies]))
+            self._seg1 = np.ascontiguousarray(np.concatenate([b[CAP1] for b in bodies]))
+            self._seg_r = np.tile(CAPSULE_RADII, len(bodies))
 
     def _publish(self, claims: tuple[Claim, ...], t: float) -> None:
         for c in claims:
@@ -521,6 +567,33 @@ class SimulatedHuman:
         self._publish((Claim(self.agent_id, cur.t, ClaimKind.BLOCK, cur.block, ClaimAction.CLAIM),
                        Claim(self.agent_id, cur.t, ClaimKind.CELL, cur.cell, ClaimAction.CLAIM)),
                       t)
+
+    def body_gap(self, offset: Any = (0.0, 0.0, 0.0)) -> float:
+        """Smallest surface gap [m] between the hand's keypoints moved by ``offset`` (3,) and
+        every known robot link capsule (inf if no robot is known); negative: touching."""
+        if not len(self._seg_r):
+            return math.inf
+        kp = np.ascontiguousarray(self._hand.keypoints() + np.asarray(offset, dtype=float))
+        gaps = np.empty((len(self._seg_r), len(kp)))
+        capsule_gaps(self._seg0, self._seg1, self._seg_r, kp, kp, self._kp_r, gaps)
+        return float(gaps.min())
+
+    def _held_back(self, target: np.ndarray) -> bool:
+        """The body rule of :class:`HumanStyle`: would the next bit of the leg toward
+        ``target`` bring the hand within ``body_margin_m`` of a robot link, closer than now?"""
+        st = self.style
+        d = target - self._hand.pos
+        n = float(np.linalg.norm(d))
+        if n < 1e-9 or not len(self._seg_r):
+            return False
+        # cheap bound first: keypoints lie within 0.15 m of the grasp point, a capsule within
+        # its radius (<= 0.06 m) of its axis, an axis point within 0.22 m (half the longest
+        # link) of a body point
+        near = float(np.sqrt(((self._robot_pts - self._hand.pos) ** 2).sum(axis=1)).min())
+        if near > 0.15 + 0.06 + 0.22 + st.body_margin_m + st.lookahead_m:
+            return False
+        ahead = self.body_gap(d / n * min(st.lookahead_m, n))
+        return ahead < st.body_margin_m and ahead < self.body_gap() - 1e-9
 
     def robot_distance(self, point: Any) -> float:
         """Distance [m] from ``point`` to the nearest robot body point known (inf if none)."""
@@ -602,6 +675,7 @@ class SimulatedHuman:
         self._waiting = False
         self._waited_s = 0.0
         self._bold = False
+        self._blocked_s = 0.0
 
     def _start_reach(self, t: float, block: int, cell: int) -> None:
         self._pair = (block, cell)
@@ -660,11 +734,44 @@ class SimulatedHuman:
             if self._motion.done:
                 return 0.0
         self._rate = self._leg_rate(now)
+        blocked = self._held_back(self._leg.target)
+        if blocked != self._body_blocked:
+            self._body_blocked = blocked
+            self._event(now, "blocked" if blocked else "unblocked",
+                        {"gap_m": self.body_gap()})
+        if blocked:
+            self._rate = 0.0
+            if self._blocked_s >= self.style.patience_s and self._phase is not Phase.WITHDRAW:
+                self._back_off(now)
+                return 0.0
         used = self._motion.advance(rem, self._rate)
         if self._rate == 0.0:
             self._waited_s += used
+        if blocked:
+            self._blocked_s += used
         self._hand.pos = self._motion.position
         return used
+
+    def _back_off(self, now: float) -> None:
+        """Go around the arm in the way: back off ``backoff_m`` (up and back toward the person),
+        then take the rest of the path again (the current leg first)."""
+        leg = self._leg
+        assert leg is not None
+        back = self.rest_pose - self._hand.pos
+        back[2] = 0.0
+        n = float(np.linalg.norm(back))
+        away = np.array([0.0, 0.0, 1.0]) + (back / n if n > 1e-9 else 0.0)
+        away /= np.linalg.norm(away)
+        retreat = self._hand.pos + self.style.backoff_m * away
+        self._event(now, "back_off", {"gap_m": self.body_gap(),
+                                      "waited_s": self._blocked_s})
+        if not leg.retreat:
+            self._legs.insert(0, leg)
+        self._legs.insert(0, _Leg(retreat, None, retreat=True))
+        self._leg = None
+        self._motion = None
+        self._blocked_s = 0.0
+        self._body_blocked = False
 
     def _end_motion(self, now: float) -> None:
         ph = self._phase

@@ -60,6 +60,7 @@ from dvmc.agent import TaskParams
 from dvmc.components import GaussianSpring, TanhSpring, UnilateralSaturatingDamper
 from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError, as_points, check_finite, check_int, check_keys
+from dvmc.human import task_rest_pose
 from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
 from dvmc.task import Grid, Layout
@@ -147,7 +148,23 @@ class RobotSpec:
         return f"robot/{self.id}"
 
 
-#: default places for humans: the table sides robots 1-2 leave free (paper Fig. 1)
+HUMAN_DISTANCE_M = 0.6
+"""Default standing distance of a human from the grid centre (xy) [m]."""
+#: candidate standing places, in order of preference: the four sides (-y, +y, +x, -x: the
+#: sides robots 1-2 leave free first, paper Fig. 1), then the four corners, opposite ones first
+HUMAN_PLACES_DEG = ((270.0, 90.0, 0.0, 180.0), (225.0, 45.0, 315.0, 135.0))
+HUMAN_ROBOT_CLEARANCE_M = 0.35
+"""A human (where they stand, and their hand at rest) keeps this far (xy) from every robot
+base: the base, the shoulder and the sweep of the upper arm around it."""
+HUMAN_SEPARATION_M = 0.4
+"""Two humans stand at least this far apart (xy)."""
+HUMAN_REACH_M = 0.8
+"""A standing person reaches this far (xy, arm and a lean): every grid cell must be within it."""
+HUMAN_MIN_DISTANCE_M = 0.4
+"""A person stands at least this far (xy) from the grid centre: off the table, behind the
+blocks."""
+#: the default places of two humans beside robots 1-2 (kept for reference; see
+#: :func:`default_human_anchors` for any team)
 DEFAULT_HUMAN_ANCHORS = ((0.0, -0.6, 0.0), (0.0, 0.6, 0.0))
 
 
@@ -420,9 +437,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                     f"overlaps robot {specs[i].id} (bases {d:.3f} m apart, "
                     f"minimum {MIN_BASE_SEPARATION} m)",
                 )
-    humans = _humans(data)
-    if sc == "checkerboard" and not any(h.kind == "task" for h in humans):
-        raise ConfigError("scenario", sc, "needs at least one human of kind 'task'")
+    humans = _humans(data, specs, layout)
     per_d = data.get("perception", {})
     check_keys("perception", per_d, PerceptionSettings.__dataclass_fields__)
     perception = PerceptionSettings(**per_d)
@@ -440,17 +455,96 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     return scen
 
 
-def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
+def human_place_problem(anchor: Any, robots: Any, layout: Layout,
+                        others: Any = ()) -> str | None:
+    """Why a person cannot stand at ``anchor`` (3,) beside ``robots`` (:class:`RobotSpec`) and
+    the humans ``others`` (``(name, anchor)`` pairs), or None if they can. The rules (xy):
+
+    * off the table: ``‖a − g‖ ≥ HUMAN_MIN_DISTANCE_M`` (0.4 m from the grid centre ``g``);
+    * the hand reaches the grid: every cell centre within ``HUMAN_REACH_M`` (0.8 m) of ``a``;
+    * clear of every robot's base and shoulder: ``a`` and the hand's rest pose
+      (:func:`dvmc.human.task_rest_pose`) at least ``HUMAN_ROBOT_CLEARANCE_M`` (0.35 m) from
+      each base;
+    * clear of the other people: at least ``HUMAN_SEPARATION_M`` (0.4 m) from each.
+    """
+    g = layout.grid.center_array
+    a = np.asarray(anchor, dtype=float)
+    r = float(np.hypot(*(a - g)[:2]))
+    if r < HUMAN_MIN_DISTANCE_M:
+        return (f"stands on the table ({r:.3f} m from the grid centre, minimum "
+                f"{HUMAN_MIN_DISTANCE_M} m)")
+    far = float(np.hypot(*(layout.cell_centers()[:, :2] - a[:2]).T).max())
+    if far > HUMAN_REACH_M:
+        return (f"is out of reach of the grid (farthest cell {far:.3f} m away, a person "
+                f"reaches {HUMAN_REACH_M} m)")
+    rest = task_rest_pose(layout, a)
+    for rs in robots:
+        b = np.asarray(rs.base, dtype=float)
+        for what, p in (("stands", a), ("rests the hand", rest)):
+            d = float(np.hypot(*(p - b)[:2]))
+            if d < HUMAN_ROBOT_CLEARANCE_M:
+                return (f"overlaps robot {rs.id}'s base/shoulder zone ({what} {d:.3f} m from "
+                        f"its base, minimum {HUMAN_ROBOT_CLEARANCE_M} m)")
+    for hid, o in others:
+        d = float(np.hypot(*(a - np.asarray(o, dtype=float))[:2]))
+        if d < HUMAN_SEPARATION_M:
+            return f"overlaps {hid} ({d:.3f} m apart, minimum {HUMAN_SEPARATION_M} m)"
+    return None
+
+
+def default_human_anchors(robots: Any, layout: Layout, n: int,
+                          taken: Any = ()) -> list[tuple[float, float, float]]:
+    """Where ``n`` more people stand by default beside ``robots`` and the people ``taken``
+    (``(id, anchor)`` pairs): the places of :data:`HUMAN_PLACES_DEG` at ``HUMAN_DISTANCE_M``
+    from the grid centre — the free sides first, then the corners between robots — each taken
+    in order if :func:`human_place_problem` finds nothing against it. Fewer than ``n`` are
+    returned when there is no more room."""
+    g = layout.grid.center_array
+    placed = list(taken)
+    out: list[tuple[float, float, float]] = []
+    for tier in HUMAN_PLACES_DEG:
+        for deg in tier:
+            if len(out) == n:
+                return out
+            th = math.radians(deg)
+            p = (round(float(g[0] + HUMAN_DISTANCE_M * math.cos(th)), 12),
+                 round(float(g[1] + HUMAN_DISTANCE_M * math.sin(th)), 12), float(g[2]))
+            if human_place_problem(p, robots, layout, placed) is None:
+                out.append(p)
+                placed.append((f"the default place {len(out)}", p))
+    return out
+
+
+def _humans(data: dict[str, Any], robots: list[RobotSpec],
+            layout: Layout) -> tuple[HumanSpec, ...]:
     tables = data.get("human")
     if tables is None:
         n = check_int("humans", data.get("humans", 0), minimum=0)
-        if n > len(DEFAULT_HUMAN_ANCHORS):
-            raise ConfigError("humans", n, f"must be 0-{len(DEFAULT_HUMAN_ANCHORS)} without "
-                              "[[human]] tables")
+        if n > 8:
+            raise ConfigError("humans", n, "must be 0-8 without [[human]] tables")
         tables = [{"id": i + 1} for i in range(n)]
     elif "humans" in data and data["humans"] != len(tables):
         raise ConfigError("humans", data["humans"],
                           f"disagrees with the {len(tables)} [[human]] tables")
+    if not isinstance(tables, list):
+        raise ConfigError("human", tables, "must be an array of tables")
+    # people who say where they stand first, then the others at the free default places
+    given: list[tuple[str, tuple[float, float, float]]] = []
+    for k, ht in enumerate(tables):
+        if isinstance(ht, dict) and "anchor" in ht:
+            anchor = tuple(as_points(f"human[{k}].anchor", ht["anchor"]).reshape(3).tolist())
+            why = human_place_problem(anchor, robots, layout, given)
+            if why is not None:
+                raise ConfigError(f"human[{k}].anchor", list(anchor), why)
+            given.append((f"human[{k}]", anchor))
+    need = [k for k, ht in enumerate(tables) if isinstance(ht, dict) and "anchor" not in ht]
+    free = default_human_anchors(robots, layout, len(need), given)
+    if len(free) < len(need):
+        raise ConfigError("humans", len(tables),
+                          f"no room left around the table: {len(free) + len(given)} place(s) "
+                          f"for people beside {len(robots)} robot(s) (free sides, then "
+                          "corners); give [[human]] anchors or fewer humans")
+    defaults = dict(zip(need, free, strict=True))
     out = []
     for k, ht in enumerate(tables):
         pre = f"human[{k}]."
@@ -460,10 +554,8 @@ def _humans(data: dict[str, Any]) -> tuple[HumanSpec, ...]:
         hid = check_int(pre + "id", ht.get("id", k + 1), minimum=1)
         if "anchor" in ht:
             anchor = tuple(as_points(pre + "anchor", ht["anchor"]).reshape(3).tolist())
-        elif hid <= len(DEFAULT_HUMAN_ANCHORS):
-            anchor = DEFAULT_HUMAN_ANCHORS[hid - 1]
         else:
-            raise ConfigError(pre + "anchor", None, "is required for human ids above 2")
+            anchor = defaults[k]
         style = ht.get("style", "brisk")
         if style not in ("brisk", "cautious"):
             raise ConfigError(pre + "style", style, "must be 'brisk' or 'cautious'")

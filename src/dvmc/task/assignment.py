@@ -208,12 +208,14 @@ def assign(
     the half of the grid (and of the blocks) on each agent's side. An agent's blocks are
     preferred nearest-to-its-anchor first (then by id).
 
-    Scenario ``"checkerboard"`` (mixed teams, paper V-C): cell ``(row, col)`` goes to the robots
-    if ``row + col`` is even and to the humans if odd; every robot may use every robot cell and
-    every human every human cell (claims settle who fills which). Blocks: every agent may take
-    every block, with the :func:`side_preference` order — blocks are shared, so none can be
-    stranded. Agent ids must start with ``"robot/"`` or ``"human/"`` and both kinds must be
-    present (otherwise half the cells would have no one).
+    Scenario ``"checkerboard"`` (mixed teams, paper V-C), for any team of n ≥ 1 robots and
+    m ≥ 0 humans: cell ``(row, col)`` goes to the robots if ``row + col`` is even and to the
+    humans if odd; every robot may use every robot cell and every human every human cell
+    (claims settle who fills which, so the split holds for any n and m). Blocks: every agent
+    may take every block, with the :func:`side_preference` order — blocks are shared, so none
+    can be stranded. When only one kind is present (robots alone, or humans alone) that kind
+    takes both colours, i.e. every cell (as scenario A), so no cell is left to no one. Agent
+    ids must start with ``"robot/"`` or ``"human/"``.
 
     In every scenario each cell and each block appears in at least one agent's lists.
     """
@@ -244,12 +246,11 @@ def assign(
             if kind not in (ROBOT_PREFIX, HUMAN_PREFIX):
                 raise ConfigError(f"anchors[{aid}]", aid,
                                   "checkerboard needs ids 'robot/<n>' or 'human/<n>'")
-        if set(kinds.values()) != {ROBOT_PREFIX, HUMAN_PREFIX}:
-            raise ConfigError("anchors", sorted(anc),
-                              "checkerboard needs at least one robot and one human")
         n = layout.grid.n
         even = tuple(c for c in all_cells if sum(divmod(c, n)) % 2 == 0)
         odd = tuple(c for c in all_cells if sum(divmod(c, n)) % 2 == 1)
+        if len(set(kinds.values())) == 1:   # one kind alone takes both colours
+            even = odd = all_cells
         for aid, a in anc.items():
             cells_k = even if kinds[aid] == ROBOT_PREFIX else odd
             out[aid] = Assignment(aid, cells_k, side_preference(layout, a))
