@@ -7,6 +7,7 @@ Kinematics are checked against finite differences and against Pinocchio's own fr
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
@@ -331,20 +332,28 @@ def test_intrinsic_torque_damping_limits_and_twin(ur5: UR5Model) -> None:
     # dead zone: no torque inside [q_min + margin, q_max - margin], a spring outside
     q = Q_HOME.copy()
     q[2] = ur5.q_upper[2] - 0.05  # 0.05 rad into the margin of the elbow
-    q[0] = ur5.q_lower[0] + 0.02  # 0.08 rad into the margin of the base
+    q[0] = -params.pan_range + 0.02  # 0.08 rad into the margin of the base (its workcell range)
     vr.reset(q)
     tau = vr.total_torque(vr.kinematics(), zero)
     expected = np.zeros(NQ)
     expected[2] = -200.0 * 0.05
     expected[0] = 200.0 * 0.08
     np.testing.assert_allclose(tau, expected, atol=1e-9)
+    # the pan range narrows the URDF's ±2π; without it, a pan of 1.4 rad feels no spring
+    lo, hi = params.joint_range(ur5)
+    assert hi[0] == params.pan_range == 1.4 and lo[0] == -1.4 and ur5.q_upper[0] > 6.0
+    q[0] = 1.4
+    vr.reset(q)
+    assert vr.total_torque(vr.kinematics(), zero)[0] == pytest.approx(-200.0 * 0.1)
+    free = VirtualUR5(ur5, q, replace(params, pan_range=None))
+    assert free.total_torque(free.kinematics(), zero)[0] == pytest.approx(0.0, abs=1e-9)
 
 
 def _passive_energy(vr: VirtualUR5, spring: TanhSpring, target: np.ndarray) -> float:
     kin = vr.kinematics()
     p = vr.params
-    lo = vr.model.q_lower + p.limit_margin
-    hi = vr.model.q_upper - p.limit_margin
+    q_min, q_max = p.joint_range(vr.model)
+    lo, hi = q_min + p.limit_margin, q_max - p.limit_margin
     over = np.maximum(vr.q - hi, 0.0) + np.minimum(vr.q - lo, 0.0)
     return (vr.kinetic_energy() + float(spring.energy(target - kin.tool))
             + _attitude_energy(p.attitude_stiffness, kin.tool_axis)

@@ -225,8 +225,9 @@ def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
     sp[K.SP_LIMIT_K], sp[K.SP_TWIN_K] = v.limit_stiffness, v.twin_stiffness
     sp[K.SP_ATT_K], sp[K.SP_ATT_C] = v.attitude_stiffness, v.attitude_damping
     sp[K.SP_D:K.SP_D + NQ] = v.joint_damping
-    sp[K.SP_LO:K.SP_LO + NQ] = model.q_lower + v.limit_margin
-    sp[K.SP_HI:K.SP_HI + NQ] = model.q_upper - v.limit_margin
+    q_min, q_max = v.joint_range(model)
+    sp[K.SP_LO:K.SP_LO + NQ] = q_min + v.limit_margin
+    sp[K.SP_HI:K.SP_HI + NQ] = q_max - v.limit_margin
     return sp
 
 

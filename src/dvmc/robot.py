@@ -68,7 +68,8 @@ DEFAULT_BODY_POINTS: tuple[tuple[int, tuple[float, float, float]], ...] = (
 )
 
 PAN_RANGE_RAD = 1.4
-"""Shoulder pan range in the workcell, ±1.4 rad about facing the grid (the URDF allows ±2π)."""
+"""Default shoulder pan range of the virtual robot, ±1.4 rad about facing the grid (the URDF
+allows ±2π); see :class:`VirtualRobotParams`."""
 
 #: A comfortable elbow-up configuration with the tool pointing down in front of the robot.
 Q_HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
@@ -198,10 +199,6 @@ class UR5Model:
         self._wrench_map = wm
         self.q_lower = model.lowerPositionLimit.copy()
         self.q_upper = model.upperPositionLimit.copy()
-        # the workcell's range of the shoulder pan (a safety setting of the real arm): the arm
-        # works in the half-space in front of its base and never turns its back to the table
-        self.q_lower[0] = max(self.q_lower[0], -PAN_RANGE_RAD)
-        self.q_upper[0] = min(self.q_upper[0], PAN_RANGE_RAD)
         self.v_max = model.velocityLimit.copy()
 
     def create_data(self) -> pin.Data:
@@ -306,6 +303,11 @@ class VirtualRobotParams:
     and ``attitude_damping`` [N m s/rad] of the rotational spring aligning the tool axis with -z;
     ``twin_stiffness`` [N m/rad] of the optional spring to the physical arm's measured
     configuration (0 disables it); ``substeps`` of explicit integration per control cycle.
+    ``pan_range`` [rad]: the virtual robot's shoulder pan joint (which faces the grid at 0) is held
+    within ``±pan_range`` by the same dead-zone spring (None: the URDF's ±2π). Every block and
+    cell lies within ±35° of facing the grid; without the range, hands reaching in from a table
+    corner could push an arm round past its side until it wrapped behind its own base, where the
+    goal spring turns it further (a trap of four-robot, two-human runs).
     """
 
     joint_damping: tuple[float, ...] = (4.0, 4.0, 3.0, 1.0, 1.0, 0.5)
@@ -315,6 +317,7 @@ class VirtualRobotParams:
     attitude_damping: float = 2.0
     twin_stiffness: float = 0.0
     substeps: int = 1
+    pan_range: float | None = PAN_RANGE_RAD
 
     def __post_init__(self) -> None:
         jd = as_vector("joint_damping", self.joint_damping, NQ)
@@ -326,6 +329,16 @@ class VirtualRobotParams:
             check_positive(name, getattr(self, name), allow_zero=True)
         if not isinstance(self.substeps, int) or self.substeps < 1:
             raise ConfigError("substeps", self.substeps, "must be an integer >= 1")
+        if self.pan_range is not None:
+            check_positive("pan_range", self.pan_range)
+
+    def joint_range(self, model: UR5Model) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_min, q_max)`` of the virtual robot: the model's limits, the pan narrowed to
+        ``±pan_range``; the dead zone starts ``limit_margin`` inside them."""
+        lo, hi = model.q_lower.copy(), model.q_upper.copy()
+        if self.pan_range is not None:
+            lo[0], hi[0] = max(lo[0], -self.pan_range), min(hi[0], self.pan_range)
+        return lo, hi
 
 
 @dataclass
@@ -351,8 +364,9 @@ class VirtualUR5:
         self.data = self.model.create_data()
         self._D = np.asarray(self.params.joint_damping)
         self._neg_D = -self._D
-        self._lo = self.model.q_lower + self.params.limit_margin
-        self._hi = self.model.q_upper - self.params.limit_margin
+        lo, hi = self.params.joint_range(self.model)
+        self._lo = lo + self.params.limit_margin
+        self._hi = hi - self.params.limit_margin
 
     def kinematics(self) -> Kinematics:
         return self.model.kinematics(self.data, self.q)
