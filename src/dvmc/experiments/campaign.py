@@ -326,15 +326,19 @@ def is_failure(r: dict[str, Any]) -> bool:
     return r.get("outcome") != "completed" or _n(r, "collisions") > 0
 
 
-def summary_markdown(rows: Sequence[dict[str, Any]], command: str) -> str:
-    """``summary.md``: the totals, a table per cell and the failures with their commands."""
+def summary_markdown(rows: Sequence[dict[str, Any]], command: str,
+                     planned: int | None = None) -> str:
+    """``summary.md``: the totals, a table per cell and the failures with their commands
+    (``planned``: the campaign's number of trials, when some are still to run)."""
     rows = sorted(rows, key=lambda r: str(r["trial"]))
     out = Counter(str(r.get("outcome")) for r in rows)
     kinds = ("robot_robot", "robot_human", "robot_table")
     contacts = {k: sum(_n(r, f"contacts_{k}") for r in rows) for k in kinds}
     lines = [
         "# Randomized campaign", "", f"`{command}`", "",
-        f"{len(rows)} trials: {out['completed']} completed, {out['deadlocked']} deadlocked, "
+        (f"{len(rows)} of {planned} trials run so far" if planned and planned > len(rows)
+         else f"{len(rows)} trials")
+        + f": {out['completed']} completed, {out['deadlocked']} deadlocked, "
         f"{out['refused']} refused, {out['error']} errors; "
         f"{sum(_n(r, 'collisions') for r in rows)} contacts "
         f"(robot-robot {contacts['robot_robot']}, robot-human {contacts['robot_human']}, "
@@ -450,7 +454,7 @@ def run_campaign(opts: CampaignOptions) -> list[dict[str, Any]]:
     def write() -> None:
         sel = [r for r in rows.values() if int(str(r["trial"])[1:]) < opts.trials]
         write_rows(list(rows.values()), out / "trials.csv")
-        (out / "summary.md").write_text(summary_markdown(sel, command))
+        (out / "summary.md").write_text(summary_markdown(sel, command, opts.trials))
 
     counts = Counter(str(r.get("outcome")) for r in rows.values())
     bar = tqdm(total=opts.trials, initial=opts.trials - len(tasks), desc="campaign",
