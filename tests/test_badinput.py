@@ -207,3 +207,16 @@ def test_subprocess_bad_file_one_line(files):
     assert "Traceback" not in p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "scenario file" in lines[0], p.stderr
+
+
+def test_report_survives_corrupt_files(tmp_path, capsys):
+    """A results folder with a binary summary.json, NPZ and Markdown file still gets its page
+    (the bad run is shown as unreadable), never a traceback."""
+    run = tmp_path / "run"
+    run.mkdir()
+    junk = bytes(range(128, 256)) * 3
+    for name in ("summary.json", "timeseries.npz", "notes.md"):
+        (run / name).write_bytes(junk)
+    assert main(["report", str(tmp_path)]) == 0
+    assert "Traceback" not in capsys.readouterr().err
+    assert "run/summary.json" in (tmp_path / "index.html").read_text()  # listed, not parsed

@@ -234,7 +234,7 @@ def _collect(root: Path, out: Path) -> list[_Group]:
             g.summary = json.loads((r / "summary.json").read_text())
             if not isinstance(g.summary, dict):
                 g.summary = {"summary": g.summary}
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # ValueError: bad JSON, or not UTF-8 at all
             log.warning("cannot read %s: %s", r / "summary.json", exc)
             g.summary = {"error": f"unreadable summary.json ({exc})"}
         groups[r] = g
