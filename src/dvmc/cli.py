@@ -5,9 +5,12 @@
     dvmc demo [--out DIR]             the two-robot task, its figures and its report page
     dvmc experiment NAME [...]        a paper experiment (see ``dvmc experiment --help``)
     dvmc report DIR                   one HTML page with every table and figure of DIR
+    dvmc campaign --trials N --seed S [--robots 1-4] [--humans 0-4] [--scenarios A,B,...]
+                  [--jobs J] [--scheduler ADDRESS] --out DIR     randomized trials on Dask
 
 Exit status: 0 on success (also for a run that deadlocked: that is a result), 2 for bad input
-(the message names the field), 1 for an unexpected failure.
+(one line naming the field or flag and the value, shortened; never a traceback), 1 for an
+unexpected failure (one line; ``dvmc -v`` adds the traceback), 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -15,10 +18,11 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from dvmc.errors import DvmcError
+from dvmc.errors import ConfigError, DvmcError, short, writable_dir
 
 log = logging.getLogger("dvmc")
 
@@ -47,26 +51,27 @@ def _scenario_from_args(args: argparse.Namespace):
     return scenario_from_options(
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
-        max_time_s=args.max_time, profile=args.profile,
+        max_time_s=args.max_time, profile=args.profile, world=getattr(args, "world", None),
     )
 
 
 def summary_table(summary: dict[str, Any]) -> str:
-    keys = ("completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason", "collisions",
-            "contacts", "d_min_rr_m", "d_min_rr_body_m", "d_min_rh_m", "d_min_rh_body_m",
-            "t_below_sp_s", "priority_counts", "negotiations",
+    keys = ("world", "completion_time_s", "blocks_placed", "deadlocked", "deadlock_reason",
+            "collisions", "contacts", "d_min_rr_m", "d_min_rr_body_m", "d_min_rh_m",
+            "d_min_rh_body_m", "t_below_sp_s", "priority_counts", "negotiations",
             "sim_time_s", "wall_time_s", "realtime_factor")
     rows = [(k, summary[k]) for k in keys if k in summary]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
 
-def _simulate(sc, desc: str, out: Path):
-    """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``.
+def _simulate(sc, desc: str, out: Path, video: Path | None = None):
+    """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``
+    (with ``video``, the MuJoCo world also renders the run into that MP4).
     Returns the run result and its summary dict."""
-    from dvmc.sim import World, summary_dict, write_outputs
+    from dvmc.sim import make_world, summary_dict, write_outputs
 
-    world = World(sc)
+    world = make_world(sc, video=video)
     bar, update = _progress_bar(sc.run.max_time_s, desc, world)
     try:
         res = world.run(progress=update)
@@ -77,15 +82,20 @@ def _simulate(sc, desc: str, out: Path):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-
     sc = _scenario_from_args(args)
-    out = Path(args.out)
-    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}", out)
+    out = writable_dir("--out", args.out)
+    video = out / "workcell.mp4" if args.video else None
+    if video is not None and sc.world != "mujoco":
+        raise ConfigError("--video", True, "needs the MuJoCo world (--world mujoco)")
+    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}, "
+                                 f"{sc.world} world", out, video)
     if args.figures:
         _figures(out)
     print(f"run finished: {res.blocks_placed}/{sc.layout.n_blocks} blocks placed"
           f"{' (DEADLOCKED: ' + res.deadlock_reason + ')' if res.deadlocked else ''}")
     print(summary_table(summary))
+    if video is not None:
+        print(f"video: {summary.get('mujoco', {}).get('video', 'none')}")
     print(f"outputs written to {out}/")
     return 0
 
@@ -100,10 +110,10 @@ def _figures(run_dir: Path) -> list[Path]:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: two robots place all 16 blocks; figures, animation and a report page."""
-    from dvmc.sim import default_scenario
+    from dvmc.sim.scenario import scenario_from_options
 
-    sc = default_scenario(robots=2, scenario="A", seed=args.seed)
-    out = Path(args.out)
+    sc = scenario_from_options(robots=2, scenario="A", seed=args.seed)
+    out = writable_dir("--out", args.out)
     print(f"dvmc demo: {sc.n_robots} UR5s place {sc.layout.n_blocks} blocks (scenario A, "
           f"'{sc.preset}' parameters of the paper's Table II, seed {sc.seed})")
     res, summary = _simulate(sc, "simulating", out)
@@ -115,15 +125,35 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     _figures(out)
     plots.animate_top_view(out)
+    _demo_mujoco(args.seed, out / "mujoco")
     page = report.build_report(out)
     print(f"outputs written to {out}/  —  open {page}")
     return 0
 
 
+def _demo_mujoco(seed: int, out: Path, horizon_s: float = 12.0) -> None:
+    """The physical world on the demo page: the same two-robot task in MuJoCo for its first
+    ``horizon_s`` simulated seconds, rendered offscreen into ``out/workcell.mp4``."""
+    from dvmc.sim import default_scenario, make_world, write_outputs
+
+    sc = default_scenario(robots=2, scenario="A", seed=seed, max_time_s=horizon_s)
+    sc = replace(sc, world="mujoco")
+    print(f"MuJoCo world: the first {horizon_s:g} s of the same task, rendered offscreen")
+    world = make_world(sc, video=out / "workcell.mp4", video_fps=20, video_size=(512, 384))
+    res = world.run()
+    write_outputs(res, out)
+    print(f"  {res.blocks_placed} blocks placed by t = {res.t_end:.1f} s; video: "
+          f"{res.world_info.get('video')}")
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from dvmc import report
 
-    page = report.build_report(Path(args.dir), make_figures=True)
+    d = Path(args.dir)
+    if not d.is_dir():
+        raise ConfigError("DIR", args.dir, "is not a folder" if d.exists() else "does not exist")
+    writable_dir("DIR", d)  # index.html is written there
+    page = report.build_report(d, make_figures=True)
     print(f"report written to {page}")
     return 0
 
@@ -134,8 +164,45 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return experiments.main(args)
 
 
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from dvmc.experiments.campaign import (
+        MAX_HUMANS,
+        MAX_ROBOTS,
+        CampaignOptions,
+        check_resume,
+        parse_range,
+        parse_scenarios,
+        run_campaign,
+    )
+    from dvmc.experiments.engine import Engine
+
+    faults = tuple(f.strip() for f in (args.faults or "").split(",") if f.strip())
+    opts = CampaignOptions(
+        out=Path(args.out), trials=args.trials, seed=args.seed,
+        robots=parse_range("--robots", args.robots, 1, MAX_ROBOTS),
+        humans=parse_range("--humans", args.humans, 0, MAX_HUMANS),
+        scenarios=parse_scenarios(args.scenarios), max_time_s=args.max_time, faults=faults,
+        engine=Engine(jobs=args.jobs, scheduler=args.scheduler, progress=args.progress),
+    )
+    writable_dir("--out", opts.out)
+    check_resume(opts)
+    print(f"dvmc campaign: {opts.trials} trials on {opts.engine.describe()} -> {opts.out}/",
+          file=sys.stderr)
+    rows = run_campaign(opts)
+    print((opts.out / "summary.md").read_text())
+    print(f"{len(rows)} trials in {opts.out / 'trials.csv'}")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors on one line (``dvmc run: error: argument --robots: ...``)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {short(message, 400)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="dvmc",
         description="Distributed virtual model control of robots and humans sharing one "
                     "workspace (Zhang et al.): simulate, reproduce the paper, run distributed.")
@@ -156,6 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "scenario file's, else dvmc; see docs/paper-map.md)")
     r.add_argument("--out", default="results/run", help="output folder")
     r.add_argument("--no-figures", dest="figures", action="store_false")
+    r.add_argument("--world", default=None, choices=("kinematic", "mujoco"),
+                   help="physics backend (default: the scenario's, else kinematic)")
+    r.add_argument("--video", action="store_true",
+                   help="MuJoCo world: render the run into DIR/workcell.mp4")
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="two robots place all 16 blocks; figures and report page")
@@ -179,22 +250,60 @@ def build_parser() -> argparse.ArgumentParser:
         e = sub.add_parser("experiment", help="reproduce an experiment of the paper")
         experiments.add_arguments(e)
         e.set_defaults(func=cmd_experiment)
+
+    c = sub.add_parser("campaign", help="randomized trials (teams, scenarios, seeds, "
+                                        "latencies) on Dask; one row per trial")
+    c.add_argument("--trials", type=int, required=True, help="number of trials")
+    c.add_argument("--seed", type=int, default=0, help="campaign seed (trial i draws from "
+                                                       "[seed, i])")
+    c.add_argument("--robots", default="1-4", help="team sizes to draw from (1-4, 2, 1,3)")
+    c.add_argument("--humans", default="0-4", help="numbers of humans to draw from (0-4)")
+    c.add_argument("--scenarios", default="A,B,checkerboard", help="scenarios to draw from")
+    c.add_argument("--max-time", type=float, default=600.0, help="simulated-time cap per "
+                                                                "trial [s] (default 600)")
+    c.add_argument("--faults", default=None, help="faults to draw: freeze (one robot frozen "
+                                                  "at a random time)")
+    c.add_argument("--jobs", type=int, default=0,
+                   help="local Dask worker processes (0: one per core; 1: in this process)")
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler tcp://HOST:PORT instead of local workers")
+    c.add_argument("--out", required=True, help="campaign folder (re-run: resumes)")
+    c.add_argument("--no-progress", dest="progress", action="store_false")
+    c.set_defaults(func=cmd_campaign)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``dvmc`` command; returns its exit status (argparse's own errors included)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a malformed flag (2, argparse printed why)
+        return exc.code if isinstance(exc.code, int) else 2
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
     except DvmcError as exc:
-        print(f"dvmc: error: {exc}", file=sys.stderr)
+        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # pragma: no cover
         print("dvmc: interrupted", file=sys.stderr)
         return 130
+    except RecursionError:  # pragma: no cover - a malformed input no check caught
+        print("dvmc: error: input nested too deeply", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if args.verbose:
+            log.exception("I/O error")
+        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - one line, not a traceback (dvmc -v shows it)
+        if args.verbose:
+            log.exception("internal error")
+        print(f"dvmc: internal error: {type(exc).__name__}: {short(str(exc), 300)} (run "
+              "with dvmc -v for the traceback; please report it)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

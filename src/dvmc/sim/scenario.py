@@ -8,17 +8,20 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
     preset = "medium"         # controller parameter set of the paper's Table II/III
     robots = 2                # number of robots when no [[robot]] tables are given (1-4)
+    world = "kinematic"       # "kinematic" (ideal servos, fast) or "mujoco" (physics engine)
     negotiation = true        # stall detection + priority negotiation (dvmc.negotiation), or
                               # a table: {enabled = true, rho_threshold = 4.0, stall_hold_s = 0.3,
                               #  proximity_m = 0.25, alpha = 1.0, local_radius_m = 0.8, ...}
 
     [run]
-    dt = 0.002                # control cycle [s] (500 Hz)
-    max_time_s = 600.0        # simulated-time cap
+    dt = 0.002                # control cycle [s] (500 Hz), 1e-4 to 0.01
+    max_time_s = 600.0        # simulated-time cap, at most 86400 (one day)
     no_progress_timeout_s = 60.0   # deadlocked if no block is placed for this long
     wall_clock_limit_s = 0.0  # 0: no wall-clock cap
-    log_rate_hz = 50.0
-    collision_check_period = 5     # cycles between physical collision checks
+    log_rate_hz = 50.0        # 1 to 1000 Hz
+    collision_check_period = 5     # cycles between physical collision checks (1-1000)
+    message_latency_s = 0.001 # latency of every in-process message (default dt / 2); below
+                              # the agents' 0.05 s claim-settle window
 
     [task]                    # dvmc.agent.TaskParams
     approach_height = 0.10
@@ -31,6 +34,9 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     jitter_m = 0.0            # randomised trials: blocks moved by up to ±jitter_m (seeded)
     blocks = [[x, y, z], ...] # 16 block centres; default: Layout.paper_default()
 
+    [mujoco]                  # the MuJoCo world (dvmc.sim.mujoco_params.MujocoParams)
+    finger_friction = 1.0     # pads' sliding friction; finger_force_n = 20.0, condim = 4, ...
+
     [[robot]]                 # one table per robot (ids 1..n); defaults: the paper's Fig. 4
     id = 1
     base = [-0.5, 0.0, 0.0]
@@ -40,6 +46,12 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     # hold = [0.0, 0.0, 0.15] # or no task at all: hold the tool at this point (Sec. V-A)
     goal_stiffness = 2000.0   # any preset key may be overridden per robot
     avoids_robots = true
+
+Input limits: the file is UTF-8 TOML of at most 1 MiB; no value nests deeper than
+:data:`MAX_DEPTH` levels; every number is within ±:data:`MAX_MAGNITUDE` (seeds: ``[0, 2**63)``);
+a layout has at most one block per cell. Anything else is refused with a
+:class:`~dvmc.errors.ConfigError` naming the key as written (``robot[1].base``,
+``run.max_time_s``, ``human[0].recording``).
 
 Default placement (paper Fig. 4): robots 1 and 2 face each other across the table on the x axis,
 robots 3 and 4 sit on the two remaining sides, each base 0.5 m from the grid centre and turned
@@ -61,12 +73,26 @@ import numpy as np
 from dvmc.agent import TaskParams
 from dvmc.components import GaussianSpring, TanhSpring, UnilateralSaturatingDamper
 from dvmc.controller import ControllerParams
-from dvmc.errors import ConfigError, as_points, check_finite, check_int, check_keys
+from dvmc.errors import (
+    ConfigError,
+    as_points,
+    as_vector,
+    check_finite,
+    check_int,
+    check_keys,
+)
 from dvmc.human import task_rest_pose
 from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
+from dvmc.sim.mujoco_params import MujocoParams
 from dvmc.task import Grid, Layout
 
+MAX_FILE_BYTES = 1 << 20
+MAX_DEPTH = 6
+MAX_MAGNITUDE = 1e9
+MAX_SEED = 2**63 - 1
+#: the agents' claim-settle window: message latency must stay below it (dvmc.task.claims)
+CLAIM_SETTLE_S = 0.05
 BASE_DISTANCE = 0.5
 #: (base position, yaw) of robots 1-4, each facing the grid centre (paper Fig. 4).
 DEFAULT_BASES: tuple[tuple[tuple[float, float, float], float], ...] = (
@@ -251,11 +277,9 @@ class PerceptionSettings:
     noise_std_m: float = 0.005
 
     def __post_init__(self) -> None:
-        for name in ("rate_hz", "latency_s", "noise_std_m"):
-            v = check_finite(f"perception.{name}", getattr(self, name))
-            if v < 0 or (name == "rate_hz" and v == 0):
-                raise ConfigError(f"perception.{name}", v, "must be > 0" if name == "rate_hz"
-                                  else "must be >= 0")
+        _in_range("perception.rate_hz", self.rate_hz, 0.1, 1000.0, "Hz")
+        _in_range("perception.latency_s", self.latency_s, 0.0, 5.0, "s")
+        _in_range("perception.noise_std_m", self.noise_std_m, 0.0, 0.5, "m")
 
 
 @dataclass(frozen=True)
@@ -266,6 +290,7 @@ class RunSettings:
     wall_clock_limit_s: float = 0.0
     log_rate_hz: float = 50.0
     collision_check_period: int = 5
+    message_latency_s: float | None = None   # None: dt / 2
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz"):
@@ -274,9 +299,35 @@ class RunSettings:
                 raise ConfigError(f"run.{name}", v, "must be > 0")
         if check_finite("run.wall_clock_limit_s", self.wall_clock_limit_s) < 0:
             raise ConfigError("run.wall_clock_limit_s", self.wall_clock_limit_s, "must be >= 0")
-        check_int("run.collision_check_period", self.collision_check_period, minimum=1)
         if self.dt > 0.01:
             raise ConfigError("run.dt", self.dt, "must be <= 0.01 s (100 Hz) for stability")
+        if self.dt < 1e-4:
+            raise ConfigError("run.dt", self.dt, "must be >= 1e-4 s (10 kHz)")
+        _in_range("run.max_time_s", self.max_time_s, 0.0, 86_400.0, "s (one day)")
+        _in_range("run.no_progress_timeout_s", self.no_progress_timeout_s, 0.0, 86_400.0, "s")
+        _in_range("run.wall_clock_limit_s", self.wall_clock_limit_s, 0.0, 1e6, "s")
+        _in_range("run.log_rate_hz", self.log_rate_hz, 1.0, 1000.0, "Hz")
+        p = check_int("run.collision_check_period", self.collision_check_period, minimum=1)
+        if p > 1000:
+            raise ConfigError("run.collision_check_period", p, "must be <= 1000 cycles")
+        if self.message_latency_s is not None:
+            v = check_finite("run.message_latency_s", self.message_latency_s)
+            if not 0.0 <= v < CLAIM_SETTLE_S:
+                raise ConfigError("run.message_latency_s", v, f"must be in [0, "
+                                  f"{CLAIM_SETTLE_S}) s, below the claim-settle window")
+
+    @property
+    def bus_latency_s(self) -> float:
+        """The in-process bus latency: ``message_latency_s``, by default ``dt / 2``."""
+        return self.dt / 2 if self.message_latency_s is None else self.message_latency_s
+
+
+def _in_range(field: str, value: Any, lo: float, hi: float, unit: str) -> float:
+    """``value`` as a finite float in ``[lo, hi]``, else a :class:`ConfigError`."""
+    v = check_finite(field, value)
+    if not lo <= v <= hi:
+        raise ConfigError(field, value, f"must be in [{lo:g}, {hi:g}] {unit}")
+    return v
 
 
 @dataclass(frozen=True)
@@ -297,6 +348,8 @@ class Scenario:
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
     ssm: dict[str, float] = field(default_factory=lambda: dict(paper_tables()["ssm"]))
     profile: Profile = field(default_factory=lambda: PROFILES[DEFAULT_PROFILE])
+    world: str = "kinematic"                 # the backend: "kinematic" or "mujoco"
+    mujoco: MujocoParams = field(default_factory=MujocoParams)  # used by the MuJoCo world
 
     @property
     def n_robots(self) -> int:
@@ -304,7 +357,8 @@ class Scenario:
 
 
 _TOP_KEYS = ("seed", "profile", "scenario", "preset", "robots", "robot", "negotiation", "run",
-             "task", "layout", "humans", "human", "perception", "ssm")
+             "task", "layout", "humans", "human", "perception", "ssm", "world", "mujoco")
+WORLDS = ("kinematic", "mujoco")
 _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
                "reach_distance_m", "reaches")
 
@@ -332,16 +386,35 @@ def scenario_from_options(
     humans: int = 0,
     max_time_s: float | None = None,
     profile: str | None = None,
+    world: str | None = None,
 ) -> Scenario:
     """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
-    describe the paper's setting. ``profile`` (``--profile``) replaces the file's.
+    describe the paper's setting. ``profile`` (``--profile``) replaces the file's; ``world``
+    (``--world``) overrides the scenario's backend. Errors name the flag (``--max-time``) where
+    a flag gave the value.
     """
+    sc = _scenario_from_options(path, robots=robots, scenario=scenario, seed=seed, preset=preset,
+                                negotiation=negotiation, humans=humans, max_time_s=max_time_s,
+                                profile=profile)
+    if world is not None and world != sc.world:
+        if world not in WORLDS:
+            raise ConfigError("--world", world, f"must be one of {', '.join(WORLDS)}")
+        sc = replace(sc, world=world)
+    return sc
+
+
+def _scenario_from_options(path, *, robots, scenario, seed, preset, negotiation, humans,
+                           max_time_s, profile) -> Scenario:
+    if seed is not None and check_int("--seed", seed, minimum=0) > MAX_SEED:
+        raise ConfigError("--seed", seed, "must be < 2**63 (a 63-bit seed)")
+    if max_time_s is not None:
+        _in_range("--max-time", max_time_s, 1e-3, 86_400.0, "s (one day)")
     if path:
         if profile is not None:  # the profile shapes every robot's parameters: re-read
-            data = _read_toml(path)
+            data = read_toml(path)
             data["profile"] = profile
             sc = scenario_from_dict(data, source=str(path))
         else:
@@ -355,8 +428,7 @@ def scenario_from_options(
             raise ConfigError("--humans", humans,
                               "applies without a scenario file; give [[human]] tables")
         if max_time_s is not None:
-            overrides["run"] = replace(sc.run, max_time_s=check_finite("--max-time",
-                                                                         max_time_s))
+            overrides["run"] = replace(sc.run, max_time_s=float(max_time_s))
         return replace(sc, **overrides) if overrides else sc
     data: dict[str, Any] = {"robots": robots, "scenario": scenario, "seed": seed or 0,
                             "preset": preset, "negotiation": negotiation}
@@ -366,34 +438,179 @@ def scenario_from_options(
         data["run"] = {"max_time_s": max_time_s}
     if humans:
         data["humans"] = humans
-    return scenario_from_dict(data)
+    try:
+        return scenario_from_dict(data)
+    except ConfigError as exc:
+        flag = _FLAG_OF.get(exc.field)
+        if flag is None:
+            raise
+        raise ConfigError(flag, exc.value, exc.reason) from exc
 
 
-def _read_toml(path: str | Path) -> dict[str, Any]:
+#: the scenario key each ``dvmc run`` flag sets (errors name the flag the user typed)
+_FLAG_OF = {"robots": "--robots", "humans": "--humans", "preset": "--preset",
+            "scenario": "--scenario", "run.max_time_s": "--max-time"}
+
+
+def read_toml(path: str | Path, field: str = "scenario file") -> dict[str, Any]:
+    """Parse a TOML file of at most :data:`MAX_FILE_BYTES`; every way it can fail (missing, a
+    directory, unreadable, binary or not UTF-8, invalid or too deeply nested TOML) is a
+    :class:`ConfigError` naming ``field`` and the path."""
     p = Path(path)
     try:
-        return tomllib.loads(p.read_text())
+        if p.is_dir():
+            raise ConfigError(field, str(p), "is a directory, not a TOML file")
+        if p.exists() and not p.is_file():
+            raise ConfigError(field, str(p), "is not a regular file")
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError as exc:
-        raise ConfigError("scenario file", str(p), "does not exist") from exc
+        raise ConfigError(field, str(p), "does not exist") from exc
+    except PermissionError as exc:
+        raise ConfigError(field, str(p), "cannot be read (permission denied)") from exc
+    except OSError as exc:
+        raise ConfigError(field, str(p), f"cannot be read ({exc.strerror or exc})") from exc
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(field, str(p), f"is larger than {MAX_FILE_BYTES >> 20} MiB")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(field, str(p), f"is not UTF-8 text (byte {exc.start}): a scenario "
+                          "is a TOML file") from exc
+    if "\x00" in text:
+        raise ConfigError(field, str(p), "is binary (holds NUL bytes), not a TOML file")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("scenario file", str(p), f"is not valid TOML ({exc})") from exc
+        raise ConfigError(field, str(p), f"is not valid TOML ({exc})") from exc
+    except RecursionError as exc:
+        raise ConfigError(field, str(p), f"nests too deeply (at most {MAX_DEPTH} "
+                          "levels)") from exc
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(field, str(p), f"is not valid TOML ({exc})") from exc
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; errors name the offending key."""
-    return scenario_from_dict(_read_toml(path), source=str(path))
+    return scenario_from_dict(read_toml(path), source=str(path))
+
+
+def check_tree(data: Any, where: str = "") -> None:
+    """Refuse values nested deeper than :data:`MAX_DEPTH` and numbers beyond
+    ±:data:`MAX_MAGNITUDE` (``seed`` excepted: it has its own range); names the key path."""
+    stack: list[tuple[str, Any, int]] = [(where, data, 0)]
+    while stack:
+        path, v, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ConfigError(path, "…", f"nests deeper than {MAX_DEPTH} levels")
+        if isinstance(v, dict):
+            for k, x in v.items():
+                stack.append((f"{path}.{k}" if path else str(k), x, depth + 1))
+        elif isinstance(v, list | tuple):
+            if len(v) > 10_000:
+                raise ConfigError(path, f"{len(v)} items", "is longer than 10000 items")
+            for i, x in enumerate(v):
+                stack.append((f"{path}[{i}]", x, depth + 1))
+        elif isinstance(v, bool) or path == "seed":
+            continue
+        elif isinstance(v, int | float) and not (abs(v) <= MAX_MAGNITUDE):
+            if isinstance(v, float) and v != v:
+                continue  # NaN: named by the field's own check ("must be finite")
+            raise ConfigError(path, v, f"is beyond ±{MAX_MAGNITUDE:g}: no quantity of a "
+                              "workcell is that large")
+
+
+#: the physical range of each number a scenario may set (unit for the message); outside it the
+#: key is refused as written (``robot[1].goal_stiffness``), before anything is built
+RANGES: dict[str, tuple[float, float, str]] = {
+    "task.approach_height": (0.01, 0.5, "m"),
+    "task.grasp_time_s": (0.0, 60.0, "s"),
+    "task.release_time_s": (0.0, 60.0, "s"),
+    "task.reach_tolerance_m": (1e-4, 0.1, "m"),
+    "task.holding_table_lift": (0.0, 0.2, "m"),
+    "negotiation.rho_threshold": (1e-3, 1e4, "N"),
+    "negotiation.stall_hold_s": (0.0, 60.0, "s"),
+    "negotiation.proximity_m": (1e-3, 10.0, "m"),
+    "negotiation.near_target_m": (1e-3, 1.0, "m"),
+    "negotiation.alpha": (1e-3, 1e3, ""),
+    "negotiation.window_s": (1e-3, 10.0, "s"),
+    "negotiation.settle_s": (1e-3, 10.0, "s"),
+    "negotiation.max_priority_s": (0.1, 3600.0, "s"),
+    "negotiation.lease_s": (0.01, 3600.0, "s"),
+    "negotiation.local_radius_m": (1e-3, 100.0, "m"),
+    "negotiation.reach_tolerance_m": (1e-5, 0.1, "m"),
+    "ssm": (0.0, 100.0, "(SI units)"),
+    "layout.jitter_m": (0.0, 0.02, "m"),
+    "robot.yaw_deg": (-720.0, 720.0, "deg"),
+    "robot.goal_stiffness": (1.0, 1e5, "N/m"),
+    "robot.goal_f_max": (0.1, 1e3, "N"),
+    "robot.goal_speed": (1e-3, 5.0, "m/s"),
+    "robot.goal_damping": (0.0, 1e4, "N s/m"),
+    "robot.robot_avoid_stiffness": (-1e5, -1.0, "N/m (repulsive)"),
+    "robot.robot_avoid_f_max": (-1e3, -0.1, "N (repulsive)"),
+    "robot.human_avoid_sigma": (1e-3, 1.0, "m"),
+    "robot.human_avoid_f_max": (-1e3, -0.1, "N (repulsive)"),
+    "human.peak_speed_mps": (0.01, 2.0, "m/s"),
+    "human.reach_distance_m": (0.0, 1.0, "m"),
+}
+#: keys that must be true or false
+BOOLEANS = ("robot.damper", "robot.avoids_robots", "negotiation.enabled")
+
+
+def check_ranges(data: dict[str, Any]) -> None:
+    """Refuse a number outside its :data:`RANGES` entry or a non-boolean flag, naming the key
+    as written (``robot[1].goal_speed``)."""
+    items: list[tuple[str, str, Any]] = []   # (range key, field as written, value)
+    for sect in ("task", "negotiation", "ssm", "layout"):
+        d = data.get(sect)
+        if isinstance(d, dict):
+            items += [(f"{sect}.{k}" if sect != "ssm" else "ssm", f"{sect}.{k}", v)
+                      for k, v in d.items()]
+    for sect in ("robot", "human"):
+        tables = data.get(sect)
+        if isinstance(tables, list):
+            items += [(f"{sect}.{k}", f"{sect}[{i}].{k}", v) for i, t in enumerate(tables)
+                      if isinstance(t, dict) for k, v in t.items()]
+    for key, name, v in items:
+        if key in BOOLEANS and not isinstance(v, bool):
+            raise ConfigError(name, v, "must be true or false")
+        if key in RANGES and not (key == "negotiation.local_radius_m" and v is None):
+            lo, hi, unit = RANGES[key]
+            _in_range(name, v, lo, hi, unit)
+
+
+def _table(data: dict[str, Any], key: str, prefix: str = "") -> dict[str, Any]:
+    v = data.get(key, {})
+    if not isinstance(v, dict):
+        raise ConfigError(prefix + key, v, "must be a table")
+    return v
+
+
+def _build(prefix: str, cls: Any, values: dict[str, Any]) -> Any:
+    """``cls(**values)``, its errors named under ``prefix`` (``task.grasp_time_s``)."""
+    try:
+        return cls(**values)
+    except ConfigError as exc:
+        name = exc.field if exc.field.startswith(prefix) else prefix + exc.field
+        raise ConfigError(name, exc.value, exc.reason) from exc
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenario:
+    if not isinstance(data, dict):
+        raise ConfigError("scenario", type(data).__name__, "must be a table")
     check_keys("", data, _TOP_KEYS)
+    check_tree(data)
+    check_ranges(data)
     seed = check_int("seed", data.get("seed", 0), minimum=0)
+    if seed > MAX_SEED:
+        raise ConfigError("seed", seed, "must be < 2**63 (a 63-bit seed)")
     sc = data.get("scenario", "A")
     if sc not in ("A", "B", "checkerboard"):
         raise ConfigError("scenario", sc, "must be 'A', 'B' or 'checkerboard'")
     profile = profile_named(data.get("profile", DEFAULT_PROFILE))
     preset_name = data.get("preset", "medium")
     presets = paper_tables()["presets"]
-    if preset_name not in presets:
+    if not isinstance(preset_name, str) or preset_name not in presets:
         raise ConfigError("preset", preset_name, f"must be one of {', '.join(presets)}")
     preset = dict(presets[preset_name])
     negotiation = data.get("negotiation", True)
@@ -413,18 +630,26 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     if not isinstance(negotiation, bool):
         raise ConfigError("negotiation", negotiation, "must be true, false or a table")
 
-    run_d = data.get("run", {})
+    run_d = _table(data, "run")
     check_keys("run", run_d, RunSettings.__dataclass_fields__)
-    run = RunSettings(**run_d)
-    task_d = data.get("task", {})
+    run = _build("run.", RunSettings, run_d)
+    task_d = _table(data, "task")
     check_keys("task", task_d, TaskParams.__dataclass_fields__)
-    task = TaskParams(**task_d)
+    task = _build("task.", TaskParams, task_d)
 
-    lay_d = data.get("layout", {})
+    lay_d = _table(data, "layout")
     check_keys("layout", lay_d, ("grid_center", "blocks", "jitter_m"))
-    center = as_points("layout.grid_center", lay_d.get("grid_center", (0.0, 0.0, 0.0))).reshape(3)
+    center = as_vector("layout.grid_center", lay_d.get("grid_center", (0.0, 0.0, 0.0)), 3)
     if "blocks" in lay_d:
-        layout = Layout(Grid(center=tuple(center)), as_points("layout.blocks", lay_d["blocks"]))
+        blocks = as_points("layout.blocks", lay_d["blocks"])
+        if blocks.ndim != 2:
+            raise ConfigError("layout.blocks", list(blocks.shape), "must be a list of [x, y, z]")
+        grid = Grid(center=tuple(center))
+        if len(blocks) > grid.n_cells:
+            raise ConfigError("layout.blocks", f"{len(blocks)} blocks",
+                              f"must be at most {grid.n_cells}, one per cell of the grid "
+                              "(more blocks than cells could never all be placed)")
+        layout = Layout(grid, blocks)
     else:
         layout = Layout.paper_default(center=tuple(center))
     jitter = check_finite("layout.jitter_m", lay_d.get("jitter_m", 0.0))
@@ -443,12 +668,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         if n > 4:
             raise ConfigError("robots", n, "must be 1-4 without [[robot]] tables")
         robot_tables = [{"id": i + 1} for i in range(n)]
-    elif "robots" in data and data["robots"] != len(robot_tables):
-        raise ConfigError("robots", data["robots"],
-                          f"disagrees with the {len(robot_tables)} [[robot]] tables")
     if not isinstance(robot_tables, list) or not robot_tables:
         raise ConfigError("robot", robot_tables, "must be a non-empty array of tables")
+    if "robots" in data and data["robots"] != len(robot_tables):
+        raise ConfigError("robots", data["robots"],
+                          f"disagrees with the {len(robot_tables)} [[robot]] tables")
     specs = []
+    taken: dict[str, set[int]] = {"blocks": set(), "cells": set()}
     for k, rt in enumerate(robot_tables):
         pre = f"robot[{k}]."
         if not isinstance(rt, dict):
@@ -457,7 +683,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                    ("id", "base", "yaw_deg", "blocks", "cells", "hold") + PRESET_KEYS)
         rid = check_int(pre + "id", rt.get("id", k + 1), minimum=1)
         if "base" in rt:
-            base = tuple(as_points(pre + "base", rt["base"]).reshape(3).tolist())
+            base = tuple(as_vector(pre + "base", rt["base"], 3).tolist())
         elif rid <= 4:
             base = DEFAULT_BASES[rid - 1][0]
         else:
@@ -475,16 +701,24 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                 for v in items:
                     if check_int(pre + key, v, minimum=0) >= n_items:
                         raise ConfigError(pre + key, v, f"must be < {n_items}")
-                explicit[key] = tuple(items)
+                    if v in explicit.get(key, ()) or v in taken[key]:
+                        raise ConfigError(pre + key, v, "is given twice (each block and cell "
+                                          "belongs to one task)")
+                    explicit[key] = (*explicit.get(key, ()), v)
+                taken[key].update(items)
         if len(explicit) == 1:
             missing = "cells" if "blocks" in explicit else "blocks"
             raise ConfigError(pre + missing, None, "must be given together with "
                               + ("blocks" if missing == "cells" else "cells"))
+        if explicit and len(explicit["blocks"]) != len(explicit["cells"]):
+            raise ConfigError(pre + "cells", list(explicit["cells"]),
+                              f"must list one cell per block ({len(explicit['blocks'])} "
+                              "blocks): a block without a cell would never be placed")
         hold = None
         if "hold" in rt:
             if explicit:
                 raise ConfigError(pre + "hold", rt["hold"], "excludes blocks/cells")
-            hold = tuple(as_points(pre + "hold", rt["hold"]).reshape(3).tolist())
+            hold = tuple(as_vector(pre + "hold", rt["hold"], 3).tolist())
             explicit = {"blocks": (), "cells": ()}
         specs.append(RobotSpec(rid, base, yaw, params, explicit.get("blocks"),
                                explicit.get("cells"), hold))
@@ -500,21 +734,35 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                     f"overlaps robot {specs[i].id} (bases {d:.3f} m apart, "
                     f"minimum {MIN_BASE_SEPARATION} m)",
                 )
-    humans = _humans(data, specs, layout)
-    per_d = data.get("perception", {})
+    humans = _humans(data, specs, layout, source)
+    per_d = _table(data, "perception")
     check_keys("perception", per_d, PerceptionSettings.__dataclass_fields__)
-    perception = PerceptionSettings(**per_d)
+    perception = _build("perception.", PerceptionSettings, per_d)
+    if run.bus_latency_s >= neg_params.settle_s:
+        raise ConfigError("run.message_latency_s", run.bus_latency_s,
+                          f"must stay below negotiation.settle_s ({neg_params.settle_s} s): "
+                          "bids would be settled before every robot's had arrived")
     ssm = dict(paper_tables()["ssm"])
-    ssm_d = data.get("ssm", {})
+    ssm_d = _table(data, "ssm")
     check_keys("ssm", ssm_d, ssm)
     for k, v in ssm_d.items():
         if check_finite(f"ssm.{k}", v) < 0:
             raise ConfigError(f"ssm.{k}", v, "must be >= 0")
         ssm[k] = float(v)
+    world = data.get("world", "kinematic")
+    if world not in WORLDS:
+        raise ConfigError("world", world, f"must be one of {', '.join(WORLDS)}")
+    mj_d = data.get("mujoco", {})
+    if not isinstance(mj_d, dict):
+        raise ConfigError("mujoco", mj_d, "must be a table")
+    mj = MujocoParams.from_dict(mj_d)
+    if abs(run.dt / mj.timestep_s - round(run.dt / mj.timestep_s)) > 1e-6:
+        raise ConfigError("mujoco.timestep_s", mj.timestep_s, f"must divide run.dt ({run.dt})")
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
-                    humans=humans, perception=perception, ssm=ssm, profile=profile)
-    check_reach(scen)
+                    humans=humans, perception=perception, ssm=ssm, profile=profile,
+                    world=world, mujoco=mj)
+    check_reach(scen, data)
     return scen
 
 
@@ -578,14 +826,41 @@ def default_human_anchors(robots: Any, layout: Layout, n: int,
     return out
 
 
-def _humans(data: dict[str, Any], robots: list[RobotSpec],
-            layout: Layout) -> tuple[HumanSpec, ...]:
+def _recording(field: str, rec: Any, human_id: int, source: str) -> str:
+    """The path of a recording that exists and loads (relative paths: from the working
+    directory, else from the scenario file's folder); errors name ``field``."""
+    from dvmc.human import RecordedHand
+
+    if not isinstance(rec, str) or not rec:
+        raise ConfigError(field, rec, "must name a .npz or .csv file")
+    p = Path(rec)
+    if not p.is_absolute() and not p.exists() and source not in ("defaults", "experiment"):
+        alt = Path(source).parent / p
+        if alt.exists():
+            p = alt
+    if not p.exists():
+        raise ConfigError(field, rec, "does not exist")
+    if not p.is_file():
+        raise ConfigError(field, rec, "is not a file")
+    try:
+        RecordedHand.load(p, human_id=human_id)
+    except ConfigError as exc:
+        raise ConfigError(field, rec, f"is not a valid recording: {exc}") from exc
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise ConfigError(field, rec, f"cannot be read ({type(exc).__name__}: {exc})") from exc
+    return str(p)
+
+
+def _humans(data: dict[str, Any], robots: list[RobotSpec], layout: Layout,
+            source: str = "defaults") -> tuple[HumanSpec, ...]:
     tables = data.get("human")
     if tables is None:
         n = check_int("humans", data.get("humans", 0), minimum=0)
         if n > 8:
             raise ConfigError("humans", n, "must be 0-8 without [[human]] tables")
         tables = [{"id": i + 1} for i in range(n)]
+    elif not isinstance(tables, list):
+        raise ConfigError("human", tables, "must be an array of tables")
     elif "humans" in data and data["humans"] != len(tables):
         raise ConfigError("humans", data["humans"],
                           f"disagrees with the {len(tables)} [[human]] tables")
@@ -595,7 +870,7 @@ def _humans(data: dict[str, Any], robots: list[RobotSpec],
     given: list[tuple[str, tuple[float, float, float]]] = []
     for k, ht in enumerate(tables):
         if isinstance(ht, dict) and "anchor" in ht:
-            anchor = tuple(as_points(f"human[{k}].anchor", ht["anchor"]).reshape(3).tolist())
+            anchor = tuple(as_vector(f"human[{k}].anchor", ht["anchor"], 3).tolist())
             why = human_place_problem(anchor, robots, layout, given)
             if why is not None:
                 raise ConfigError(f"human[{k}].anchor", list(anchor), why)
@@ -616,7 +891,7 @@ def _humans(data: dict[str, Any], robots: list[RobotSpec],
         check_keys(f"human[{k}]", ht, _HUMAN_KEYS)
         hid = check_int(pre + "id", ht.get("id", k + 1), minimum=1)
         if "anchor" in ht:
-            anchor = tuple(as_points(pre + "anchor", ht["anchor"]).reshape(3).tolist())
+            anchor = tuple(as_vector(pre + "anchor", ht["anchor"], 3).tolist())
         else:
             anchor = defaults[k]
         style = ht.get("style", "brisk")
@@ -629,11 +904,14 @@ def _humans(data: dict[str, Any], robots: list[RobotSpec],
         if speed is not None and not 0 < check_finite(pre + "peak_speed_mps", speed) <= 2.0:
             raise ConfigError(pre + "peak_speed_mps", speed, "must be in (0, 2] m/s")
         rec = ht.get("recording")
-        if kind == "recorded" and not isinstance(rec, str):
-            raise ConfigError(pre + "recording", rec, "must name a .npz or .csv file")
+        if kind == "recorded":
+            rec = _recording(pre + "recording", rec, hid, source)
+        elif rec is not None:
+            raise ConfigError(pre + "recording", rec, f"applies to kind 'recorded' only "
+                              f"(this human is {kind!r})")
         target = ht.get("target")
         if target is not None:
-            target = tuple(as_points(pre + "target", target).reshape(3).tolist())
+            target = tuple(as_vector(pre + "target", target, 3).tolist())
         reach = check_finite(pre + "reach_distance_m", ht.get("reach_distance_m", 0.0))
         reaches = ht.get("reaches")
         if reaches is not None:
@@ -653,7 +931,7 @@ def robot_model(spec: RobotSpec) -> UR5Model:
     return UR5Model(spec.base, spec.yaw)
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=1024)
 def _reachable(base: tuple[float, float, float], yaw: float, target: tuple[float, ...]) -> bool:
     model = UR5Model(base, yaw)
     try:
@@ -663,19 +941,67 @@ def _reachable(base: tuple[float, float, float], yaw: float, target: tuple[float
     return True
 
 
-def check_reach(scen: Scenario) -> None:
-    """Every block and cell must be reachable (grasp height and above) by at least one robot."""
+def check_reach(scen: Scenario, written: dict[str, Any] | None = None) -> None:
+    """Every block and cell must be reachable (grasp height and above) by at least one robot,
+    and every robot with a task must reach some of them.
+
+    The error names what the user wrote (``written``: the scenario's data): a robot whose given
+    ``base`` reaches no block and no cell is ``robot[i].base``; an explicit task out of its
+    robot's reach ``robot[i].blocks`` / ``robot[i].cells``; an unreachable block of a given
+    layout ``layout.blocks[j]``; an unreachable cell of a moved grid ``layout.grid_center``;
+    otherwise the nearest robot whose base was given, else the block or cell.
+    """
+    written = written or {}
+    tables = written.get("robot") if isinstance(written.get("robot"), list) else []
+    index = {s.id: k for k, s in enumerate(scen.robots)}
+    given_base: set[int] = set()
+    for k, t in enumerate(tables):  # the table's own index, as written
+        if isinstance(t, dict):
+            rid = check_int(f"robot[{k}].id", t.get("id", k + 1))
+            index[rid] = k
+            if "base" in t:
+                given_base.add(rid)
     h = scen.task.approach_height
-    pts = [("layout.blocks", i, b) for i, b in enumerate(scen.layout.blocks)]
-    pts += [("cell", i, c) for i, c in enumerate(scen.layout.cell_centers())]
+    blocks = scen.layout.blocks
+    cells = scen.layout.cell_centers()
+
+    def reaches(s: RobotSpec, p: np.ndarray) -> bool:
+        return (_reachable(s.base, s.yaw, tuple(p.tolist()))
+                and _reachable(s.base, s.yaw, tuple((p + (0, 0, h)).tolist())))
+
+    for s in scen.robots:
+        k = index[s.id]
+        if s.hold is not None:
+            continue
+        if s.blocks is not None:
+            for key, ids, pts in (("blocks", s.blocks, blocks), ("cells", s.cells, cells)):
+                for j in ids:
+                    if not reaches(s, pts[j]):
+                        raise ConfigError(f"robot[{k}].{key}", j, f"is out of robot {s.id}'s "
+                                          "reach from its base")
+        elif s.id in given_base and not (any(reaches(s, c) for c in cells)
+                                         or any(reaches(s, b) for b in blocks)):
+            raise ConfigError(f"robot[{k}].base", list(s.base), "is out of reach of the grid "
+                              "(no block or cell is reachable from it)")
+    lay = written.get("layout") if isinstance(written.get("layout"), dict) else {}
+    pts = [("layout.blocks", i, b) for i, b in enumerate(blocks)]
+    pts += [("cell", i, c) for i, c in enumerate(cells)]
     for name, i, p in pts:
-        ok = any(
-            _reachable(s.base, s.yaw, tuple(p.tolist()))
-            and _reachable(s.base, s.yaw, tuple((p + (0, 0, h)).tolist()))
-            for s in scen.robots
-        )
-        if not ok:
-            raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's reach")
+        if any(reaches(s, p) for s in scen.robots):
+            continue
+        if name == "layout.blocks" and "blocks" in lay:
+            raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's "
+                              "reach")
+        if name == "cell" and "grid_center" in lay:
+            raise ConfigError("layout.grid_center", lay["grid_center"], f"puts cell {i} out "
+                              "of every robot's reach")
+        if given_base:
+            s = min((r for r in scen.robots if r.id in given_base),
+                    key=lambda r: math.dist(r.base[:2], p[:2]))
+            raise ConfigError(f"robot[{index[s.id]}].base", list(s.base),
+                              f"leaves {'block' if name == 'layout.blocks' else name} {i} "
+                              "out of every robot's reach")
+        raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's reach")
 
 
 def home_configuration(model: UR5Model) -> np.ndarray:
