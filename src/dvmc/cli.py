@@ -5,6 +5,7 @@
     dvmc demo [--out DIR]             the two-robot task, its figures and its report page
     dvmc experiment NAME [...]        a paper experiment (see ``dvmc experiment --help``)
     dvmc report DIR                   one HTML page with every table and figure of DIR
+    dvmc view RUN_DIR [--port P]      3D replay of a run in the browser (viser)
 
 Exit status: 0 on success (also for a run that deadlocked: that is a result), 2 for bad input
 (the message names the field), 1 for an unexpected failure.
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -60,32 +62,74 @@ def summary_table(summary: dict[str, Any]) -> str:
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
 
-def _simulate(sc, desc: str, out: Path):
+def _simulate(sc, desc: str, out: Path, live=None, view_rate: float = 30.0):
     """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``.
-    Returns the run result and its summary dict."""
+    With ``live`` (a :class:`dvmc.sim.live.LiveViewerProcess`) the world is shown live while it
+    runs. Returns the run result and its summary dict."""
     from dvmc.sim import World, summary_dict, write_outputs
 
     world = World(sc)
+    tap = None
+    if live is not None:
+        from dvmc.sim.live import WorldTap
+
+        tap = WorldTap(world, live.send, view_rate).start()
+        print(f"live view at {live.url}", flush=True)
     bar, update = _progress_bar(sc.run.max_time_s, desc, world)
     try:
         res = world.run(progress=update)
     finally:
         bar.close()
+        if tap is not None:
+            tap.stop()
     write_outputs(res, out)
+    if live is not None:
+        st = live.end(out)
+        print(f"live view: {st.get('frames_shown')} frames shown in {st.get('wall_s')} s "
+              f"({st.get('display_hz')} Hz)")
     return res, summary_dict(res)
+
+
+def _live_viewer(args: argparse.Namespace):
+    if not getattr(args, "view", False):
+        return None
+    from dvmc.sim.live import LiveViewerProcess
+
+    return LiveViewerProcess(args.view_port)
+
+
+def _hold_viewer(live, out: Path) -> None:
+    """Serve the replay of ``out`` from the live viewer until Ctrl-C."""
+    print(f"replay of {out} at {live.url}  (Ctrl-C to stop)", flush=True)
+    try:
+        while live.proc.poll() is None:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        live.close()
 
 
 def cmd_run(args: argparse.Namespace) -> int:
 
     sc = _scenario_from_args(args)
     out = Path(args.out)
-    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}", out)
+    live = _live_viewer(args)
+    try:
+        res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}", out,
+                                 live, args.view_rate)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     if args.figures:
         _figures(out)
     print(f"run finished: {res.blocks_placed}/{sc.layout.n_blocks} blocks placed"
           f"{' (DEADLOCKED: ' + res.deadlock_reason + ')' if res.deadlocked else ''}")
     print(summary_table(summary))
     print(f"outputs written to {out}/")
+    if live is not None:
+        _hold_viewer(live, out)
     return 0
 
 
@@ -114,6 +158,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     _figures(out)
     plots.animate_top_view(out)
+    from dvmc import viewer
+
+    viewer.write_replay(out)
     page = report.build_report(out)
     print(f"outputs written to {out}/  —  open {page}")
     return 0
@@ -127,10 +174,42 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    """Serve the 3D replay of a run folder until Ctrl-C (or only write its replay page)."""
+    from dvmc import viewer
+
+    if args.write_html:
+        page = viewer.write_replay(args.run_dir, meshes=args.meshes)
+        print(f"replay written to {page}")
+        return 0
+    srv = viewer.serve_replay(args.run_dir, port=viewer.check_port(args.port, args.host),
+                              host=args.host, meshes=args.meshes)
+    print(f"dvmc view: {args.run_dir} at {srv.url}  (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        srv.close()
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from dvmc import experiments
 
     return experiments.main(args)
+
+
+def add_view_arguments(p: argparse.ArgumentParser) -> None:
+    """``--view`` (show the run live in the browser, then its replay), ``--view-port``,
+    ``--view-rate``."""
+    g = p.add_argument_group("live 3D view (viser)")
+    g.add_argument("--view", action="store_true",
+                   help="show the run live in the browser, then serve its replay until Ctrl-C")
+    g.add_argument("--view-port", type=int, default=8080, help="viewer port (default 8080)")
+    g.add_argument("--view-rate", type=float, default=30.0,
+                   help="display rate [Hz] (default 30; the control loop never waits for it)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -152,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
     r.add_argument("--out", default="results/run", help="output folder")
     r.add_argument("--no-figures", dest="figures", action="store_false")
+    add_view_arguments(r)
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="two robots place all 16 blocks; figures and report page")
@@ -162,6 +242,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="assemble one HTML page from a results folder")
     rep.add_argument("dir")
     rep.set_defaults(func=cmd_report)
+
+    v = sub.add_parser("view", help="3D replay of a run folder in the browser (viser)")
+    v.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by dvmc run / demo")
+    v.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080; 0: any)")
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default loopback)")
+    v.add_argument("--meshes", default="visual", choices=("visual", "collision"),
+                   help="the UR5's detailed visual meshes (default) or its light collision "
+                        "hulls (for a software renderer)")
+    v.add_argument("--write-html", action="store_true",
+                   help="only write RUN_DIR/replay.html (the self-contained replay) and exit")
+    v.set_defaults(func=cmd_view)
 
     from dvmc.runtime.cli import add_runtime_commands
 

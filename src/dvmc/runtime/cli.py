@@ -82,6 +82,8 @@ def add_runtime_commands(sub: Any) -> None:
     w.add_argument("--late", type=int, action="append", default=[], metavar="ID",
                    help="robot that joins later: do not wait for it at the start")
     w.add_argument("--await-launcher", action="store_true", help=argparse.SUPPRESS)
+    w.add_argument("--view-port", type=int, default=None, metavar="P",
+                   help="show the world live in the browser (viser) on this port")
     w.set_defaults(func=cmd_world)
 
     ln = sub.add_parser("launch", help="the world and one process per agent, to the end")
@@ -108,6 +110,9 @@ def add_runtime_commands(sub: Any) -> None:
     ln.add_argument("--router", default=None, help="a zenohd router endpoint")
     ln.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
     ln.add_argument("--run-id", default=None, help="default: a fresh unique id")
+    ln.add_argument("--view", action="store_true",
+                    help="show the world live in the browser (viser; its own process)")
+    ln.add_argument("--view-port", type=int, default=8080, help="viewer port (default 8080)")
     ln.set_defaults(func=cmd_launch)
 
 
@@ -197,7 +202,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     summary = run_world(sc, _zcfg(args, world=True), options=opts,
                         faults=_faults(args, sc.seed), out_dir=Path(args.out), late=args.late,
                         exit_with_parent=args.exit_with_parent,
-                        observers=("launch",) if args.await_launcher else ())
+                        observers=("launch",) if args.await_launcher else (),
+                        view_port=args.view_port)
     print(f"world finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed")
     print(runtime_table(summary))
     return 0
@@ -219,10 +225,13 @@ def cmd_launch(args: argparse.Namespace) -> int:
         join=_pairs(args.join_agent, args.join_at, "join"), timeout_s=args.timeout,
         listen=args.listen, router=args.router, zenoh_mode=args.zenoh_mode, run_id=args.run_id,
         cycle_timeout_ms=args.cycle_timeout_ms,
+        view_port=args.view_port if args.view else None,
     )
     out = Path(args.out)
     print(f"dvmc launch: world + {sc.n_robots - len(opts.join)} agent process(es), scenario "
           f"{sc.scenario}, {args.mode}")
+    if args.view:
+        print(f"live view at http://127.0.0.1:{args.view_port}/ (once the world is up)")
     summary = launch(sc, scenario_argv(args), out, opts)
     print(f"run finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed"
           f"{' (DEADLOCKED: ' + summary['deadlock_reason'] + ')' if summary['deadlocked'] else ''}")

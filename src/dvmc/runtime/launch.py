@@ -70,6 +70,7 @@ class LaunchOptions:
     cycle_timeout_ms: float | None = None
     verbose_children: bool = True
     echo: bool = True          # print progress lines
+    view_port: int | None = None  # the world shows itself live in the browser on this port
 
 
 @dataclass
@@ -219,6 +220,8 @@ def launch(
         world_argv += ["--listen", listen]
     if opts.cycle_timeout_ms is not None:
         world_argv += ["--cycle-timeout-ms", repr(float(opts.cycle_timeout_ms))]
+    if opts.view_port is not None:
+        world_argv += ["--view-port", str(int(opts.view_port))]
     connect = [listen] if opts.zenoh_mode == "peer" else []
 
     def agent_argv(rid: int) -> list[str]:

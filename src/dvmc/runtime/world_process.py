@@ -164,9 +164,10 @@ class WorldProcess:
         self, scenario: Scenario, zenoh_cfg: ZenohConfig, *, options: RuntimeOptions | None = None,
         faults: FaultConfig | None = None, out_dir: str | Path = "results/world",
         late: Iterable[int] = (), exit_with_parent: bool = False,
-        observers: Iterable[str] = (),
+        observers: Iterable[str] = (), view_port: int | None = None,
     ) -> None:
         self.scenario = scenario
+        self.view_port = view_port  # live 3D view (dvmc.sim.live) on this port
         self.zcfg = zenoh_cfg
         self.opts = options or RuntimeOptions()
         self.faults = faults or FaultConfig(seed=scenario.seed)
@@ -373,6 +374,14 @@ class WorldProcess:
         assert main is not None
         world = World(sc, bus=_WorldBus(self), remote_agents=True)
         self.world = world
+        live = tap = None
+        if self.view_port is not None:  # before the handshake: the viewer takes a while to start
+            from dvmc.sim.live import LiveViewerProcess, WorldTap
+
+            live = LiveViewerProcess(self.view_port, replay_after=False)
+            tap = WorldTap(world, live.send)
+            live.send(tap.header())
+            log.info("world: live view at %s", live.url)
         if self.lockstep:
             for rid in list(world.drivers):
                 old_drv = world.drivers[rid]
@@ -394,6 +403,8 @@ class WorldProcess:
             if isinstance(d, LockstepDriver) and rid in ready:
                 d.mark_live()
         self._stats.start()
+        if tap is not None:
+            tap.start(header=False)
         next_log = [10.0]
 
         def progress(t: float) -> None:
@@ -402,8 +413,17 @@ class WorldProcess:
                 log.info("world: t=%.1f s, %d blocks placed", t,
                          int((world.block_cell >= 0).sum()))
 
-        res = world.run(progress=progress, stop=lambda: self._stop)
+        try:
+            res = world.run(progress=progress, stop=lambda: self._stop)
+        finally:
+            if tap is not None:
+                tap.stop()
         self._stats.stop()
+        if live is not None:
+            st = live.end(None)
+            log.info("world: live view showed %s frames (%s Hz)", st.get("frames_shown"),
+                     st.get("display_hz"))
+            live.close()
         if self._stop and res.deadlock_reason == "stopped":
             res.deadlock_reason = f"stopped ({self._stop_reason})"
         for _ in range(3):
