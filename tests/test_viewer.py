@@ -275,3 +275,61 @@ def test_replay_page_opens_from_the_folder_embedded_in_the_report(run_dir, brows
     assert changed_fraction(*pictures) > 0.002, "scrubbing the replay changed nothing"
     assert pg.errors == []
     pg.close()
+
+
+# ------------------------------------------------------------------ live view
+
+
+def test_dvmc_run_view_shows_the_run_live_then_serves_its_replay(tmp_path):
+    """`dvmc run --view` end to end: the live viewer process comes up, displays frames while
+    the world runs, then serves the replay on the same port until Ctrl-C (SIGINT)."""
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    out = tmp_path / "live"
+    p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "run", "--robots", "2", "--seed",
+                          "1", "--max-time", "2", "--no-figures", "--out", str(out), "--view",
+                          "--view-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                         text=True)
+    try:
+        lines = []
+        for line in p.stdout:
+            lines.append(line)
+            if line.startswith("replay of"):
+                break
+        text = "".join(lines)
+        assert "live view at http://127.0.0.1:" in text, text
+        shown = [ln for ln in lines if ln.startswith("live view:")]
+        assert shown and int(shown[0].split()[2]) > 0, text  # frames displayed live
+        url = lines[-1].split(" at ")[1].split()[0]
+        assert url == text.split("live view at ")[1].split()[0]  # the same server
+        with urllib.request.urlopen(url, timeout=60) as r:
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+        assert (out / "timeseries.npz").is_file()
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=60) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def test_live_viewer_refuses_a_port_in_use():
+    from dvmc.errors import ConfigError
+    from dvmc.sim import World, default_scenario
+    from dvmc.sim.live import LiveViewerProcess, WorldTap
+
+    world = World(default_scenario(robots=1, seed=0, max_time_s=0.1))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        live = LiveViewerProcess(s.getsockname()[1], replay_after=False)
+        with pytest.raises(ConfigError) as exc:
+            live.send(WorldTap(world, live.send).header())
+        live.close()
+    assert exc.value.field == "--view-port" and "in use" in str(exc.value)
+    with pytest.raises(ConfigError) as exc:
+        WorldTap(world, print, rate_hz=0.0)
+    assert_config_error(exc, "--view-rate", "0.0")
