@@ -267,9 +267,13 @@ def test_replay_page_opens_from_the_folder_embedded_in_the_report(run_dir, brows
     assert math.isclose(duration, viewer.load_recording(run_dir).duration, abs_tol=0.15)
     pictures = []
     for frac in (0.05, 0.9):  # click the time slider near its start, then near its end
-        box = track.bounding_box()
-        pg.page.mouse.click(box["x"] + frac * box["width"], box["y"] + box["height"] / 2)
-        assert wait_until(lambda f=frac: abs(float(shown.input_value()) - f * duration) < 0.25)
+        for _ in range(3):  # (a click can land while the page is re-laid out: click again)
+            box = track.bounding_box()
+            pg.page.mouse.click(box["x"] + frac * box["width"], box["y"] + box["height"] / 2)
+            if wait_until(lambda f=frac: abs(float(shown.input_value()) - f * duration) < 0.25,
+                          timeout_s=20.0):
+                break
+        assert abs(float(shown.input_value()) - frac * duration) < 0.25, shown.input_value()
         pictures.append(pg.wait_for_change(pictures[-1], element) if pictures
                         else pg.shot(element))
     assert changed_fraction(*pictures) > 0.002, "scrubbing the replay changed nothing"

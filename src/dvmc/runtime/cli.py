@@ -243,7 +243,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
     print(f"dvmc launch: world + {sc.n_robots - len(opts.join)} agent process(es), scenario "
           f"{sc.scenario}, {args.mode}")
     if args.view:
-        print(f"live view at http://127.0.0.1:{args.view_port}/ (once the world is up)")
+        print(f"live view at http://127.0.0.1:{args.view_port}/ (once the world is up)"
+              if args.view_port else f"live view: its address is in {out}/logs/world.log")
     summary = launch(sc, scenario_argv(args), out, opts)
     print(f"run finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed"
           f"{' (DEADLOCKED: ' + summary['deadlock_reason'] + ')' if summary['deadlocked'] else ''}")
