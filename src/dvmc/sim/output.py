@@ -24,6 +24,8 @@ key                shape        meaning
 ``body_t``         (S,)         times of the world's physical checks [s]
 ``body_points``    (S, R, 12, 3) physical body points at those times [m]
 ``body_hands``     (S, H, 21, 3) true hand keypoints then, NaN when not visible [m]
+``body_hands_tracked`` (S, H, 21, 3) the keypoints the robots perceive then (each visible
+                  hand's latest observation: rate, latency, noise), NaN when not visible [m]
 ``table_z``        ()           height of the table top [m]
 =================  ===========  ==================================================
 
@@ -32,7 +34,10 @@ cycles, 100 Hz by default); every safety figure of ``summary.json`` (``d_min_rr_
 ``d_min_rh_m``, ``d_min_rr_body_m``, ``d_min_rh_body_m``, ``t_below_sp_s``, ``contacts``,
 ``collisions``) is :func:`dvmc.metrics.body_safety` of them, so
 ``body_safety(z["body_t"], z["body_points"], z.get("body_hands"), table_z=z["table_z"], ...)``
-on the saved file gives the summary's numbers.
+on the saved file gives the summary's numbers. Under the paper profile ``d_min_rh_m`` and
+``t_below_sp_s`` are measured to ``body_hands_tracked`` instead (:func:`tracked_separation`);
+both variants are always in the summary as ``d_min_rh_true_m`` / ``d_min_rh_tracked_m`` and
+``t_below_sp_true_s`` / ``t_below_sp_tracked_s``.
 
 ``events.csv``: ``t,source,kind,details`` with ``details`` a JSON object (placed, grasped,
 collision, negotiation, lease_expired, ...). ``pandas.read_csv`` reads it.
@@ -48,12 +53,15 @@ from typing import Any
 
 import numpy as np
 
+from dvmc.capsules import TOOL_POINT
 from dvmc.metrics import (
     BodySafety,
     Transfer,
     crossing_times,
     mean_separation,
+    min_distance_to_points_series,
     min_pairwise_distance_series,
+    time_below,
 )
 from dvmc.sim.world import RunResult, safety_of_series
 
@@ -75,7 +83,8 @@ def transfers(res: RunResult) -> list[Transfer]:
 
 
 def interaction_metrics(res: RunResult) -> dict[str, float | None]:
-    """Mean robot-robot separation, T_cross and T_nm of a run."""
+    """Mean robot-robot separation, T_cross and T_nm of a run (T_cross, T_nm combined over the
+    pairs as the scenario's profile says: ``union`` for dvmc, ``sum`` for the paper)."""
     s = res.series
     out: dict[str, float | None] = {"mean_sep_rr_m": None, "t_cross_s": 0.0, "t_nm_s": 0.0}
     tools = s.get("tool")
@@ -84,7 +93,7 @@ def interaction_metrics(res: RunResult) -> dict[str, float | None]:
         out["mean_sep_rr_m"] = _r(mean_separation(s["t"], d))
     tr = transfers(res)
     if len(tr) >= 2:
-        ct = crossing_times(tr)
+        ct = crossing_times(tr, combine=res.scenario.profile.crossing_combine)
         out["t_cross_s"], out["t_nm_s"] = _r(ct.t_cross), _r(ct.t_nm)
     return out
 
@@ -119,14 +128,15 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "d_min_rr_body_m": _r(safety.d_min_rr_body_m),
         **interaction_metrics(res),
         "humans": len(sc.humans),
-        "d_min_rh_m": _r(safety.d_min_rh_m),
+        **_rh_metrics(res, safety),
         "d_min_rh_body_m": _r(safety.d_min_rh_body_m),
-        "t_below_sp_s": _r(safety.t_below_sp_s) if sc.humans else None,
         "s_p_m": _r(res.s_p_m),
         "blocks_placed_by_humans": sum(1 for e in res.events
                                        if e[2] == "placed" and e[1].startswith("human/")),
+        "human_rests": sum(1 for e in res.events if e[2] == "human_rest_end"),  # re-entries
         "double_takes": res.double_takes,
         "seed": sc.seed,
+        "profile": sc.profile.name,
         "robots": sc.n_robots,
         "scenario": sc.scenario,
         "preset": sc.preset,
@@ -141,6 +151,33 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "source": sc.source,
     }
     return d
+
+
+def tracked_separation(res: RunResult) -> tuple[float, float]:
+    """``(d_min^RH, T_<Sp)`` from the tool points to the *perceived* keypoints (the recorded
+    ``body_hands_tracked`` series: each visible hand's latest observation, with the perception
+    model's rate, latency and noise), by :func:`dvmc.metrics.min_distance_to_points_series` and
+    :func:`dvmc.metrics.time_below` — the paper's "closest tracked point of the human hand"."""
+    s = res.series
+    seen = s.get("body_hands_tracked")
+    if seen is None or seen.shape[0] == 0:
+        return math.inf, 0.0
+    tools = s["body_points"][:, :, TOOL_POINT]
+    d = min_distance_to_points_series(tools, seen.reshape(seen.shape[0], -1, 3))
+    return float(d.min(initial=math.inf)), time_below(s["body_t"], d, res.s_p_m, t_end=res.t_end)
+
+
+def _rh_metrics(res: RunResult, safety: BodySafety) -> dict[str, float | None]:
+    """d_min^RH and T_<Sp to the keypoints the profile names (``d_min_rh_m``, ``t_below_sp_s``),
+    and both variants under their own names (``*_true_*``, ``*_tracked_*``)."""
+    humans = bool(res.scenario.humans)
+    true = (_r(safety.d_min_rh_m), _r(safety.t_below_sp_s) if humans else None)
+    d_seen, t_seen = tracked_separation(res)
+    seen = (_r(d_seen), _r(t_seen) if humans else None)
+    d, t = seen if res.scenario.profile.rh_points == "tracked" else true
+    return {"d_min_rh_m": d, "t_below_sp_s": t, "d_min_rh_true_m": true[0],
+            "d_min_rh_tracked_m": seen[0], "t_below_sp_true_s": true[1],
+            "t_below_sp_tracked_s": seen[1]}
 
 
 def _r(x: float | None) -> float | None:
