@@ -61,9 +61,8 @@ def test_cli_profile_flag_and_bad_profile_in_a_file(tmp_path, capsys) -> None:
     bad.write_text('profile = "strict"\n')
     assert main(["run", str(bad), "--out", str(tmp_path / "x")]) == 2
     assert "profile" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exit_:
-        main(["run", "--profile", "strict"])
-    assert exit_.value.code == 2
+    assert main(["run", "--profile", "strict"]) == 2  # argparse's refusal, as an exit status
+    assert "--profile" in capsys.readouterr().err
     # --profile replaces the file's profile
     good = tmp_path / "good.toml"
     good.write_text('profile = "dvmc"\nrobots = 1\n[run]\nmax_time_s = 0.2\n')
