@@ -63,7 +63,7 @@ from dvmc.runtime.common import (
     write_json_atomic,
 )
 from dvmc.runtime.faults import FaultConfig, FaultyTransport
-from dvmc.sim import Scenario, World, summary_dict, write_outputs
+from dvmc.sim import Scenario, World, make_world, summary_dict, write_outputs
 from dvmc.sim.world import RemoteDriver, RunResult
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
@@ -198,7 +198,8 @@ class WorldProcess:
         self.main = ZenohTransport("world", self.zcfg)
         side = dataclasses.replace(
             self.zcfg, connect=tuple(self.main.listen_endpoints) + tuple(self.zcfg.connect),
-            listen=("tcp/127.0.0.1:0",) if self.zcfg.mode == "peer" else (),
+            listen=((("tls" if self.zcfg.security is not None else "tcp") + "/127.0.0.1:0",)
+                    if self.zcfg.mode == "peer" else ()),
         )
         for h in self.scenario.humans:
             if h.kind == "task":  # only task humans talk (they claim blocks like robots)
@@ -372,7 +373,7 @@ class WorldProcess:
         self._open_sessions()
         main = self.main
         assert main is not None
-        world = World(sc, bus=_WorldBus(self), remote_agents=True)
+        world = make_world(sc, bus=_WorldBus(self), remote_agents=True)
         self.world = world
         live = tap = None
         if self.view_port is not None:  # before the handshake: the viewer takes a while to start

@@ -84,6 +84,8 @@ class RunResult:
     t_below_sp_s: float = 0.0
     s_p_m: float = float("nan")
     safety: BodySafety | None = None   # every safety figure, from the recorded series
+    world: str = "kinematic"          # the backend that ran it
+    world_info: dict[str, Any] = field(default_factory=dict)
 
     @property
     def realtime_factor(self) -> float:
@@ -242,7 +244,14 @@ class World:
     By default every robot's agent runs in this process on the deterministic in-process bus
     (``dvmc run``); with ``remote_agents=True`` the world only publishes joint states and
     follows joint targets from agents elsewhere (``dvmc world`` over Zenoh).
+
+    This class is the kinematic backend (``world = "kinematic"``): ideal position servos, blocks
+    that follow a tool reporting to hold them, contacts on capsules.
+    :class:`dvmc.sim.mujoco_world.MujocoWorld` is the physical one; both satisfy
+    :class:`dvmc.sim.interface.WorldBackend`.
     """
+
+    name = "kinematic"
 
     def __init__(self, scenario: Scenario, *, bus=None, remote_agents: bool = False) -> None:
         self.scenario = scenario
@@ -380,14 +389,37 @@ class World:
                 return
         self.events.append((self.t, who, "dropped", info))
 
+    # ------------------------------------------------------------------ backend hooks
+    # (the world interface of :mod:`dvmc.sim.interface`: a physics backend overrides these)
+    def _advance_arms(self, targets: dict[int, np.ndarray | None]) -> None:
+        """Every arm follows its joint target for one cycle (``None``: hold where it is)."""
+        for rid, q_d in targets.items():
+            arm = self.arms[rid]
+            arm.step(arm.q if q_d is None else q_d, self.dt)
+
+    def _sample_physics(self, dt_check: float) -> None:
+        """The world's physical sampling (every ``collision_check_period`` cycles): body
+        points and blocks (grasp, carry, release); the loop then records the body series."""
+        self._update_physical_points()
+        self._blocks()
+        for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
+            self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
+
+    def _end_reason(self) -> str:
+        """Why the run must end now although the task is not complete ('' to go on)."""
+        return ""
+
+    def world_info(self) -> dict[str, Any]:
+        """Backend-specific figures for ``summary.json`` (under the key :attr:`name`)."""
+        return {}
+
     # ------------------------------------------------------------------ loop
     def step(self) -> None:
         """One control cycle: every arm follows its agent's ``q_d``; humans move and are seen."""
         self.bus.advance_to(self.t)
-        for rid, drv in self.drivers.items():
-            arm = self.arms[rid]
-            q_d = drv.command(self.t, arm.q, arm.dq)
-            arm.step(arm.q if q_d is None else q_d, self.dt)
+        arms = self.arms
+        self._advance_arms({rid: drv.command(self.t, arms[rid].q, arms[rid].dq)
+                            for rid, drv in self.drivers.items()})
         for hid, h in self.humans.items():
             h.step(self.t, self.dt)
             vis = bool(h.visible)
@@ -415,10 +447,7 @@ class World:
         for k in range(n_max):
             self.step()
             if k % check == 0:  # the world's physical sampling: points, blocks, safety
-                self._update_physical_points()
-                self._blocks()
-                for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
-                    self.block_pos[b] = self._holder_point(int(self.block_held_by[b]))
+                self._sample_physics(check * self.dt)
                 rec.sample_bodies()
             if k % log_every == 0:
                 rec.sample()
@@ -441,6 +470,9 @@ class World:
                 break
             if stop is not None and k % 50 == 0 and stop():
                 reason = "stopped"
+                break
+            if k % 50 == 0 and (why := self._end_reason()):
+                reason = why
                 break
         else:
             if completion is None:
@@ -471,7 +503,7 @@ class World:
             double_takes=self.double_takes,
             agents_info={f"robot/{i}": d.info() for i, d in self.drivers.items()},
             d_min_rh_m=safety.d_min_rh_m, t_below_sp_s=safety.t_below_sp_s, s_p_m=self.s_p,
-            safety=safety,
+            safety=safety, world=self.name, world_info=self.world_info(),
         )
 
     def safety(self, series: dict[str, np.ndarray]) -> BodySafety:
