@@ -5,6 +5,7 @@
     dvmc demo [--out DIR]             the two-robot task, its figures and its report page
     dvmc experiment NAME [...]        a paper experiment (see ``dvmc experiment --help``)
     dvmc report DIR                   one HTML page with every table and figure of DIR
+    dvmc view RUN_DIR [--port P]      3D replay of a run in the browser (viser)
     dvmc campaign --trials N --seed S [--robots 1-4] [--humans 0-4] [--scenarios A,B,...]
                   [--jobs J] [--scheduler ADDRESS] --out DIR     randomized trials on Dask
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -65,20 +67,54 @@ def summary_table(summary: dict[str, Any]) -> str:
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
 
-def _simulate(sc, desc: str, out: Path, video: Path | None = None):
+def _simulate(sc, desc: str, out: Path, video: Path | None = None, live=None,
+              view_rate: float = 30.0):
     """Run ``sc`` with a progress bar in simulated time; write its outputs into ``out``
-    (with ``video``, the MuJoCo world also renders the run into that MP4).
+    (with ``video``, the MuJoCo world also renders the run into that MP4; with ``live``, a
+    :class:`dvmc.sim.live.LiveViewerProcess`, the world is shown live while it runs).
     Returns the run result and its summary dict."""
     from dvmc.sim import make_world, summary_dict, write_outputs
 
     world = make_world(sc, video=video)
+    tap = None
+    if live is not None:
+        from dvmc.sim.live import WorldTap
+
+        tap = WorldTap(world, live.send, view_rate).start()
+        print(f"live view at {live.url}", flush=True)
     bar, update = _progress_bar(sc.run.max_time_s, desc, world)
     try:
         res = world.run(progress=update)
     finally:
         bar.close()
+        if tap is not None:
+            tap.stop()
     write_outputs(res, out)
+    if live is not None:
+        st = live.end(out)
+        print(f"live view: {st.get('frames_shown')} frames shown in {st.get('wall_s')} s "
+              f"({st.get('display_hz')} Hz)")
     return res, summary_dict(res)
+
+
+def _live_viewer(args: argparse.Namespace):
+    if not getattr(args, "view", False):
+        return None
+    from dvmc.sim.live import LiveViewerProcess
+
+    return LiveViewerProcess(args.view_port)
+
+
+def _hold_viewer(live, out: Path) -> None:
+    """Serve the replay of ``out`` from the live viewer until Ctrl-C."""
+    print(f"replay of {out} at {live.url}  (Ctrl-C to stop)", flush=True)
+    try:
+        while live.proc.poll() is None:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        live.close()
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -87,8 +123,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     video = out / "workcell.mp4" if args.video else None
     if video is not None and sc.world != "mujoco":
         raise ConfigError("--video", True, "needs the MuJoCo world (--world mujoco)")
-    res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}, "
-                                 f"{sc.world} world", out, video)
+    live = _live_viewer(args)
+    try:
+        res, summary = _simulate(sc, f"{sc.n_robots} robot(s), scenario {sc.scenario}, "
+                                     f"{sc.world} world", out, video, live, args.view_rate)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     if args.figures:
         _figures(out)
     print(f"run finished: {res.blocks_placed}/{sc.layout.n_blocks} blocks placed"
@@ -97,6 +139,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if video is not None:
         print(f"video: {summary.get('mujoco', {}).get('video', 'none')}")
     print(f"outputs written to {out}/")
+    if live is not None:
+        _hold_viewer(live, out)
     return 0
 
 
@@ -125,6 +169,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     _figures(out)
     plots.animate_top_view(out)
+    from dvmc import viewer
+
+    viewer.write_replay(out)
     _demo_mujoco(args.seed, out / "mujoco")
     page = report.build_report(out)
     print(f"outputs written to {out}/  —  open {page}")
@@ -158,12 +205,42 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    """Serve the 3D replay of a run folder until Ctrl-C (or only write its replay page)."""
+    from dvmc import viewer
+
+    if args.write_html:
+        page = viewer.write_replay(args.run_dir, meshes=args.meshes)
+        print(f"replay written to {page}")
+        return 0
+    srv = viewer.serve_replay(args.run_dir, port=viewer.check_port(args.port, args.host),
+                              host=args.host, meshes=args.meshes)
+    print(f"dvmc view: {args.run_dir} at {srv.url}  (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        srv.close()
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from dvmc import experiments
 
     return experiments.main(args)
 
 
+def add_view_arguments(p: argparse.ArgumentParser) -> None:
+    """``--view`` (show the run live in the browser, then its replay), ``--view-port``,
+    ``--view-rate``."""
+    g = p.add_argument_group("live 3D view (viser)")
+    g.add_argument("--view", action="store_true",
+                   help="show the run live in the browser, then serve its replay until Ctrl-C")
+    g.add_argument("--view-port", type=int, default=8080, help="viewer port (default 8080)")
+    g.add_argument("--view-rate", type=float, default=30.0,
+                   help="display rate [Hz] (default 30; the control loop never waits for it)")
 def cmd_campaign(args: argparse.Namespace) -> int:
     from dvmc.experiments.campaign import (
         MAX_HUMANS,
@@ -227,6 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics backend (default: the scenario's, else kinematic)")
     r.add_argument("--video", action="store_true",
                    help="MuJoCo world: render the run into DIR/workcell.mp4")
+    add_view_arguments(r)
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="two robots place all 16 blocks; figures and report page")
@@ -237,6 +315,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="assemble one HTML page from a results folder")
     rep.add_argument("dir")
     rep.set_defaults(func=cmd_report)
+
+    v = sub.add_parser("view", help="3D replay of a run folder in the browser (viser)")
+    v.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by dvmc run / demo")
+    v.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080; 0: any)")
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default loopback)")
+    v.add_argument("--meshes", default="visual", choices=("visual", "collision"),
+                   help="the UR5's detailed visual meshes (default) or its light collision "
+                        "hulls (for a software renderer)")
+    v.add_argument("--write-html", action="store_true",
+                   help="only write RUN_DIR/replay.html (the self-contained replay) and exit")
+    v.set_defaults(func=cmd_view)
 
     from dvmc.runtime.cli import add_runtime_commands
 
