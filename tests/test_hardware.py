@@ -376,8 +376,6 @@ def _start_q(robot: int) -> list[float]:
     return initial_configuration(load_scenario(CONFLICT), robot)[1].tolist()
 
 
-@pytest.mark.xfail(reason="known gap: fails on the merged main even on a quiet machine "
-                          "(agent not finished); see the stop note", strict=False)
 def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
     from dvmc.hardware.config import load_hardware
     from dvmc.runtime.hardware import launch_hardware
@@ -405,8 +403,6 @@ def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
         assert "script ended: stop script command" in f.read_text()
 
 
-@pytest.mark.xfail(reason="known gap: fails on the merged main even on a quiet machine "
-                          "(agent not finished); see the stop note", strict=False)
 def test_protective_stop_mid_run_holds_that_robot_and_the_other_finishes(fake, tmp_path):
     hosts = (addr(22), addr(23))
     fakes = [fake(h, q0=_start_q(i)) for i, h in enumerate(hosts, start=1)]

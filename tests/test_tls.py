@@ -128,7 +128,8 @@ def test_a_tls_run_with_access_control_joins_every_agent(certs, tmp_path):
     d, _ = certs
     p = subprocess.run([sys.executable, "-m", "dvmc.cli", "launch", str(CONFLICT), "--tls",
                         str(d), "--max-time", "1.0", "--out", str(tmp_path), "--timeout",
-                        "300"], capture_output=True, text=True, timeout=400)
+                        "300", "--cycle-timeout-ms", "5000"],  # a loaded CI machine: wait
+                       capture_output=True, text=True, timeout=400)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["runtime"]["world_endpoints"][0].startswith("tls/127.0.0.1:")

@@ -26,17 +26,16 @@ import contextlib
 import json
 import logging
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from dvmc.hardware.driver import HardwareError, ServoConfig, URArmDriver, raise_priority
 from dvmc.messages import ClockTick, JointState, JointTarget
+from dvmc.proc import SignalLatch
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 log = logging.getLogger(__name__)
@@ -95,7 +94,7 @@ class ArmBridge:
         self.ppid = os.getppid()
         self.max_cycles = max_cycles
         self.stats = BridgeStats([], [])
-        self._signal: str | None = None
+        self._latch = SignalLatch()
         self.exit_reason = ""
         self.transport: ZenohTransport | None = None
 
@@ -103,34 +102,26 @@ class ArmBridge:
         return time.time() - self.epoch
 
     def run(self) -> int:
-        old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-
-        def _on_signal(signum: int, _frame: Any) -> None:
-            self._signal = signal.Signals(signum).name
-
-        for s in old:
-            signal.signal(s, _on_signal)
         code = 0
         raise_priority()
-        try:
-            first = self.driver.connect()
-            print(json.dumps({"event": "connected", "robot": self.id,
-                              "q": first.q.tolist()}), flush=True)
-            self.transport = ZenohTransport(f"arm/{self.id}", self.zcfg)
-            self._loop()
-        except HardwareError as exc:
-            self.exit_reason = str(exc)
-            print(json.dumps({"event": "error", "robot": self.id, "error": str(exc)}),
-                  flush=True)
-            code = 2
-        except Exception as exc:  # a bug or a transport failure: still stop the arm
-            log.exception("arm %d: bridge crashed", self.id)
-            self.exit_reason = f"crashed: {type(exc).__name__}: {exc}"
-            code = 1
-        finally:
-            self.driver.close()
-            for s, h in old.items():
-                signal.signal(s, h)
+        with self._latch:
+            try:
+                first = self.driver.connect()
+                print(json.dumps({"event": "connected", "robot": self.id,
+                                  "q": first.q.tolist()}), flush=True)
+                self.transport = ZenohTransport(f"arm/{self.id}", self.zcfg)
+                self._loop()
+            except HardwareError as exc:
+                self.exit_reason = str(exc)
+                print(json.dumps({"event": "error", "robot": self.id, "error": str(exc)}),
+                      flush=True)
+                code = 2
+            except Exception as exc:  # a bug or a transport failure: still stop the arm
+                log.exception("arm %d: bridge crashed", self.id)
+                self.exit_reason = f"crashed: {type(exc).__name__}: {exc}"
+                code = 1
+            finally:
+                self.driver.close()
         self._report()
         if self.transport is not None:
             with contextlib.suppress(Exception):
@@ -183,8 +174,8 @@ class ArmBridge:
             st.compute.append(time.monotonic() - now)
             k += 1
             if k % 50 == 0:
-                if self._signal is not None:
-                    self.exit_reason = f"signal {self._signal}"
+                if self._latch.name is not None:
+                    self.exit_reason = f"signal {self._latch.name}"
                     return
                 if any(isinstance(m, ClockTick) for m in stop.drain()):
                     self.exit_reason = "stop"

@@ -39,7 +39,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import signal
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -49,6 +48,7 @@ import numpy as np
 
 from dvmc import seeds
 from dvmc.messages import Claim, ClaimAction, ClockTick, JointState, JointTarget
+from dvmc.proc import SignalLatch
 from dvmc.runtime.common import (
     AGENT_SLEEP,
     AGENT_SPIN,
@@ -109,7 +109,7 @@ class AgentProcess:
         self.watch = ParentWatch(exit_with_parent)
         self.dt = scenario.run.dt
         self.stats = CycleStats(self.dt)
-        self._signal: str | None = None
+        self._latch = SignalLatch()
         self.transport: ZenohTransport | None = None
         self.ft: Any = None
         self.agent: Any = None
@@ -132,8 +132,8 @@ class AgentProcess:
 
     # ------------------------------------------------------------------ helpers
     def _check_exit(self) -> None:
-        if self._signal is not None:
-            raise _Exit(f"signal {self._signal}")
+        if self._latch.name is not None:
+            raise _Exit(f"signal {self._latch.name}")
         if self.watch.parent_gone():
             raise _Exit("the launching process is gone", 1)
         for m in self._stop.drain():
@@ -316,7 +316,7 @@ class AgentProcess:
                 if self.stats.cycles % FLUSH_EVERY == 0:
                     self._report("running", final=False)
                 continue
-            if self._signal is not None:
+            if self._latch.name is not None:
                 self._check_exit()
             if idle % IDLE_CHECK_EVERY == 0:
                 self._check_exit()
@@ -362,39 +362,31 @@ class AgentProcess:
                 if time.monotonic() - self._last_heard > self.opts.world_timeout_s:
                     raise _Exit(f"no state from the world for {self.opts.world_timeout_s:g} s",
                                 1)
-            elif self._signal is not None:
+            elif self._latch.name is not None:
                 self._check_exit()
 
     # ------------------------------------------------------------------ run
     def run(self) -> int:
-        old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-
-        def _on_signal(signum: int, _frame: Any) -> None:
-            self._signal = signal.Signals(signum).name
-
-        for s in old:
-            signal.signal(s, _on_signal)
         reason, code = "", 0
-        try:
-            self._open()
-            self._handshake()
-            if not self._replay.closed:
-                self._replay.close()  # only a joiner needs it (closed after its replay)
-            self.stats.start()
-            self._last_heard = time.monotonic()
-            if self.opts.mode == "lockstep":
-                self._lockstep()
-            else:
-                self._realtime()
-        except _Exit as exc:
-            reason, code = exc.reason, exc.code
-        except Exception as exc:  # a bug or a transport failure: still report, then exit 1
-            log.exception("%s: crashed", self.name)
-            reason, code = f"crashed: {type(exc).__name__}: {exc}", 1
-        finally:
-            self.stats.stop()
-            for s, h in old.items():
-                signal.signal(s, h)
+        with self._latch:
+            try:
+                self._open()
+                self._handshake()
+                if not self._replay.closed:
+                    self._replay.close()  # only a joiner needs it (closed after its replay)
+                self.stats.start()
+                self._last_heard = time.monotonic()
+                if self.opts.mode == "lockstep":
+                    self._lockstep()
+                else:
+                    self._realtime()
+            except _Exit as exc:
+                reason, code = exc.reason, exc.code
+            except Exception as exc:  # a bug or a transport failure: still report, then exit 1
+                log.exception("%s: crashed", self.name)
+                reason, code = f"crashed: {type(exc).__name__}: {exc}", 1
+            finally:
+                self.stats.stop()
         level = logging.INFO if code == 0 else logging.WARNING
         log.log(level, "%s: exiting: %s", self.name, reason)
         try:

@@ -18,9 +18,12 @@ This process plays the world's part that is not physics:
    the arms' state time: wall clock − the run's epoch, shared by every process of the run);
 3. it follows the task from the claims (a block ``done`` claim is a placement), the robots'
    states (``resting`` = finished) and the bridges' fault notices (``arm/fault/<id>``);
-4. it ends the run when every block of the task is placed (after 1 s), when every robot
-   without a fault is resting, when no block was placed for the scenario's
-   ``no_progress_timeout_s``, at ``max_time_s``, on the wall-clock ``timeout`` or on Ctrl-C;
+4. it ends the run when every block of the task is placed and every robot without a fault
+   has turned to rest (1 s after the last one did; at most ``REST_WAIT_S`` after the last
+   placement, so that no arm is stopped in the middle of its retract above the grid, where
+   the next run would start from), when every robot without a fault is resting (some arm
+   has a fault), when no block was placed for the scenario's ``no_progress_timeout_s``, at
+   ``max_time_s``, on the wall-clock ``timeout`` or on Ctrl-C;
    then publishes ``runtime/stop`` (bridges: ``servoStop`` + ``stopScript``; agents: report)
    and stops every process it started (grace, SIGTERM, SIGKILL);
 5. it writes ``<out>/summary.json``: ``completion_time_s``, ``blocks_placed``, ``blocks_total``,
@@ -73,6 +76,7 @@ log = logging.getLogger(__name__)
 TICK_PERIOD_S = 0.01
 STARTUP_MARGIN_S = 30.0     # a bridge's interpreter start-up and imports, beyond the connect
 END_AFTER_S = 1.0
+REST_WAIT_S = 15.0          # after the last placement, the longest wait for the robots' rest
 AGENT_EXIT_GRACE_S = 10.0
 
 
@@ -262,6 +266,7 @@ def launch_hardware(
         status: dict[int, Status] = {}
         last_progress = t_start
         end_at: float | None = None
+        all_placed_at: float | None = None
         k = 0
         next_tick = time.monotonic()
         run = scenario.run
@@ -300,11 +305,18 @@ def launch_hardware(
                                    "fault": f"bridge exited ({p.popen.returncode})"}
                     events.append((t - t_start, f"robot/{rid}", "arm_fault",
                                    {"fault": faults[rid]["fault"]}))
-            if end_at is None and all(b in placed for b in task_blocks):
-                end_at = t + END_AFTER_S
             live = [r for r in bridges if r not in faults]
+            if all_placed_at is None and all(b in placed for b in task_blocks):
+                all_placed_at = t
+            if all_placed_at is not None and end_at is None and (
+                    all(status.get(r) == Status.RESTING for r in live)
+                    or t - all_placed_at > REST_WAIT_S):
+                end_at = t + END_AFTER_S
             if end_at is not None and t >= end_at:
-                stop_reason = "every block placed"
+                busy = [r for r in live if status.get(r) != Status.RESTING]
+                stop_reason = "every block placed" + (
+                    f" (robots {busy} not at rest {REST_WAIT_S:g} s after the last placement)"
+                    if busy else "")
             elif not live:
                 stop_reason = "every arm has a fault"
             elif faults and all(status.get(r) == Status.RESTING for r in live):
