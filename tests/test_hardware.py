@@ -192,6 +192,28 @@ def test_nan_wrong_shape_and_jumps_are_refused_and_the_arm_keeps_its_course():
     assert not f2.offer(Q0 + 0.5)
 
 
+def test_the_jump_allowance_grows_with_the_gap_between_stamped_targets():
+    """limit = max_jump_rad + max_stream_speed_rad_s · Δt: after a 60 ms gap (a descheduled
+    bridge) the agent's target 0.2 rad further on is taken; 2 ms later it is a jump."""
+    cfg = ServoConfig(max_jump_rad=0.1, max_stream_speed_rad_s=3.0)
+    f = SafetyFilter(cfg, Q0)
+    assert f.offer(Q0 + 0.05, t=1.000)
+    assert not f.offer(Q0 + 0.25, t=1.002)               # 0.2 rad in 2 ms: limit 0.106
+    assert "limit 0.106 rad" in f.last_refusal
+    assert f.offer(Q0 + 0.25, t=1.060)                   # the same 60 ms later: limit 0.28
+    assert not f.offer(Q0 + 0.25 + 0.29, t=1.120)        # 0.29 > 0.1 + 3.0 · 0.06 = 0.28
+    assert f.offer(Q0 + 0.25 + 0.27, t=1.120)
+    # without stamps the fixed limit applies; a non-finite stamp counts as none
+    assert not f.offer(Q0 + 0.52 + 0.15)
+    assert not f.offer(Q0 + 0.52 + 0.15, t=float("nan"))
+    # the arm itself still moves within its speed limit toward the accepted target
+    for _ in range(5):
+        q = f.next_command()
+    assert np.all(np.abs(np.diff([f.next_command() for _ in range(3)], axis=0))
+                  <= cfg.max_speed_rad_s * cfg.dt + 1e-12)
+    del q
+
+
 def test_servo_config_and_hardware_file_validation():
     for kw, field, value in ((dict(lookahead_time_s=0.5), "lookahead_time_s", "0.5"),
                              (dict(gain=50), "gain", "50"),
@@ -205,6 +227,15 @@ def test_servo_config_and_hardware_file_validation():
           "servo": {"gain": 400}}
     hw = hardware_from_dict(ok)
     assert hw.arm(2).host == "ur2.lab" and hw.arm(1).servo.gain == 400
+    assert hw.arm(1).gripper is None
+    # [gripper] defaults for every arm; an arm overrides them or has none (gripper = false)
+    hw = hardware_from_dict({**ok, "gripper": {"pin": 1, "object_input": 3},
+                             "arm": [{"robot": 1, "host": "a", "gripper": {"pin": 0}},
+                                     {"robot": 2, "host": "b", "gripper": False},
+                                     {"robot": 3, "host": "c"}]})
+    g1, g3 = hw.arm(1).gripper, hw.arm(3).gripper
+    assert (g1.pin, g1.object_input, g1.output) == (0, 3, "tool") and hw.arm(2).gripper is None
+    assert (g3.pin, g3.object_input) == (1, 3)
     for bad, field in (
         ({"arm": [{"robot": 1, "hots": "127.0.0.2"}]}, "arm[1].hots"),
         ({"arm": [{"robot": 1}]}, "arm[1].host"),
@@ -214,6 +245,14 @@ def test_servo_config_and_hardware_file_validation():
         ({"arm": [{"robot": 1, "host": "a", "servo": {"gain": 1e5}}]}, "arm[1].servo.gain"),
         ({"arm": []}, "arm"),
         ({"arm": [{"robot": 1, "host": "a"}], "cameras": 1}, "cameras"),
+        ({"arm": [{"robot": 1, "host": "a"}], "gripper": {"output": "flange"}},
+         "gripper.output"),
+        ({"arm": [{"robot": 1, "host": "a"}], "gripper": {"pin": 2}}, "gripper.pin"),
+        ({"arm": [{"robot": 1, "host": "a", "gripper": {"pin": 7, "output": "standard",
+                                                        "object_input": 8}}]},
+         "arm[1].gripper.object_input"),
+        ({"arm": [{"robot": 1, "host": "a", "gripper": {"pni": 1}}]}, "arm[1].gripper.pni"),
+        ({"arm": [{"robot": 1, "host": "a", "gripper": 1}]}, "arm[1].gripper"),
     ):
         with pytest.raises(ConfigError) as e:
             hardware_from_dict(bad)
@@ -360,9 +399,11 @@ def test_silent_peer_mid_run_ends_the_bridge_with_link_lost(fake, tmp_path):
 
 
 # ------------------------------------------------------------------ the whole set-up
-def _hw_file(tmp_path: Path, hosts) -> Path:
+def _hw_file(tmp_path: Path, hosts, gripper: str = "") -> Path:
     p = tmp_path / "hardware.toml"
     lines = ["[servo]"] + [f"{k} = {v}" for k, v in LENIENT.items()]
+    if gripper:
+        lines += ["[gripper]", gripper]
     for i, h in enumerate(hosts, start=1):
         lines += ["[[arm]]", f"robot = {i}", f'host = "{h}"']
     p.write_text("\n".join(lines) + "\n")
@@ -382,11 +423,12 @@ def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
     from dvmc.sim.scenario import load_scenario
 
     hosts = (addr(12), addr(13))
-    for i, h in enumerate(hosts, start=1):
-        fake(h, q0=_start_q(i))
+    for i, h in enumerate(hosts, start=1):   # each with a gripper on tool output 0 (DI 2)
+        fake(h, q0=None, extra=["--q0=" + ",".join(map(repr, _start_q(i))),
+                                "--gripper", "tool:0:2"])
     sc = load_scenario(CONFLICT)
-    s = launch_hardware(sc, [str(CONFLICT)], load_hardware(_hw_file(tmp_path, hosts)),
-                        tmp_path / "out", timeout_s=300, echo=False)
+    hw = load_hardware(_hw_file(tmp_path, hosts, 'output = "tool"\npin = 0\nobject_input = 2'))
+    s = launch_hardware(sc, [str(CONFLICT)], hw, tmp_path / "out", timeout_s=300, echo=False)
     assert s["stop_reason"] == "every block placed", s["stop_reason"]
     assert s["blocks_placed"] == 2 and not s["deadlocked"] and s["faults"] == []
     assert s["placements"] == {"0": "robot/1", "1": "robot/2"}
@@ -398,9 +440,16 @@ def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
         assert arm["exit_reason"] == "stop"
         agent = s["agents"][f"robot/{rid}"]
         assert agent["finished"] and agent["held"] is None
+        # the gripper was opened at the start, closed once (at the grasp) and opened once (at
+        # the release); the object-detected readings told the agent it held its block
+        assert arm["gripper"]["commands"] == 3 and arm["gripper"]["closed"] is False
+        assert not any(e[2] == "block_lost" for e in agent["events"])
     # both controllers were stopped cleanly: servoStop, then the script ended
     for f in (tmp_path / f"fake-{h}.log" for h in hosts):
-        assert "script ended: stop script command" in f.read_text()
+        log = f.read_text()
+        assert "script ended: stop script command" in log
+        close, opened = log.find("digital out tool 0 = 1"), log.find("digital out tool 0 = 0")
+        assert 0 < close < opened and log.count("digital out tool 0") == 2, log[-2000:]
 
 
 def test_protective_stop_mid_run_holds_that_robot_and_the_other_finishes(fake, tmp_path):
@@ -427,3 +476,29 @@ def test_protective_stop_mid_run_holds_that_robot_and_the_other_finishes(fake, t
     assert any("arm 1: protective stop" in ln for ln in lines)
     assert dashboard(hosts[0], "safetystatus") == "Safetystatus: PROTECTIVE_STOP"
 
+
+
+def test_a_block_that_slips_from_the_gripper_is_lost_not_placed(fake, tmp_path):
+    """Robot 1's gripper reads empty (object-detected input drops, SIGHUP to its fake) while
+    it carries its block: its agent notices, the block is not counted as placed, and robot 2
+    still places its own."""
+    hosts = (addr(32), addr(33))
+    fakes = [fake(h, q0=None, extra=["--q0=" + ",".join(map(repr, _start_q(i))),
+                                     "--gripper", "tool:0:2"])
+             for i, h in enumerate(hosts, start=1)]
+    hw = _hw_file(tmp_path, hosts, 'output = "tool"\npin = 0\nobject_input = 2')
+    p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "launch", "--hardware", str(hw),
+                          str(CONFLICT), "--out", str(tmp_path / "out"), "--timeout", "300"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # when robot 1's jaws close on its block, the block slips (the input stays low until the
+    # jaws open again, so the agent reads "closed and empty" once it holds the block)
+    _wait(lambda: fakes[0].has("digital out tool 0 = 1"), 200, "robot 1's grasp")
+    fakes[0].p.send_signal(signal.SIGHUP)
+    out = p.communicate(timeout=240)[0]
+    assert p.returncode == 0, out[-3000:]
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["placements"] == {"1": "robot/2"}, (s["placements"], out[-2000:])
+    assert [(b["block"], b["robot"]) for b in s["lost_blocks"]] == [(0, "robot/1")]
+    assert s["deadlocked"] and "lost (gripper empty): block 0 by robot/1" in s["stop_reason"]
+    assert any(e[1] == "block_lost" for e in s["agents"]["robot/1"]["events"])
+    assert fakes[0].has("gripper: the object slipped")

@@ -30,11 +30,13 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from dvmc.hardware.driver import HardwareError, ServoConfig, URArmDriver, raise_priority
-from dvmc.messages import ClockTick, JointState, JointTarget
+from dvmc.hardware.gripper import READING_EVERY, GripperConfig, reading_width, should_close
+from dvmc.messages import ClockTick, GripperState, JointState, JointTarget, RobotState
 from dvmc.proc import SignalLatch
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
@@ -84,9 +86,10 @@ class ArmBridge:
     def __init__(self, robot_id: int, host: str, zcfg: ZenohConfig, *,
                  servo: ServoConfig | None = None, epoch: float | None = None,
                  out_dir: str | Path = "results/hardware", exit_with_parent: bool = False,
-                 max_cycles: int | None = None) -> None:
+                 max_cycles: int | None = None, gripper: GripperConfig | None = None) -> None:
         self.id = robot_id
-        self.driver = URArmDriver(host, servo, name=f"arm {robot_id} (UR at {host})")
+        self.driver = URArmDriver(host, servo, name=f"arm {robot_id} (UR at {host})",
+                                  gripper=gripper)
         self.zcfg = zcfg
         self.epoch = time.time() if epoch is None else epoch
         self.out = Path(out_dir)
@@ -139,6 +142,10 @@ class ArmBridge:
         stop = tr.subscribe(STOP_TOPIC)
         state_topic = f"{JointState.TOPIC}/{self.id}"
         fault_topic = f"{FAULT_TOPIC}/{self.id}"
+        gripper = self.driver.gripper
+        status = None if gripper is None else tr.subscribe(f"{RobotState.TOPIC}/{self.id}",
+                                                           queue_maxlen=8)
+        grip_topic = f"{GripperState.TOPIC}/{self.id}"
         drv, st, dt = self.driver, self.stats, self.driver.cfg.dt
         next_t = time.monotonic()
         prev_start: float | None = None
@@ -167,7 +174,12 @@ class ArmBridge:
                     st.rejected += 1
             if newest is not None:
                 st.targets += 1
-            drv.command(None if newest is None else newest.q_d)
+            if newest is None:
+                drv.command(None)
+            else:
+                drv.command(newest.q_d, newest.t)
+            if status is not None:
+                self._gripper(tr, status, grip_topic, t, k)
             if drv.fault is not None and k % FAULT_EVERY == 0:
                 tr.publish(fault_topic, ClockTick(max(t, 0.0),
                                                   100 * self.id + fault_code(drv.fault)))
@@ -186,6 +198,25 @@ class ArmBridge:
             if self.max_cycles is not None and k >= self.max_cycles:
                 self.exit_reason = f"{k} cycles done"
                 return
+
+    def _gripper(self, tr: ZenohTransport, status: Any, topic: str, t: float, k: int) -> None:
+        """Close/open the jaws on the agent's newest status; publish the reading (see
+        :mod:`dvmc.hardware.gripper`)."""
+        drv = self.driver
+        newest = None
+        for m in status.drain():
+            if isinstance(m, RobotState) and m.robot_id == self.id and (
+                    newest is None or m.t >= newest.t):
+                newest = m
+        if newest is not None:
+            drv.set_gripper(should_close(newest.status))
+        if k % READING_EVERY == 0 and drv.gripper_closed is not None:
+            seen = drv.object_detected()
+            if seen is not None:
+                closed = drv.gripper_closed
+                tr.publish(topic, GripperState(self.id, max(t, 0.0),
+                                               reading_width(drv.gripper, closed, seen), 0.0,
+                                               closed))
 
     def _report(self) -> None:
         st = self.stats

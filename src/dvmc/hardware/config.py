@@ -10,10 +10,16 @@
     gain = 300
     max_speed_rad_s = 1.0
 
+    [gripper]                     # optional: a gripper on the controller's digital I/O
+    output = "tool"               # (dvmc.hardware.gripper.GripperConfig): "tool" | "standard"
+    pin = 0
+    # object_input = 2            # cabinet DI with the gripper's object-detected signal
+
     [[arm]]
     robot = 1                     # the scenario's robot id
     host = "192.168.1.11"         # the controller's address
     # servo = { gain = 400 }      # per-arm overrides
+    # gripper = { pin = 1 }       # per-arm gripper overrides (gripper = false: none)
 
     [[arm]]
     robot = 2
@@ -33,6 +39,7 @@ from typing import Any
 
 from dvmc.errors import ConfigError, check_positive
 from dvmc.hardware.driver import ServoConfig
+from dvmc.hardware.gripper import GripperConfig
 
 _HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
                        r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
@@ -43,6 +50,7 @@ class ArmConfig:
     robot: int
     host: str
     servo: ServoConfig
+    gripper: GripperConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -75,7 +83,10 @@ def _check_keys(where: str, d: dict, allowed: tuple[str, ...]) -> None:
 
 
 def hardware_from_dict(d: dict[str, Any]) -> HardwareConfig:
-    _check_keys("", d, ("arm", "servo", "connect_timeout_s", "start_tolerance_rad"))
+    _check_keys("", d, ("arm", "servo", "gripper", "connect_timeout_s", "start_tolerance_rad"))
+    g_base = d.get("gripper")
+    if g_base is not None:
+        GripperConfig.from_mapping(g_base, "gripper")
     base = d.get("servo", {})
     if not isinstance(base, dict):
         raise ConfigError("servo", base, "must be a table")
@@ -88,7 +99,7 @@ def hardware_from_dict(d: dict[str, Any]) -> HardwareConfig:
         where = f"arm[{i}]."
         if not isinstance(a, dict):
             raise ConfigError(f"arm[{i}]", a, "must be a table")
-        _check_keys(where, a, ("robot", "host", "servo"))
+        _check_keys(where, a, ("robot", "host", "servo", "gripper"))
         for k in ("robot", "host"):
             if k not in a:
                 raise ConfigError(f"{where}{k}", None, "is required")
@@ -104,10 +115,22 @@ def hardware_from_dict(d: dict[str, Any]) -> HardwareConfig:
             raise ConfigError(f"{where}robot", rid, "is given to two arms")
         if any(x.host == host for x in arms):
             raise ConfigError(f"{where}host", host, "is given to two arms")
-        arms.append(ArmConfig(rid, host, servo))
+        arms.append(ArmConfig(rid, host, servo, _arm_gripper(g_base, a.get("gripper"), i)))
     ct = check_positive("connect_timeout_s", d.get("connect_timeout_s", 5.0))
     tol = check_positive("start_tolerance_rad", d.get("start_tolerance_rad", 0.05))
     return HardwareConfig(tuple(arms), ct, tol)
+
+
+def _arm_gripper(base: dict | None, over: Any, i: int) -> GripperConfig | None:
+    """The arm's gripper: the ``[gripper]`` defaults with the arm's overrides (``gripper =
+    false``: this arm has none; no ``[gripper]`` and no override: none)."""
+    if over is False:
+        return None
+    if over is None:
+        return None if base is None else GripperConfig.from_mapping(base, "gripper")
+    if not isinstance(over, dict):
+        raise ConfigError(f"arm[{i}].gripper", over, "must be a table or false")
+    return GripperConfig.from_mapping({**(base or {}), **over}, f"arm[{i}].gripper")
 
 
 def load_hardware(path: str | Path) -> HardwareConfig:

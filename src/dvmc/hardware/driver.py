@@ -17,10 +17,16 @@ Safety (each rule tested in ``tests/test_hardware.py``):
   ``e = clip(q_target, q_min, q_max) − q_cmd``, then ``|v − v_prev| ≤ a_max·dt`` and
   ``|v| ≤ v_max``, and
   ``q_cmd ← clip(q_cmd + v·dt, q_min, q_max)``;
-* a target with a NaN/infinite entry, of the wrong shape, or farther than ``max_jump_rad``
-  from the previous accepted target (the first one: from the measured configuration) is
-  refused: the arm goes on toward the last accepted target; ``refuse_limit`` refusals in a row
-  latch a fault;
+* a target with a NaN/infinite entry, of the wrong shape, or farther than
+  ``max_jump_rad + max_stream_speed_rad_s · (t − t_accepted)`` from the previous accepted
+  target (the first one: from the measured configuration; ``t`` the targets' own time stamps)
+  is refused: the arm goes on toward the last accepted target; ``refuse_limit`` refusals in a
+  row latch a fault. The allowance grows with the time between the two targets because a
+  bridge that was descheduled for a few tens of milliseconds (a busy PC) finds the agent's
+  target legitimately further on (a 60 ms gap at 2.2 rad/s is 0.13 rad); a fixed limit would
+  refuse that target and every later one, each further from the stale accepted target, until
+  the fault latched. A target moving faster than the UR's own joint maximum (3.14 rad/s) is
+  refused whatever the gap;
 * the RTDE watchdog (``setWatchdog(watchdog_hz)``: the controller stops the program when no
   input package arrives for ``1/watchdog_hz``) is armed at connection and kicked every cycle;
 * a protective stop, an emergency stop, the control script no longer running (the watchdog
@@ -53,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from dvmc.errors import ConfigError, DvmcError, check_positive
+from dvmc.hardware.gripper import GripperConfig
 from dvmc.hardware.rtde_protocol import ProbeError, probe
 
 log = logging.getLogger(__name__)
@@ -60,7 +67,8 @@ log = logging.getLogger(__name__)
 NQ = 6
 #: what the driver reads from the receive interface
 RECEIVE_VARIABLES = ["timestamp", "actual_q", "actual_qd", "target_q", "runtime_state",
-                     "robot_mode", "safety_mode", "safety_status_bits", "robot_status_bits"]
+                     "robot_mode", "safety_mode", "safety_status_bits", "robot_status_bits",
+                     "actual_digital_input_bits", "actual_digital_output_bits"]
 # ur_rtde's own argument bounds (rtde_control_interface.h)
 LOOKAHEAD_RANGE = (0.03, 0.2)
 GAIN_RANGE = (100.0, 2000.0)
@@ -87,8 +95,9 @@ class ServoConfig:
         40 rad/s². The controller's task motions (medium preset) reach 2.2 rad/s and 25 rad/s²
         at their peaks (sampled at 50 Hz in the conflict scenario): there the arm is slowed and
         lags its virtual robot (``commands_clamped`` counts those cycles).
-    max_jump_rad (0.1 rad):
-        a target farther than this (any joint) from the previous accepted one is refused.
+    max_jump_rad (0.1 rad), max_stream_speed_rad_s (3.14 rad/s):
+        a target farther than ``max_jump_rad + max_stream_speed_rad_s · Δt`` (any joint) from
+        the previous accepted one, ``Δt`` the time between their stamps, is refused.
     refuse_limit (50):
         this many refused targets in a row latch a fault (0.1 s at 500 Hz).
     watchdog_hz (10 Hz):
@@ -111,6 +120,7 @@ class ServoConfig:
     max_speed_rad_s: float = 1.5
     max_accel_rad_s2: float = 10.0
     max_jump_rad: float = 0.1
+    max_stream_speed_rad_s: float = 3.14
     refuse_limit: int = 50
     watchdog_hz: float = 10.0
     stale_limit_s: float = 0.2
@@ -119,6 +129,7 @@ class ServoConfig:
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_speed_rad_s", "max_accel_rad_s2", "max_jump_rad",
+                     "max_stream_speed_rad_s",
                      "watchdog_hz", "stale_limit_s", "connect_timeout_s", "stop_decel_rad_s2"):
             check_positive(name, getattr(self, name))
         lo, hi = LOOKAHEAD_RANGE
@@ -175,6 +186,7 @@ class SafetyFilter:
     clamped: int = 0
     last_refusal: str = ""
     _first: bool = True
+    _t_accepted: float | None = None
 
     def __post_init__(self) -> None:
         q = np.asarray(self.q_measured, dtype=float)
@@ -186,7 +198,7 @@ class SafetyFilter:
         self._lo = np.asarray(self.cfg.q_min)
         self._hi = np.asarray(self.cfg.q_max)
 
-    def _check(self, q_d: Any) -> np.ndarray | None:
+    def _check(self, q_d: Any, t: float | None) -> np.ndarray | None:
         try:
             a = np.asarray(q_d, dtype=float)
         except (TypeError, ValueError):
@@ -199,21 +211,29 @@ class SafetyFilter:
             self.last_refusal = f"non-finite entry {a.tolist()}"
             return None
         jump = float(np.max(np.abs(a - self.target)))
-        if jump > self.cfg.max_jump_rad:
+        limit = self.cfg.max_jump_rad
+        if t is not None and self._t_accepted is not None:
+            limit += self.cfg.max_stream_speed_rad_s * max(0.0, t - self._t_accepted)
+        if jump > limit:
             self.last_refusal = (f"jump of {jump:.3f} rad from the previous target (limit "
-                                 f"{self.cfg.max_jump_rad:g} rad)")
+                                 f"{limit:.3g} rad)")
             return None
         return a
 
-    def offer(self, q_d: Any) -> bool:
-        """Offer a new target; False (and counted) when it is refused."""
-        a = self._check(q_d)
+    def offer(self, q_d: Any, t: float | None = None) -> bool:
+        """Offer a new target stamped ``t`` [s] (None: no stamp, the fixed ``max_jump_rad``
+        applies); False (and counted) when it is refused."""
+        if t is not None and not math.isfinite(t):
+            t = None
+        a = self._check(q_d, t)
         if a is None:
             self.refused += 1
             self.refused_in_row += 1
             return False
         self.refused_in_row = 0
         self.target = a
+        if t is not None:
+            self._t_accepted = t
         return True
 
     def next_command(self) -> np.ndarray:
@@ -257,13 +277,14 @@ def raise_priority(niceness: int = -10) -> bool:
         return False
 
 
-def _import_ur_rtde() -> tuple[Any, Any]:
+def _import_ur_rtde() -> tuple[Any, Any, Any]:
     try:
         import rtde_control
+        import rtde_io
         import rtde_receive
     except ImportError:
         raise HardwareError("the UR driver needs ur_rtde: pip install 'dvmc[ur]'") from None
-    return rtde_control, rtde_receive
+    return rtde_control, rtde_receive, rtde_io
 
 
 class URArmDriver:
@@ -274,9 +295,13 @@ class URArmDriver:
     returns the last measured state.
     """
 
-    def __init__(self, host: str, cfg: ServoConfig | None = None, *, name: str = "") -> None:
+    def __init__(self, host: str, cfg: ServoConfig | None = None, *, name: str = "",
+                 gripper: GripperConfig | None = None) -> None:
         self.host = host
         self.cfg = cfg or ServoConfig()
+        self.gripper = gripper
+        self.gripper_closed: bool | None = None   # the last command sent (None: none yet)
+        self.gripper_commands = 0
         self.name = name or f"UR at {host}"
         self.fault: str | None = None
         self.fault_wall: float | None = None
@@ -286,6 +311,7 @@ class URArmDriver:
         self.servoj_refused = 0
         self._rc: Any = None
         self._rr: Any = None
+        self._io: Any = None
         self._last: JointReading | None = None
         self._last_stamp = -math.inf
         self._last_new_wall = 0.0
@@ -295,7 +321,7 @@ class URArmDriver:
     # ------------------------------------------------------------------ connection
     def connect(self) -> JointReading:
         """Probe (bounded), connect both interfaces, arm the watchdog; returns the first state."""
-        rtde_control, rtde_receive = _import_ur_rtde()
+        rtde_control, rtde_receive, rtde_io = _import_ur_rtde()
         try:
             self.controller_version = probe(self.host, self.cfg.connect_timeout_s)
         except ProbeError as exc:
@@ -304,6 +330,8 @@ class URArmDriver:
         try:
             self._rr = rtde_receive.RTDEReceiveInterface(self.host, freq, RECEIVE_VARIABLES)
             self._rc = rtde_control.RTDEControlInterface(self.host, freq)
+            if self.gripper is not None:
+                self._io = rtde_io.RTDEIOInterface(self.host)
         except RuntimeError as exc:
             raise HardwareError(f"{self.name}: ur_rtde could not connect: {exc}") from None
         self._link_ok = True
@@ -370,13 +398,13 @@ class URArmDriver:
         self._last = r
         return r
 
-    def command(self, q_d: Any | None) -> np.ndarray | None:
-        """Offer ``q_d`` (None: no new target) and stream one servo command; returns the command
-        sent, or None when nothing was sent (a latched fault)."""
+    def command(self, q_d: Any | None, t: float | None = None) -> np.ndarray | None:
+        """Offer ``q_d`` stamped ``t`` (None: no new target) and stream one servo command;
+        returns the command sent, or None when nothing was sent (a latched fault)."""
         if self.fault is not None or self.filter is None:
             return None
         f = self.filter
-        if q_d is not None and not f.offer(q_d):
+        if q_d is not None and not f.offer(q_d, t):
             log.warning("%s: target refused: %s", self.name, f.last_refusal)
             if f.refused_in_row >= self.cfg.refuse_limit:
                 self._latch(f"{f.refused_in_row} targets refused in a row (last: "
@@ -400,6 +428,36 @@ class URArmDriver:
             return None
         self.cycles += 1
         return q_cmd
+
+    # ------------------------------------------------------------------ gripper
+    def set_gripper(self, closed: bool) -> bool:
+        """Send the gripper's close (``True``) or open command, once per change
+        (:mod:`dvmc.hardware.gripper`). Nothing is sent after a latched fault (the jaws keep
+        what they hold); returns whether a command went out."""
+        g = self.gripper
+        if g is None or self._io is None or self.fault is not None or closed == self.gripper_closed:
+            return False
+        level = closed == g.close_high
+        try:
+            ok = (self._io.setToolDigitalOut(g.pin, level) if g.output == "tool"
+                  else self._io.setStandardDigitalOut(g.pin, level))
+        except RuntimeError as exc:
+            self._link_ok = False
+            self._latch(f"link lost (gripper I/O: {exc})")
+            return False
+        if not ok:
+            self._latch(f"the controller refused the gripper output ({g.output} {g.pin})")
+            return False
+        self.gripper_closed = closed
+        self.gripper_commands += 1
+        return True
+
+    def object_detected(self) -> bool | None:
+        """The gripper's object-detected input (``object_input``), or None without one."""
+        g = self.gripper
+        if g is None or g.object_input is None or self._rr is None:
+            return None
+        return bool(self._rr.getDigitalInState(g.object_input)) == g.object_high
 
     # ------------------------------------------------------------------ end
     def _servo_stop(self) -> None:
@@ -427,6 +485,8 @@ class URArmDriver:
                 rc.stopScript()
             rc.disconnect()
             rr.disconnect()
+            if self._io is not None:
+                self._io.disconnect()
         except RuntimeError as exc:  # pragma: no cover - depends on the controller
             log.warning("%s: while stopping: %s", self.name, exc)
 
@@ -437,5 +497,8 @@ class URArmDriver:
                 "targets_refused": f.refused if f else 0,
                 "commands_clamped": f.clamped if f else 0,
                 "servoj_refused": self.servoj_refused,
+                "gripper": None if self.gripper is None else {
+                    **self.gripper.to_dict(), "commands": self.gripper_commands,
+                    "closed": self.gripper_closed},
                 "servo": {"dt": self.cfg.dt, "lookahead_time_s": self.cfg.lookahead_time_s,
                           "gain": self.cfg.gain, "watchdog_hz": self.cfg.watchdog_hz}}

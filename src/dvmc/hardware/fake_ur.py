@@ -28,6 +28,14 @@ The plant: six joints following the servo target with a first-order lag of time 
 acceleration to 40 rad/s² (UR's joint maxima); without servoing the joints decelerate to rest.
 This is a simplification (the real servo law is UR's own), enough to close a loop.
 
+Digital I/O: the ``standard``/``configurable``/``tool_digital_output(_mask)`` input fields
+(``ur_rtde``'s I/O interface) set ``actual_digital_output_bits`` (standard bits 0-7,
+configurable 8-15, tool 16-17, as UR numbers them); each change is an event in the log
+("digital out tool 0 = 1"). An emulated gripper (``gripper=("tool", 0, 2)``, the command's
+``--gripper tool:0:2``) raises standard digital input 2 (object detected) ``GRIP_CLOSE_S``
+after that output closes and lowers it when it opens; :meth:`slip` (SIGHUP) makes the held
+object fall (the input drops while the jaws stay closed).
+
 Faults, for tests (methods) and for the command (signals): :meth:`protective_stop` (SIGUSR1):
 the arm stops, ``safety_status_bits`` bit 2 and ``safety_mode`` 3 are set and the program is
 paused, latched until ``unlock protective stop`` on the dashboard; the watchdog: no input
@@ -72,6 +80,10 @@ CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_STOPJ, CMD_SET_WATCHDOG, CMD_STOP_SCRIPT = 3
 #: the script's real-time commands when the uploaded script does not list them
 DEFAULT_REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58}
 READY, DONE = 1, 2
+#: bit offset of each digital-output group in actual_digital_output_bits
+DO_SHIFT = {"standard": 0, "configurable": 8, "tool": 16}
+#: the emulated gripper's closing time: its object-detected input rises this long after closing
+GRIP_CLOSE_S = 0.15
 
 UR_MAX_SPEED = 3.14
 UR_MAX_ACCEL = 40.0
@@ -100,8 +112,13 @@ class FakeURController:
     """
 
     def __init__(self, host: str = "127.0.0.2", *, q0: Sequence[float] = HOME_Q,
-                 dt: float = 0.002, ports: Sequence[int] = rp.UR_PORTS) -> None:
+                 dt: float = 0.002, ports: Sequence[int] = rp.UR_PORTS,
+                 gripper: tuple[str, int, int] | None = None) -> None:
         self.host = host
+        self.do_bits = 0
+        self.gripper = gripper                    # (output kind, pin, object-detected DI)
+        self._grip_since: float | None = None     # tick time its output closed
+        self.slipped = False
         self.dt = dt
         self.ports = tuple(ports)
         self._lock = threading.RLock()
@@ -466,7 +483,12 @@ class FakeURController:
         names, st = recipe
         values = st.unpack(body[1:])
         with self._lock:
-            for n, v in zip(names, values, strict=True):
+            vals = dict(zip(names, values, strict=True))
+            for kind, shift in DO_SHIFT.items():
+                if f"{kind}_digital_output_mask" in vals:
+                    self._set_outputs(kind, shift, int(vals[f"{kind}_digital_output_mask"]),
+                                      int(vals.get(f"{kind}_digital_output", 0)))
+            for n, v in vals.items():
                 if n.startswith("input_int_register_"):
                     self.in_int[int(n.rsplit("_", 1)[1])] = int(v)
                 elif n.startswith("input_double_register_"):
@@ -474,6 +496,31 @@ class FakeURController:
             if "input_int_register_0" in names:
                 self._last_kick = time.monotonic()
                 self.kicks += 1
+
+    def _set_outputs(self, kind: str, shift: int, mask: int, value: int) -> None:
+        width = 2 if kind == "tool" else 8
+        for pin in range(width):
+            if mask >> pin & 1:
+                bit = 1 << (shift + pin)
+                new = bool(value >> pin & 1)
+                if bool(self.do_bits & bit) != new:
+                    self.do_bits = (self.do_bits | bit) if new else (self.do_bits & ~bit)
+                    self._event(f"digital out {kind} {pin} = {int(new)}")
+                    if self.gripper is not None and self.gripper[:2] == (kind, pin):
+                        self._grip_since = self._tick * self.dt if new else None
+                        self.slipped = False
+
+    def slip(self) -> None:
+        """The emulated gripper's object falls out (its object-detected input drops)."""
+        with self._lock:
+            self.slipped = True
+            self._event("gripper: the object slipped")
+
+    def di_bits(self) -> int:
+        if self.gripper is None or self._grip_since is None or self.slipped:
+            return 0
+        held = self._tick * self.dt - self._grip_since >= GRIP_CLOSE_S
+        return (1 << self.gripper[2]) if held else 0
 
     # ------------------------------------------------------------------ 500 Hz loop
     def _run_ticks(self) -> None:
@@ -581,6 +628,10 @@ class FakeURController:
                 out.extend([JOINT_RUNNING_MODE] * 6)
             elif n in ("speed_scaling", "target_speed_fraction"):
                 out.append(1.0)
+            elif n == "actual_digital_output_bits":
+                out.append(self.do_bits)
+            elif n == "actual_digital_input_bits":
+                out.append(self.di_bits())
             elif n.startswith("output_int_register_"):
                 out.append(self.out_int[int(n.rsplit("_", 1)[1])])
             elif n.startswith("output_double_register_"):
@@ -628,9 +679,10 @@ def _complete_program(buf: str) -> str | None:
     return None
 
 
-def serve(host: str, *, q0: Sequence[float] = HOME_Q, install_signals: bool = True) -> int:
+def serve(host: str, *, q0: Sequence[float] = HOME_Q, install_signals: bool = True,
+          gripper: tuple[str, int, int] | None = None) -> int:
     """``dvmc fake-ur --host ADDR``: serve until SIGINT/SIGTERM (SIGUSR1: protective stop,
-    SIGUSR2: go silent). Returns an exit status."""
+    SIGUSR2: go silent, SIGHUP: the gripper's object slips). Returns an exit status."""
     import signal
 
     if not log.handlers and not logging.getLogger().handlers:
@@ -641,7 +693,7 @@ def serve(host: str, *, q0: Sequence[float] = HOME_Q, install_signals: bool = Tr
     from dvmc.hardware.driver import raise_priority
 
     raise_priority()
-    fake = FakeURController(host, q0=q0)
+    fake = FakeURController(host, q0=q0, gripper=gripper)
     fake.start()
     done = threading.Event()
     if install_signals:
@@ -649,6 +701,7 @@ def serve(host: str, *, q0: Sequence[float] = HOME_Q, install_signals: bool = Tr
         signal.signal(signal.SIGINT, lambda *_: done.set())
         signal.signal(signal.SIGUSR1, lambda *_: fake.protective_stop())
         signal.signal(signal.SIGUSR2, lambda *_: fake.go_silent())
+        signal.signal(signal.SIGHUP, lambda *_: fake.slip())
     print(f"fake UR controller on {host}: dashboard {rp.DASHBOARD_PORT}, script "
           f"{'/'.join(map(str, rp.SCRIPT_PORTS))}, RTDE {rp.RTDE_PORT} (Ctrl-C to stop)",
           flush=True)

@@ -28,8 +28,10 @@ This process plays the world's part that is not physics:
    and stops every process it started (grace, SIGTERM, SIGKILL);
 5. it writes ``<out>/summary.json``: ``completion_time_s``, ``blocks_placed``, ``blocks_total``,
    ``deadlocked``/``deadlock_reason`` (a run that ended without every block),
-   ``stop_reason``, ``faults`` (robot, fault, time), ``arms`` (each bridge's report: the
-   driver's refused/clamped targets, the streaming loop's period p50/p99), ``agents`` (each
+   ``stop_reason``, ``lost_blocks`` (a gripper that read empty while its agent held a block:
+   block, robot, time; not placements), ``faults`` (robot, fault, time), ``arms`` (each
+   bridge's report: the driver's refused/clamped targets, its gripper's commands, the
+   streaming loop's period p50/p99), ``agents`` (each
    agent's report), ``events`` and ``processes``.
 """
 
@@ -234,6 +236,8 @@ def launch_hardware(
         for a in hw.arms:
             argv = [*py, "bridge", "--robot", str(a.robot), "--host", a.host, "--connect",
                     listen, "--epoch", repr(epoch), "--servo-json", servo_json(a), *common]
+            if a.gripper is not None:
+                argv += ["--gripper-json", json.dumps(a.gripper.to_dict())]
             logs.mkdir(parents=True, exist_ok=True)
             log_path = logs / f"arm_{a.robot}.log"
             with open(log_path, "ab") as fh:
@@ -373,7 +377,18 @@ def _summary(out: Path, scenario: Scenario, run_id: str, stop_reason: str, t_sta
         agents[s.agent_id] = ({"report": "missing"} if not reps else
                               {**reps[-1]["stats"], **reps[-1]["info"],
                                "events": reps[-1]["events"]})
+    # a block an agent lost (its gripper read closed and empty while it held it) is marked
+    # done by a claim like a placement (nobody else takes it): the agents' reports tell
+    lost = {int(e[2]["block"]): (round(e[0] - t_start, 4), who)
+            for who, rep in agents.items() for e in rep.get("events", [])
+            if len(e) >= 3 and e[1] == "block_lost" and isinstance(e[2], dict)}
+    placed = {b: v for b, v in placed.items() if b not in lost}
     complete = bool(task_blocks) and all(b in placed for b in task_blocks)
+    if lost and not complete:
+        if stop_reason == "every block placed":
+            stop_reason = "every block placed or lost"
+        stop_reason = (f"{stop_reason}; lost (gripper empty): "
+                       + ", ".join(f"block {b} by {who}" for b, (_, who) in sorted(lost.items())))
     completion = max(tp for tp, _ in placed.values()) - t_start if complete else None
     summary = {
         "hardware": True, "run_id": run_id, "scenario": scenario.scenario,
@@ -381,6 +396,8 @@ def _summary(out: Path, scenario: Scenario, run_id: str, stop_reason: str, t_sta
         "completion_time_s": None if completion is None else round(completion, 4),
         "blocks_placed": len(placed), "blocks_total": len(task_blocks),
         "placements": {str(b): who for b, (_, who) in sorted(placed.items())},
+        "lost_blocks": [{"block": b, "robot": who, "t": tl}
+                        for b, (tl, who) in sorted(lost.items())],
         "deadlocked": not complete, "deadlock_reason": "" if complete else stop_reason,
         "stop_reason": stop_reason, "wall_time_s": round(t_end - t_start, 4),
         "faults": sorted(faults.values(), key=lambda f: f["robot"]),

@@ -72,6 +72,9 @@ def add_hardware_commands(sub: Any, scenario_args: Any) -> None:
     f.add_argument("--q0", default=None, help="start joints Q1,...,Q6 [rad] (default: the "
                                               "start pose of --robot in the scenario)")
     f.add_argument("--robot", type=int, default=1, help="whose start pose (default 1)")
+    f.add_argument("--gripper", default=None, metavar="OUTPUT:PIN:DI",
+                   help="emulate a gripper on digital output OUTPUT (tool|standard) PIN whose "
+                        "object-detected signal is standard input DI, e.g. tool:0:2")
     scenario_args(f)
     f.set_defaults(func=cmd_fake_ur)
 
@@ -83,6 +86,8 @@ def add_hardware_commands(sub: Any, scenario_args: Any) -> None:
     b.add_argument("--run-id", default="default")
     b.add_argument("--key-prefix", default="dvmc")
     b.add_argument("--servo-json", default="{}", help="ServoConfig fields as a JSON object")
+    b.add_argument("--gripper-json", default=None,
+                   help="GripperConfig fields as a JSON object (a gripper on the arm's I/O)")
     b.add_argument("--epoch", type=float, default=None,
                    help="the run's time origin (unix time; default: now)")
     b.add_argument("--out", default="results/hardware")
@@ -119,11 +124,26 @@ def cmd_certs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gripper_arg(text: str | None) -> tuple[str, int, int] | None:
+    if text is None:
+        return None
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] not in ("tool", "standard") or not all(
+            p.isdigit() for p in parts[1:]):
+        raise ConfigError("--gripper", text, "must be OUTPUT:PIN:DI, e.g. tool:0:2")
+    kind, pin, di = parts[0], int(parts[1]), int(parts[2])
+    if pin >= (2 if kind == "tool" else 8) or di >= 8:
+        raise ConfigError("--gripper", text, "has a pin out of range (tool 0-1, standard 0-7, "
+                          "DI 0-7)")
+    return kind, pin, di
+
+
 def cmd_fake_ur(args: argparse.Namespace) -> int:
     from dvmc.hardware.config import check_host
     from dvmc.hardware.fake_ur import serve
 
     host = check_host("--host", args.host)
+    gripper = _gripper_arg(args.gripper)
     if args.q0 is not None:
         q0 = _q0_arg(args.q0)
     else:
@@ -136,7 +156,7 @@ def cmd_fake_ur(args: argparse.Namespace) -> int:
                               f"({[s.id for s in sc.robots]})")
         q0 = initial_configuration(sc, args.robot)[1].tolist()
     try:
-        return serve(host, q0=q0)
+        return serve(host, q0=q0, gripper=gripper)
     except OSError as exc:
         raise ConfigError("--host", args.host, f"cannot be served ({exc.strerror}; use one "
                           "loopback address per fake, e.g. 127.0.0.2)") from None
@@ -156,6 +176,16 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     if not isinstance(servo_d, dict):
         raise ConfigError("--servo-json", args.servo_json, "must be a JSON object")
     servo = ServoConfig.from_mapping(servo_d, "servo")
+    gripper = None
+    if args.gripper_json is not None:
+        from dvmc.hardware.gripper import GripperConfig
+
+        try:
+            gripper = GripperConfig.from_mapping(json.loads(args.gripper_json), "gripper")
+        except ValueError as exc:
+            if isinstance(exc, ConfigError):
+                raise
+            raise ConfigError("--gripper-json", args.gripper_json, "is not JSON") from None
     from dvmc.runtime.cli import security_from_args
     from dvmc.transport.tls import arm_name
 
@@ -166,7 +196,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
                         security=security)
     return ArmBridge(args.robot, host, zcfg, servo=servo, epoch=args.epoch,
                      out_dir=Path(args.out), exit_with_parent=args.exit_with_parent,
-                     max_cycles=args.max_cycles).run()
+                     max_cycles=args.max_cycles, gripper=gripper).run()
 
 
 def cmd_launch_hardware(args: argparse.Namespace) -> int:

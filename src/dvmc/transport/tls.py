@@ -15,7 +15,7 @@ CN                  keys (under ``<key_prefix>/<run_id>/``)
 ``robot-<id>``      ``state/robot/<id>``, ``claim``, ``negotiation/bid/<id>``,
                     ``negotiation/release/<id>``, ``arm/target/<id>``,
                     ``runtime/hello/robot/<id>``, ``runtime/ready/<id>``, ``runtime/join/<id>``
-``arm-<id>``        ``arm/state/<id>``, ``arm/fault/<id>``
+``arm-<id>``        ``arm/state/<id>``, ``arm/fault/<id>``, ``gripper/state/<id>``
 ``perception-<n>``  ``perception/**``
 ``world``,          everything (the coordinator: clock, arm streams, roster, replay, stop,
 ``launch``          the simulated humans' claims and hands)
@@ -134,7 +134,8 @@ def access_control(robots: Iterable[int], namespace: str = "dvmc/*") -> dict[str
                       "permission": "allow", "key_exprs": [f"{ns}/{k}" for k in keys]})
         rules.append({"id": f"arm{r}", "messages": ["put"], "flows": ["ingress"],
                       "permission": "allow",
-                      "key_exprs": [f"{ns}/arm/state/{r}", f"{ns}/arm/fault/{r}"]})
+                      "key_exprs": [f"{ns}/arm/state/{r}", f"{ns}/arm/fault/{r}",
+                                    f"{ns}/gripper/state/{r}"]})
         subjects += [{"id": f"robot{r}", "cert_common_names": [robot_name(r)]},
                      {"id": f"arm{r}", "cert_common_names": [arm_name(r)]}]
         everyone += [f"robot{r}", f"arm{r}"]
