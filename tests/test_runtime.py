@@ -192,7 +192,12 @@ def test_kill_agent_mid_task(tmp_path):
     # killed: no final report (at most the last flush of its report while it ran)
     assert rt["agents"]["robot/1"]["report"] in ("missing (killed)", "partial (killed)")
     assert rt["agents"]["robot/2"]["exit_reason"] == "stop"
-    assert s["deadlocked"] and "no block placed" in s["deadlock_reason"]
+    # the survivor's share done, the dead robot's share left with the reason (issue 17)
+    assert not s["deadlocked"], s["deadlock_reason"]
+    assert "robot/1" in s["frozen"]
+    left = set(range(16)) - {int(b) for b in s["placements"]}
+    assert left and {int(b) for b in s["unreachable"]["blocks"]} == left
+    assert all("frozen" in r and "robot/1" in r for r in s["unreachable"]["blocks"].values())
     assert s["collisions"] == 0 and s["double_takes"] == 0
     events = _events(out)
     # the world noticed and held the arm; the survivor let the lease expire
@@ -207,6 +212,29 @@ def test_kill_agent_mid_task(tmp_path):
     assert sorted(placed_by_2) == sorted(share.blocks)
     assert s["agents"]["robot/2"]["finished"] is True
     assert any(src == "robot/2" and kind == "agent_finished" for _, src, kind, _ in events)
+
+
+def test_kill_agent_in_shared_workspace_survivor_finishes(tmp_path):
+    """Scenario A (everything shared): robot 2 is SIGKILLed mid-task and its arm stops over
+    the table. The survivor does not wait for it: it places every block it can reach, gives up
+    what the dead arm blocks, and the run ends because no reachable work is left (issue 17),
+    not by the no-progress timeout."""
+    out = tmp_path / "out"
+    s = _launch(out, "--robots", "2", "--scenario", "A", "--seed", "0",
+                "--kill-agent", "2", "--kill-at", "10")
+    _check_processes_exited(s, killed=("robot/2",))
+    assert not s["deadlocked"], s["deadlock_reason"]
+    assert s["collisions"] == 0 and s["double_takes"] == 0
+    assert "robot/2" in s["frozen"]
+    events = _events(out)
+    placed_after = [ev["block"] for t, src, kind, ev in events
+                    if src == "robot/1" and kind == "placed" and t > 10.0]
+    gave_up = [ev for _, src, kind, ev in events
+               if src == "robot/1" and kind in ("agent_gave_up", "agent_marked_unreachable")]
+    assert placed_after or gave_up
+    left = set(range(16)) - {int(b) for b in s["placements"]}
+    assert {int(b) for b in s["unreachable"]["blocks"]} == left
+    assert s["agents"]["robot/1"]["finished"] is True
 
 
 def test_agent_joining_mid_task_takes_part(tmp_path):

@@ -27,6 +27,38 @@ forgotten: its last published body points stay in the avoidance springs (it may 
 after ``lease_s`` its block and cell claims are released in this agent's claim book
 (:meth:`dvmc.task.ClaimBook.drop_agent`) so the remaining agents can finish its share — except a
 block it last reported holding, which stays in its gripper and is marked used instead.
+
+Frozen neighbours and work this robot cannot reach (a robot in a protective stop, crashed or
+paused in the middle of the table):
+
+* **A static obstacle.** A neighbour not heard for ``neighbour_timeout_s`` is *frozen* for this
+  agent: its last body points stay in the avoidance springs; it is not negotiated with (the
+  negotiator gets the distance to the closest *living* robot only, so a stall against a frozen
+  arm alone sends no bid); and while this robot holds the priority it keeps its full robot
+  avoidance whenever a frozen robot is within ``frozen_guard_m`` of its tool (priority drops
+  avoidance only toward robots that can yield).
+* **Giving up.** The supervisor tracks the distance ``d`` from the tool to the current
+  waypoint. Progress is a new waypoint, or ``d`` shrinking ``progress_m`` below its best since
+  the waypoint began. With no progress for ``give_up_s`` (with or without priority, yielding
+  included; ``give_up_frozen_s`` when a frozen robot is within ``frozen_guard_m`` of the tool)
+  the robot gives the target up (without negotiation — the paper's baseline, where a stall
+  between living robots is meant to stay a deadlock — only the frozen-robot case applies):
+  before the grasp, the *block* is marked unreachable
+  for this robot and block and cell are released; with the block in the gripper, the *cell* is
+  marked unreachable, released, and another free cell is claimed for the block — or, with no
+  cell left, the block is put back where it was picked and released. Marks are this robot's
+  own (:class:`dvmc.task.TaskSelector`); another robot may still take the item. A mark caused
+  by a frozen robot is for good; one with no frozen robot near (a living robot or a person in
+  the way, who may move on) expires after ``retry_s``, so the item is tried again once the
+  rest is done — at most ``max_tries`` times, then the mark is for good. Event
+  ``gave_up`` (block, cell, reason, the frozen robots near the tool).
+* **Under a frozen arm.** When a neighbour's lease expires, every block and cell of this
+  robot's share with a frozen link (capsule axis) closer than ``frozen_clearance_m`` to its
+  approach (the item and the points up to ``approach_height`` above it) is marked unreachable
+  for this robot at once (reason ``under frozen robot/N``), and a pair in hand that uses one is
+  given up. If that robot is heard again (a restart), its marks are lifted.
+* **Resuming.** A finished robot looks again every ``recheck_s`` for a free item it may take
+  (released by a silent robot's lease, or given up by another), and goes back to work.
 """
 
 from __future__ import annotations
@@ -100,17 +132,26 @@ class AgentConfig:
     hand_stale_growth: float = 0.8
     hand_forget_s: float = 2.0
     workspace_radius_m: float = 0.3
+    give_up_s: float = 20.0
+    give_up_frozen_s: float = 5.0
+    retry_s: float = 30.0
+    max_tries: int = 3
+    frozen_clearance_m: float = 0.12
+    progress_m: float = 0.01
+    recheck_s: float = 0.5
+    frozen_guard_m: float = 0.3
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot_id, int) or self.robot_id < 1:
             raise ConfigError("robot_id", self.robot_id, "must be an integer >= 1")
         check_positive("dt", self.dt)
-        for name in ("state_period", "supervisor_period"):
+        for name in ("state_period", "supervisor_period", "max_tries"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(name, v, "must be an integer >= 1")
         for name in ("neighbour_timeout_s", "lease_s", "hand_timeout_s", "hand_forget_s",
-                     "workspace_radius_m"):
+                     "workspace_radius_m", "give_up_s", "progress_m", "recheck_s",
+                     "frozen_guard_m", "give_up_frozen_s", "frozen_clearance_m", "retry_s"):
             check_positive(name, getattr(self, name))
         check_positive("hand_stale_growth", self.hand_stale_growth, allow_zero=True)
 
@@ -131,6 +172,16 @@ class _Hand:
     obs: HandObservation
     velocity: np.ndarray
     t_heard: float
+
+
+def _point_segment_distances(p: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> np.ndarray:
+    """``‖p_i - closest point of segment [a0_j, a1_j]‖`` for points (N, 3), segments (S, 3):
+    (N, S), with ``s = clip((p - a0)·(a1 - a0) / ‖a1 - a0‖², 0, 1)``."""
+    d = a1 - a0                                                    # (S, 3)
+    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    w = p[:, None, :] - a0[None, :, :]                             # (N, S, 3)
+    s = np.clip(np.einsum("nsj,sj->ns", w, d) / L2, 0.0, 1.0)
+    return np.linalg.norm(w - s[..., None] * d[None], axis=-1)
 
 
 class RobotAgent:
@@ -190,6 +241,15 @@ class RobotAgent:
         self._state_period = config.state_period
         self._n_logged = 0
         self._state_topic = f"{RobotState.TOPIC}/{self.id}"
+        self._prog_step = -1           # progress toward the current waypoint (give-up rule)
+        self._prog_best = math.inf
+        self._prog_t = 0.0
+        self._putting_back = False     # the held block goes back where it was picked
+        self._carried: int | None = None   # block in the gripper while a new cell is settled
+        self._recheck_t = -math.inf
+        self._n_excl = 0
+        self._marked_under: dict[int, list[tuple[str, int]]] = {}
+        self._tries: dict[tuple[int, int, bool], int] = {}
 
     # ---------------------------------------------------------------- messages
     def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
@@ -208,6 +268,8 @@ class RobotAgent:
             nb.state = msg
             nb.t_heard = t
             self.heard[nb.agent_id] = t
+            if self._marked_under and msg.robot_id in self._marked_under:
+                self._unmark_under(t, msg.robot_id)
             changed = True
         for msg in self._sub_claim.drain():
             try:
@@ -258,6 +320,64 @@ class RobotAgent:
                                            nb.state.holding, ClaimAction.DONE))
                     self.events.append((t, "block_stranded",
                                         {"agent": agent, "block": nb.state.holding}))
+                if nb is not None:
+                    self._mark_under(t, nb)
+
+    def _mark_under(self, t: float, nb: _Neighbour) -> None:
+        """Mark this robot's items under the frozen arm of ``nb`` (module docstring)."""
+        rid = nb.state.robot_id
+        why = f"under frozen robot/{rid}"
+        P = nb.state.points
+        a0, a1 = P[:-1], P[1:]                                     # the arm's link axes
+        h = self.config.task.approach_height
+        sel = self.selector
+        marked: list[tuple[str, int]] = []
+        items = [("block", b, self.layout.blocks[b]) for b in sel.assignment.blocks
+                 if b not in sel.unreachable_blocks and not self.book.done(ClaimKind.BLOCK, b)]
+        centers = self.layout.cell_centers()
+        items += [("cell", c, centers[c]) for c in sel.order
+                  if c not in sel.unreachable_cells and not self.book.done(ClaimKind.CELL, c)]
+        for kind, item, pos in items:
+            probe = pos + np.outer(np.linspace(0.0, 1.0, 4), [0.0, 0.0, h])   # (4, 3)
+            d = _point_segment_distances(probe, a0, a1)
+            if float(d.min()) < self.config.frozen_clearance_m:
+                (sel.unreachable_blocks if kind == "block" else sel.unreachable_cells)[item] = why
+                marked.append((kind, item))
+        if not marked:
+            return
+        self._marked_under.setdefault(rid, []).extend(marked)
+        self.events.append((t, "marked_unreachable", {
+            "reason": why, "blocks": [i for k, i in marked if k == "block"],
+            "cells": [i for k, i in marked if k == "cell"]}))
+        pair = sel.current
+        if pair is None or self.finished:
+            return
+        holding = self.holding >= 0
+        if (not holding and ("block", pair.block) in marked) or ("cell", pair.cell) in marked:
+            tool = self.last.tool if self.last is not None else self.ctrl.virtual.kinematics().tool
+            if self.sequence is None:
+                # not moving yet: a plain release of the pair (or a new cell for a held block)
+                if holding:
+                    new, msgs = sel.give_up_cell(self.book, t, why)
+                    self._publish(msgs)
+                    if new is None:
+                        self._put_back(t)
+                else:
+                    self._publish(sel.abandon(self.book, t))
+                self.events.append((t, "gave_up", {"block": None if holding else pair.block,
+                                                   "cell": pair.cell, "reason": why}))
+            else:
+                self._give_up(t, tool, why)
+
+    def _unmark_under(self, t: float, rid: int) -> None:
+        """Robot ``rid`` is heard again: lift the marks made when it froze."""
+        sel = self.selector
+        why = f"under frozen robot/{rid}"
+        for kind, item in self._marked_under.pop(rid, []):
+            book = sel.unreachable_blocks if kind == "block" else sel.unreachable_cells
+            if book.get(item) == why:
+                del book[item]
+        self.events.append((t, "unmarked", {"robot": rid}))
 
     def _publish(self, msgs) -> None:
         for m in msgs:
@@ -266,6 +386,15 @@ class RobotAgent:
     # ---------------------------------------------------------------- task
     def _task(self, t: float, tool: np.ndarray) -> None:
         if self.finished:
+            if t - self._recheck_t < self.config.recheck_s:
+                return
+            self._recheck_t = t
+            pair = self.selector.next_pair(self.book, t)
+            if pair is None:
+                return
+            self.finished = False  # something became free (a lease, another's give-up)
+            self.events.append((t, "resumed", {"block": pair.block, "cell": pair.cell}))
+            self._publish(pair.claims)
             return
         if self.sequence is None:
             res = self.selector.resolve(self.book, t)
@@ -277,15 +406,10 @@ class RobotAgent:
                 self._publish(pair.claims)
                 return
             self._publish(res.claims)
-            if res.state is PairState.CONFIRMED:
-                b, c = res.pair.block, res.pair.cell
-                p = self.config.task
-                self.sequence = PickPlaceSequence(
-                    self.layout.blocks[b], self.layout.cell_centers()[c], p.approach_height,
-                    p.grasp_time_s, p.release_time_s, p.reach_tolerance_m,
-                )
-                self.ctrl.set_target(self.sequence.target, t)
-                self.events.append((t, "pair", {"block": b, "cell": c}))
+            if res.state is PairState.LOST and res.pair is None and self.holding_pending:
+                self._put_back(t)  # the block is in the gripper and no cell is left for it
+            elif res.state is PairState.CONFIRMED:
+                self._start(t, res.pair.block, res.pair.cell)
             return
         seq = self.sequence
         before = seq.step
@@ -293,13 +417,128 @@ class RobotAgent:
         for ev in upd.events:
             pair = self.selector.current
             info = {"block": pair.block, "cell": pair.cell} if pair else {}
+            if ev.value == "grasped":
+                self.selector.hold_block()
+            if ev.value == "released" and self._putting_back:
+                self.events.append((t, "put_back", info))
+                self._putting_back = False
+                self._publish(self.selector.release_block(
+                    self.book, t, "no cell left that this robot can reach"))
+                continue
             self.events.append((t, ev.value, info))
             if ev.value == "released":
                 self._publish(self.selector.complete(self.book, t))
         if seq.done:
             self.sequence = None
-        elif seq.step != before and not np.array_equal(upd.target, self.ctrl.target):
-            self.ctrl.set_target(upd.target, t)
+        else:
+            if seq.step != before and not np.array_equal(upd.target, self.ctrl.target):
+                self.ctrl.set_target(upd.target, t)
+            self._progress(t, tool)
+
+    @property
+    def holding_pending(self) -> bool:
+        """The block is in the gripper and the robot is settling a (new) cell for it."""
+        return self.sequence is None and self._carried is not None
+
+    def _start(self, t: float, b: int, c: int) -> None:
+        p = self.config.task
+        carried = self._carried is not None
+        self.sequence = PickPlaceSequence(
+            self.layout.blocks[b], self.layout.cell_centers()[c], p.approach_height,
+            p.grasp_time_s, p.release_time_s, p.reach_tolerance_m, start_holding=carried,
+        )
+        self._carried = None
+        self.ctrl.set_target(self.sequence.target, t)
+        self._prog_step = -1
+        self.events.append((t, "pair", {"block": b, "cell": c} | (
+            {"carried": True} if carried else {})))
+
+    def _put_back(self, t: float) -> None:
+        """No cell left for the held block: put it down where it was picked."""
+        b = self._carried
+        assert b is not None
+        p = self.config.task
+        origin = self.layout.blocks[b]
+        self.sequence = PickPlaceSequence(origin, origin, p.approach_height, p.grasp_time_s,
+                                          p.release_time_s, p.reach_tolerance_m,
+                                          start_holding=True)
+        self._carried = None
+        self._putting_back = True
+        self.ctrl.set_target(self.sequence.target, t)
+        self._prog_step = -1
+        self.events.append((t, "putting_back", {"block": b}))
+
+    def _progress(self, t: float, tool: np.ndarray) -> None:
+        """The give-up rule (module docstring): no progress toward the waypoint for
+        ``give_up_s`` gives the target up."""
+        seq = self.sequence
+        assert seq is not None
+        d = math.dist(tool.tolist(), seq.target.tolist())
+        if seq.step != self._prog_step:
+            self._prog_step, self._prog_best, self._prog_t = seq.step, d, t
+        elif d < self._prog_best - self.config.progress_m:
+            self._prog_best, self._prog_t = d, t
+        elif t - self._prog_t > self.config.give_up_frozen_s and self.frozen_neighbours(
+                t, tool, self.config.frozen_guard_m):
+            self._give_up(t, tool)
+        elif t - self._prog_t > self.config.give_up_s and self.negotiator is not None:
+            self._give_up(t, tool)
+
+    def frozen_neighbours(self, t: float, point: np.ndarray, radius: float) -> list[int]:
+        """Ids of the robots not heard for ``neighbour_timeout_s`` with a body point within
+        ``radius`` of ``point``."""
+        out = []
+        for rid, nb in self.neighbours.items():
+            if t - nb.t_heard > self.config.neighbour_timeout_s:
+                d = float(np.min(np.linalg.norm(nb.state.points - point, axis=1)))
+                if d <= radius:
+                    out.append(rid)
+        return sorted(out)
+
+    def _give_up(self, t: float, tool: np.ndarray, why: str | None = None) -> None:
+        seq = self.sequence
+        pair = self.selector.current
+        assert seq is not None
+        blockers = self.frozen_neighbours(t, tool, self.config.frozen_guard_m)
+        if why is None:
+            why = (f"blocked by frozen robot(s) {', '.join(f'robot/{i}' for i in blockers)}"
+                   if blockers else f"no progress for {self.config.give_up_s:g} s")
+        retry = None
+        if "frozen" not in why and pair is not None:
+            # a living obstacle may move on: try again later, a few times at most
+            key = (pair.block, pair.cell, seq.holding)
+            n = self._tries.get(key, 0) + 1
+            self._tries[key] = n
+            if n < self.config.max_tries:
+                retry = t + self.config.retry_s
+        info: dict[str, Any] = {"step": seq.step, "reason": why,
+                                "frozen_near": [f"robot/{i}" for i in blockers]}
+        self.sequence = None
+        self._prog_step = -1
+        if pair is None or self._putting_back:
+            # stuck putting the block back (or after the release): keep what is in hand
+            info["block"] = None if pair is None else pair.block
+            self.events.append((t, "gave_up", info))
+            if self._putting_back and pair is not None:
+                self._putting_back = False
+                self._carried = pair.block
+            return
+        if not seq.holding:
+            if seq.step >= 7:  # already released (placed): only the last rise is stuck
+                self.events.append((t, "gave_up", info | {"block": None}))
+                return
+            info |= {"block": pair.block, "cell": None}
+            self.events.append((t, "gave_up", info))
+            self._publish(self.selector.give_up_block(self.book, t, why, retry))
+            self.ctrl.set_target(self.rest_position, t)
+            return
+        info |= {"block": None, "cell": pair.cell, "holding": pair.block}
+        self.events.append((t, "gave_up", info))
+        self._carried = pair.block
+        new, msgs = self.selector.give_up_cell(self.book, t, why, retry)
+        self._publish(msgs)
+        if new is None:
+            self._put_back(t)
 
     def _finish(self, t: float) -> None:
         self.finished = True
@@ -308,6 +547,8 @@ class RobotAgent:
 
     @property
     def holding(self) -> int:
+        if self._carried is not None:
+            return self._carried
         if self.sequence is not None and self.sequence.holding and self.selector.current:
             return self.selector.current.block
         return -1
@@ -316,7 +557,7 @@ class RobotAgent:
         if self.finished:
             return Status.RESTING
         if self.sequence is None:
-            return Status.IDLE
+            return Status.HOLDING if self._carried is not None else Status.IDLE
         return self.sequence.status
 
     # ---------------------------------------------------------------- negotiation
@@ -324,8 +565,21 @@ class RobotAgent:
         neg = self.negotiator
         last = self.last
         # the tool's distance to the closest foreign point, as the controller measured it in the
-        # last cycle (the same one-cycle-old picture as ρ)
+        # last cycle (the same one-cycle-old picture as ρ) -- over living robots only when some
+        # neighbour is frozen (frozen robots are not negotiated with)
         nearest = last.nearest_robot_m if last is not None else math.inf
+        frozen_near = False
+        timeout = self.config.neighbour_timeout_s
+        if any(t - nb.t_heard > timeout for nb in self.neighbours.values()):
+            nearest = math.inf
+            for nb in self.neighbours.values():
+                d = float(np.min(np.linalg.norm(nb.state.points - tool, axis=1)))
+                if t - nb.t_heard > timeout:
+                    frozen_near = frozen_near or d <= self.config.frozen_guard_m
+                else:
+                    nearest = min(nearest, d)
+            if frozen_near and nearest > self.config.frozen_guard_m:
+                nearest = math.inf  # the stall is against the frozen arm: nobody to ask
         target = self.ctrl.target
         own = OwnInfo(
             rho=last.rho if last is not None else 0.0,
@@ -348,6 +602,11 @@ class RobotAgent:
         while self._n_logged < len(neg.log):
             self.events.append((t, "negotiation", neg.log[self._n_logged]))
             self._n_logged += 1
+        while self._n_excl < len(neg.exclusions):
+            self.events.append((t, "priority_excluded", neg.exclusions[self._n_excl]))
+            self._n_excl += 1
+        if frozen_near and mode == (True, False):
+            mode = (True, True)  # a frozen robot cannot yield: keep avoiding it
         return mode
 
     # ---------------------------------------------------------------- control

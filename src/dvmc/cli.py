@@ -47,7 +47,7 @@ def _scenario_from_args(args: argparse.Namespace):
     return scenario_from_options(
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
-        max_time_s=args.max_time,
+        max_time_s=args.max_time, freeze=getattr(args, "freeze", ()),
     )
 
 
@@ -150,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--humans", type=int, default=0, help="number of simulated humans")
     r.add_argument("--no-negotiation", action="store_true", help="turn stall negotiation off")
     r.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
+    r.add_argument("--freeze", action="append", default=[], metavar="ID@T",
+                   help="freeze robot ID at simulated time T [s]: its arm holds, its agent "
+                        "stops (repeatable; adds to the file's [[freeze]] tables)")
     r.add_argument("--out", default="results/run", help="output folder")
     r.add_argument("--no-figures", dest="figures", action="store_false")
     r.set_defaults(func=cmd_run)

@@ -34,6 +34,17 @@ negotiation messages it receives; it returns its mode and the messages to publis
   its goal spring and only avoids. The winner increments its counter and, when it reaches the
   target it had at the decision (or its target changes, or ``max_priority_s`` passes), publishes
   :class:`~dvmc.messages.PriorityRelease`; everyone resumes and the epoch advances.
+* **No livelock.** A priority period is *futile* when it ends by ``max_priority_s`` without the
+  winner reaching its target and with its distance to the target shrunk by less than
+  ``progress_m`` (2 cm) since the grant. After ``max_futile_grants`` (2) futile periods for the
+  same target in a row, the robot is excluded from the next rounds for that target: it sends no
+  bid while its target is that one (it yields like any non-winner; a robot that cannot reach a
+  target at all then gives it up, :class:`dvmc.agent.RobotAgent`). A period that makes
+  progress resets the count. Exclusions are in :attr:`Negotiator.exclusions`.
+* **Frozen robots are not negotiated with.** The caller gives ``nearest_robot_m`` over *living*
+  robots only (:class:`dvmc.agent.RobotAgent` leaves out every robot not heard for its
+  ``neighbour_timeout_s``): a stall against a frozen arm alone sends no bid — priority cannot
+  move a robot that does not run.
 * **Faults.** If the prioritised robot falls silent (no state heard for ``lease_s``) or keeps the
   priority beyond ``max_priority_s + lease_s``, the others end its period themselves.
   Late bids for past epochs are ignored; bids arriving in any order give the same set.
@@ -69,11 +80,16 @@ class NegotiationParams:
     lease_s: float = 1.0              # silent prioritised robot: period ended by the others
     local_radius_m: float | None = None  # only robots this close take part / yield (None: all)
     reach_tolerance_m: float = 0.002  # the winner "reached its goal" (or its target changed)
+    max_futile_grants: int = 2        # futile periods for one target before exclusion
+    progress_m: float = 0.02          # a period shrinking the distance less than this is futile
 
     def __post_init__(self) -> None:
         for name in ("rho_threshold", "proximity_m", "near_target_m", "alpha", "window_s",
-                     "settle_s", "max_priority_s", "lease_s", "reach_tolerance_m"):
+                     "settle_s", "max_priority_s", "lease_s", "reach_tolerance_m", "progress_m"):
             check_positive(name, getattr(self, name))
+        v = self.max_futile_grants
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError("max_futile_grants", v, "must be an integer >= 1")
         check_positive("stall_hold_s", self.stall_hold_s, allow_zero=True)
         if self.local_radius_m is not None:
             check_positive("local_radius_m", self.local_radius_m)
@@ -157,6 +173,11 @@ def decide(bids: list[NegotiationBid], params: NegotiationParams, seed: int) -> 
     return Decision(round_id, group[k].robot_id, rule, participants, probs)
 
 
+def _key(target: np.ndarray) -> tuple[float, ...]:
+    """A target as a dictionary key (to the µm: waypoints are exact copies of each other)."""
+    return tuple(round(float(x), 6) for x in np.asarray(target).ravel())
+
+
 @dataclass
 class _Round:
     bids: dict[int, NegotiationBid] = field(default_factory=dict)
@@ -189,6 +210,28 @@ class Negotiator:
         self.log: list[dict] = []
         self._decision_t: float | None = None
         self._last_decision: Decision | None = None
+        self._grant_distance = math.inf
+        self._futile: dict[tuple[float, ...], int] = {}   # target -> futile periods in a row
+        self.exclusions: list[dict] = []                  # {"t", "target", "futile"}
+
+    def excluded(self, target: np.ndarray) -> bool:
+        """True while this robot sends no bids for ``target`` (the no-livelock rule)."""
+        return self._futile.get(_key(target), 0) >= self.params.max_futile_grants
+
+    def _end_own_period(self, t: float, own: OwnInfo, reached: bool) -> None:
+        """Count a futile period of this robot's priority (see the module docstring)."""
+        if self.holder_target is None:
+            return
+        key = _key(self.holder_target)
+        if reached or own.target_distance_m <= self._grant_distance - self.params.progress_m:
+            self._futile.pop(key, None)
+            return
+        n = self._futile.get(key, 0) + 1
+        self._futile[key] = n
+        if n == self.params.max_futile_grants:
+            self.exclusions.append({"t": t, "target": list(key), "futile": n})
+            log.info("robot %d: %d futile priority periods for target %s: excluded from the "
+                     "next rounds for it", self.id, n, list(key))
 
     @property
     def prioritised(self) -> bool:
@@ -253,6 +296,7 @@ class Negotiator:
                 changed = ht is not None and own.target.tolist() != ht
                 timeout = t - self.holder_since >= p.max_priority_s
                 if reached or changed or timeout:
+                    self._end_own_period(t, own, reached or changed)
                     out.append(PriorityRelease(self.id, self.epoch, t))
                     self._advance(self.epoch + 1, t, reason="reached" if (reached or changed)
                                   else "timeout")
@@ -266,6 +310,8 @@ class Negotiator:
             others = math.isfinite(own.nearest_robot_m) and (
                 p.local_radius_m is None or own.nearest_robot_m <= p.local_radius_m)
             wants = others and (stalled or (own.handling and own.nearest_robot_m < p.proximity_m))
+            if wants and self._futile and self.excluded(own.target):
+                wants = False  # the no-livelock rule: no more rounds for this target
             if wants and self._bid_sent != self.epoch:
                 bid = NegotiationBid(
                     self.id, self.epoch, t, stalled, own.resting, own.handling,
@@ -283,6 +329,7 @@ class Negotiator:
                 self._apply(d, t, bids)
                 if self.prioritised:
                     self.holder_target = np.asarray(own.target, dtype=float).copy()
+                    self._grant_distance = own.target_distance_m
 
         if self.holder == self.id:
             return (True, False), out

@@ -215,7 +215,9 @@ def cmd_launch(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     opts = LaunchOptions(
         mode=args.mode, delay_ms=args.delay_ms, loss=args.loss,
-        kill=_pairs(args.kill_agent, args.kill_at, "kill"),
+        # a scenario's [[freeze]] is a kill of that agent's process here
+        kill=_pairs(args.kill_agent, args.kill_at, "kill") + [(f.robot, f.at_s)
+                                                              for f in sc.freezes],
         join=_pairs(args.join_agent, args.join_at, "join"), timeout_s=args.timeout,
         listen=args.listen, router=args.router, zenoh_mode=args.zenoh_mode, run_id=args.run_id,
         cycle_timeout_ms=args.cycle_timeout_ms,

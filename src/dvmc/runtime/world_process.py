@@ -64,7 +64,8 @@ from dvmc.runtime.common import (
 )
 from dvmc.runtime.faults import FaultConfig, FaultyTransport
 from dvmc.sim import Scenario, World, summary_dict, write_outputs
-from dvmc.sim.world import RemoteDriver, RunResult
+from dvmc.sim.leftovers import settle
+from dvmc.sim.world import RemoteDriver, RunResult, build_assignment
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 log = logging.getLogger(__name__)
@@ -456,6 +457,7 @@ class WorldProcess:
                 agents_rt[key] = {"report": "missing"}
             res.agents_info[key] = info
         res.events.sort(key=lambda e: e[0])
+        settle(res, build_assignment(self.scenario))  # with the agents' events (give-ups) now
         write_outputs(res, self.out)
         summary = summary_dict(res)
         world_stats = self._stats.summary()

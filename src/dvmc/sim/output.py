@@ -106,6 +106,8 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "wall_time_s": _r(res.wall_time_s),
         "realtime_factor": _r(res.realtime_factor),
         "placements": {str(b): c for b, c in sorted(res.placements.items())},
+        "unreachable": res.unreachable,
+        "frozen": {k: _r(v) for k, v in sorted(res.frozen.items())},
         "agents": res.agents_info,
         "source": sc.source,
     }

@@ -17,6 +17,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     wall_clock_limit_s = 0.0  # 0: no wall-clock cap
     log_rate_hz = 50.0
     collision_check_period = 5     # cycles between physical collision checks
+    idle_end_s = 3.0          # blocks left, every living robot resting this long: the run ends
 
     [task]                    # dvmc.agent.TaskParams
     approach_height = 0.10
@@ -38,6 +39,10 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     # hold = [0.0, 0.0, 0.15] # or no task at all: hold the tool at this point (Sec. V-A)
     goal_stiffness = 2000.0   # any preset key may be overridden per robot
     avoids_robots = true
+
+    [[freeze]]                # fault injection: this robot freezes at this simulated time
+    robot = 2                 # (its arm holds its last joint target, its agent stops)
+    at_s = 10.0
 
 Default placement (paper Fig. 4): robots 1 and 2 face each other across the table on the x axis,
 robots 3 and 4 sit on the two remaining sides, each base 0.5 m from the grid centre and turned
@@ -199,9 +204,10 @@ class RunSettings:
     wall_clock_limit_s: float = 0.0
     log_rate_hz: float = 50.0
     collision_check_period: int = 5
+    idle_end_s: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz"):
+        for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz", "idle_end_s"):
             v = check_finite(f"run.{name}", getattr(self, name))
             if v <= 0:
                 raise ConfigError(f"run.{name}", v, "must be > 0")
@@ -210,6 +216,43 @@ class RunSettings:
         check_int("run.collision_check_period", self.collision_check_period, minimum=1)
         if self.dt > 0.01:
             raise ConfigError("run.dt", self.dt, "must be <= 0.01 s (100 Hz) for stability")
+
+
+@dataclass(frozen=True)
+class FreezeSpec:
+    """A robot that freezes at ``at_s`` [s] of simulated time (a protective stop, a crash of its
+    computer, an operator's pause): from then on its arm holds its last joint target and its
+    agent stops (no more messages). ``dvmc launch`` turns it into a kill of the agent process."""
+
+    robot: int
+    at_s: float
+
+    def __post_init__(self) -> None:
+        check_int("freeze.robot", self.robot, minimum=1)
+        if check_finite("freeze.at_s", self.at_s) < 0:
+            raise ConfigError("freeze.at_s", self.at_s, "must be >= 0 s")
+
+
+def parse_freeze(text: str) -> FreezeSpec:
+    """``"ID@T"`` (``dvmc run --freeze 2@10``) as a :class:`FreezeSpec`."""
+    rid, sep, at = str(text).partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        return FreezeSpec(int(rid), float(at))
+    except ValueError as exc:
+        raise ConfigError("--freeze", text, "must be ROBOT_ID@SECONDS, e.g. 2@10") from exc
+
+
+def check_freezes(freezes: tuple[FreezeSpec, ...], robot_ids: list[int]) -> None:
+    seen: set[int] = set()
+    for k, f in enumerate(freezes):
+        if f.robot not in robot_ids:
+            raise ConfigError(f"freeze[{k}].robot", f.robot,
+                              f"is not in the scenario (robots: {robot_ids})")
+        if f.robot in seen:
+            raise ConfigError(f"freeze[{k}].robot", f.robot, "is frozen twice")
+        seen.add(f.robot)
 
 
 @dataclass(frozen=True)
@@ -229,6 +272,7 @@ class Scenario:
     humans: tuple[HumanSpec, ...] = ()
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
     ssm: dict[str, float] = field(default_factory=lambda: dict(paper_tables()["ssm"]))
+    freezes: tuple[FreezeSpec, ...] = ()
 
     @property
     def n_robots(self) -> int:
@@ -236,7 +280,7 @@ class Scenario:
 
 
 _TOP_KEYS = ("seed", "scenario", "preset", "robots", "robot", "negotiation", "run", "task",
-             "layout", "humans", "human", "perception", "ssm")
+             "layout", "humans", "human", "perception", "ssm", "freeze")
 _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
                "reach_distance_m", "reaches")
 
@@ -263,13 +307,26 @@ def scenario_from_options(
     negotiation: bool = True,
     humans: int = 0,
     max_time_s: float | None = None,
+    freeze: tuple[str, ...] | list[str] = (),
 ) -> Scenario:
     """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
-    describe the paper's setting.
+    describe the paper's setting. ``freeze`` (``ID@T`` strings) adds freezes to the file's.
     """
+    sc = _scenario_from_options(path, robots=robots, scenario=scenario, seed=seed, preset=preset,
+                                negotiation=negotiation, humans=humans, max_time_s=max_time_s)
+    if freeze:
+        extra = tuple(parse_freeze(f) for f in freeze)
+        freezes = sc.freezes + extra
+        check_freezes(freezes, [s.id for s in sc.robots])
+        sc = replace(sc, freezes=freezes)
+    return sc
+
+
+def _scenario_from_options(path, *, robots, scenario, seed, preset, negotiation, humans,
+                           max_time_s) -> Scenario:
     if path:
         sc = load_scenario(path)
         overrides: dict[str, Any] = {}
@@ -433,9 +490,26 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         if check_finite(f"ssm.{k}", v) < 0:
             raise ConfigError(f"ssm.{k}", v, "must be >= 0")
         ssm[k] = float(v)
+    freeze_tables = data.get("freeze", [])
+    if not isinstance(freeze_tables, list):
+        raise ConfigError("freeze", freeze_tables, "must be an array of tables [[freeze]]")
+    freezes = []
+    for k, ft in enumerate(freeze_tables):
+        if not isinstance(ft, dict):
+            raise ConfigError(f"freeze[{k}]", ft, "must be a table")
+        check_keys(f"freeze[{k}]", ft, ("robot", "at_s"))
+        for key in ("robot", "at_s"):
+            if key not in ft:
+                raise ConfigError(f"freeze[{k}].{key}", None, "is required")
+        try:
+            freezes.append(FreezeSpec(ft["robot"], ft["at_s"]))
+        except ConfigError as exc:
+            raise ConfigError(f"freeze[{k}].{exc.field.split('.')[-1]}", exc.value,
+                              exc.reason) from exc
+    check_freezes(tuple(freezes), ids)
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
-                    humans=humans, perception=perception, ssm=ssm)
+                    humans=humans, perception=perception, ssm=ssm, freezes=tuple(freezes))
     check_reach(scen)
     return scen
 

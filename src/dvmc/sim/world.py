@@ -14,6 +14,19 @@ Each cycle of ``dt`` the world
    the table) and records tool-to-tool distances;
 4. logs a sample at ``log_rate_hz``.
 
+Frozen robots (``[[freeze]]`` of the scenario, :class:`~dvmc.sim.scenario.FreezeSpec`): at
+``at_s`` the robot's agent stops (it is no longer stepped, so it publishes nothing more) and its
+arm holds its last joint target. The others see a silent robot, exactly as when its process is
+killed in the multi-process runtime.
+
+End of a run: all blocks placed (then 1 s more); or *no reachable work left* — blocks are left,
+some robot is frozen or silent, and every living robot has been resting (nothing it may take)
+for ``run.idle_end_s`` — then the
+run ends at once and :func:`dvmc.sim.leftovers.settle` lists what was left and why
+(``unreachable``) and decides ``deadlocked`` (false when every leftover is explained by a frozen
+robot); or the no-progress timeout, the time cap or the wall-clock cap (deadlocked, with the
+reason).
+
 Link capsules (segments between consecutive body points of :mod:`dvmc.robot`, radius in m):
 shoulder 0–1 (0.06), upper arm 1–4 (0.055), forearm 4–8 (0.045), wrist 8–9 and 9–10 (0.045),
 tool 10–11 (0.03). The tool capsule may touch the table (grasping happens there); every other
@@ -38,11 +51,20 @@ from dvmc.agent import AgentConfig, RobotAgent
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
 from dvmc.kernels import GROUPS, arm_clearances, capsule_gaps
-from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
+from dvmc.messages import (
+    Claim,
+    ClaimAction,
+    HandObservation,
+    JointState,
+    JointTarget,
+    RobotState,
+    Status,
+)
 from dvmc.metrics import protective_separation_distance
 from dvmc.negotiation import Negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.humans import make_human
+from dvmc.sim.leftovers import settle
 from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
 from dvmc.task import Assignment, assign, placement_order
 from dvmc.transport import InProcessBus
@@ -114,6 +136,10 @@ class RunResult:
     d_min_rh_m: float = float("inf")
     t_below_sp_s: float = 0.0
     s_p_m: float = float("nan")
+    no_work_left: bool = False                 # ended because no reachable work was left
+    frozen: dict[str, float] = field(default_factory=dict)   # robot -> time it froze / went silent
+    held_at_end: dict[int, str] = field(default_factory=dict)  # block -> who holds it
+    unreachable: dict[str, dict[str, str]] = field(default_factory=dict)  # see leftovers.settle
 
     @property
     def realtime_factor(self) -> float:
@@ -178,9 +204,24 @@ class InProcessDriver:
 
     def __init__(self, agent: RobotAgent) -> None:
         self.agent = agent
+        self.frozen_at: float | None = None
+        self._hold: np.ndarray | None = None
+
+    def freeze(self, t: float) -> None:
+        """From now on the agent is not stepped; the arm holds the last ``q_d``."""
+        self.frozen_at = t
+        self._hold = None if self.agent.last is None else self.agent.last.q_d
 
     def command(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
+        if self.frozen_at is not None:
+            return self._hold
         return self.agent.step(t, q)
+
+    def liveness(self) -> str:
+        """``"dead"`` (frozen), ``"resting"`` (nothing left it may take) or ``"working"``."""
+        if self.frozen_at is not None:
+            return "dead"
+        return "resting" if self.agent.finished else "working"
 
     def view(self) -> dict:
         a = self.agent
@@ -201,6 +242,8 @@ class InProcessDriver:
     def info(self) -> dict:
         a = self.agent
         info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
+        if self.frozen_at is not None:
+            info["frozen_at_s"] = round(self.frozen_at, 6)
         if a.negotiator is not None:
             info.update(a.negotiator.summary())
         return info
@@ -249,6 +292,14 @@ class RemoteDriver:
             self.events.append((t, "controller_back", {"robot": self.id}))
         return self.target.q_d
 
+    def liveness(self) -> str:
+        """``"dead"`` (its controller is silent), ``"resting"`` (its last state says so) or
+        ``"working"`` (also: not heard yet)."""
+        if self.silent:
+            return "dead"
+        st = self.state
+        return "resting" if st is not None and st.status is Status.RESTING else "working"
+
     def view(self) -> dict:
         st = self.state
         return {
@@ -294,6 +345,10 @@ class World:
         self.double_takes = 0
         self.n_placed = 0
         self._last_holding: dict[str, int] = {}
+        # remote agents: ``dvmc launch`` kills the agent process instead
+        self._freeze_at = {} if remote_agents else {f.robot: f.at_s for f in scenario.freezes}
+        self.frozen: dict[str, float] = {}
+        self._task_humans = [h.id for h in scenario.humans if h.kind == "task"]
 
         for s in scenario.robots:
             model, q0 = initial_configuration(scenario, s.id)
@@ -308,6 +363,7 @@ class World:
                 self.drivers[s.id] = InProcessDriver(
                     build_agent(scenario, s.id, self.bus.endpoint(s.agent_id)))
         self._states = self._world_ep.subscribe(RobotState.TOPIC)
+        self._claims = self._world_ep.subscribe(Claim.TOPIC)
 
         # humans (never controlled: the world only moves them and lets the camera see them)
         self.humans: dict[int, Any] = {}
@@ -466,8 +522,42 @@ class World:
             log.warning("collision at t=%.3f s: %s / %s (gap %.3f m)", self.t, a, b, gap)
 
     # ------------------------------------------------------------------ loop
+    def _freeze_due(self) -> None:
+        for rid, at in list(self._freeze_at.items()):
+            drv = self.drivers[rid]
+            if self.t >= at - 1e-9 and isinstance(drv, InProcessDriver):
+                del self._freeze_at[rid]
+                drv.freeze(self.t)
+                a = drv.agent
+                self.events.append((self.t, f"robot/{rid}", "frozen", {
+                    "robot": rid, "holding": int(a.holding), "status": a.status.value,
+                    "prioritised": bool(a.negotiator is not None and a.negotiator.prioritised)}))
+                log.info("robot %d frozen at t=%.3f s", rid, self.t)
+
+    def _released_work(self) -> bool:
+        """A claim was released since the last call (an agent gave something up, or lost a
+        race): for the no-progress timeout this is progress — each agent gives an item up at
+        most once, so it cannot hide a deadlock for ever."""
+        return any(isinstance(m, Claim) and m.action is ClaimAction.RELEASE
+                   for m in self._claims.drain())
+
+    def no_work_left(self) -> bool:
+        """Some robot is dead, every other one rests and every task human finished (blocks
+        may be left)."""
+        states = {rid: d.liveness() for rid, d in self.drivers.items()}
+        for rid, st in states.items():
+            if st == "dead":
+                at = getattr(self.drivers[rid], "frozen_at", None)
+                self.frozen.setdefault(f"robot/{rid}", self.t if at is None else at)
+        if "working" in states.values() or self._freeze_at or "dead" not in states.values():
+            return False  # (nobody dead: resting robots with blocks left are a deadlock, or
+            #              robots without a task -- the run goes on to its timeout or cap)
+        return all(bool(getattr(self.humans[h], "finished", True)) for h in self._task_humans)
+
     def step(self) -> None:
         """One control cycle: every arm follows its agent's ``q_d``; humans move and are seen."""
+        if self._freeze_at:
+            self._freeze_due()
         self.bus.advance_to(self.t)
         for rid, drv in self.drivers.items():
             arm = self.arms[rid]
@@ -496,9 +586,14 @@ class World:
         n_blocks = self.layout.n_blocks
         end_at = None
         n_placed = 0
+        idle_since: float | None = None
+        no_work = False
+        last_placed_t = 0.0
         for k in range(n_max):
             self.step()
             if k % check == 0:  # the world's physical sampling: points, blocks, safety
+                if self._released_work():
+                    last_progress_t = self.t  # work given up: what is left shrank
                 self._update_physical_points()
                 self._blocks()
                 for b in np.flatnonzero(self.block_held_by != -1):  # held blocks follow
@@ -509,14 +604,22 @@ class World:
             placed = self.n_placed
             if placed > n_placed:
                 n_placed = placed
-                last_progress_t = self.t
+                last_progress_t = last_placed_t = self.t
                 if placed == n_blocks and completion is None:
                     completion = self.t
                     end_at = self.t + 1.0
             if end_at is not None and self.t >= end_at:
                 break
+            if completion is None and k % 50 == 0:  # 10 Hz: is any reachable work left?
+                if self.no_work_left():
+                    idle_since = self.t if idle_since is None else idle_since
+                    if self.t - idle_since >= run.idle_end_s - 1e-9:
+                        no_work = True
+                        break
+                else:
+                    idle_since = None
             if self.t - last_progress_t > run.no_progress_timeout_s:
-                reason = f"no block placed for {run.no_progress_timeout_s:g} s"
+                reason = f"no block placed or given up for {run.no_progress_timeout_s:g} s"
                 break
             if progress is not None and k % 500 == 0:
                 progress(self.t)
@@ -529,6 +632,10 @@ class World:
         else:
             if completion is None:
                 reason = f"simulated-time cap of {run.max_time_s:g} s reached"
+        if no_work:
+            self.no_work_left()  # the final liveness picture
+            completion = last_placed_t if n_placed else None
+            reason = "no reachable work left"
         wall = time.perf_counter() - wall0
         rec.sample()
         for rid, drv in self.drivers.items():
@@ -539,7 +646,7 @@ class World:
                 self.events.append((t, f"human/{hid}", f"human_{kind}", info))
         self.events.sort(key=lambda e: e[0])
         placed = int((self.block_cell >= 0).sum())
-        return RunResult(
+        res = RunResult(
             scenario=sc, t_end=self.t, completion_time_s=completion, blocks_placed=placed,
             deadlocked=completion is None, deadlock_reason=reason if completion is None else "",
             collisions=self.collisions, d_min_rr_m=self.d_min_rr, events=self.events,
@@ -548,7 +655,16 @@ class World:
             double_takes=self.double_takes,
             agents_info={f"robot/{i}": d.info() for i, d in self.drivers.items()},
             d_min_rh_m=self.d_min_rh, t_below_sp_s=self.t_below_sp, s_p_m=self.s_p,
+            no_work_left=no_work, frozen=dict(self.frozen),
+            held_at_end={int(b): self._holder_name(int(self.block_held_by[b]))
+                         for b in np.flatnonzero(self.block_held_by != -1)},
         )
+        if no_work:
+            res.deadlock_reason = reason
+        return settle(res, build_assignment(sc))
+
+    def _holder_name(self, code: int) -> str:
+        return f"robot/{code}" if code >= 0 else f"human/{-1000 - code}"
 
 
 class _Recorder:

@@ -68,6 +68,10 @@ class PickPlaceSequence:
     dwell starts again when it is back: a block is only grasped or released in place. Each event
     is reported exactly once.
 
+    ``start_holding=True`` starts at step 4 with the block already in the gripper (a block
+    carried on to another cell after its first cell was given up, or put back where it was
+    picked: ``cell_pos`` is then the block's pick position).
+
     Validation: positions finite ``(3,)``; ``reach_tolerance_m > 0``;
     ``approach_height > reach_tolerance_m`` (so consecutive waypoints are distinguishable);
     ``grasp_time_s, release_time_s ≥ 0``; ``t`` in :meth:`update` finite and non-decreasing.
@@ -81,6 +85,8 @@ class PickPlaceSequence:
         grasp_time_s: float = 0.5,
         release_time_s: float = 0.5,
         reach_tolerance_m: float = 0.01,
+        *,
+        start_holding: bool = False,
     ) -> None:
         b = as_vector("block_pos", block_pos, 3)
         p = as_vector("cell_pos", cell_pos, 3)
@@ -108,8 +114,8 @@ class PickPlaceSequence:
             _Step(4, self.release_time_s, Status.RELEASING, TaskEvent.RELEASED, grasp=False),
             _Step(5, None, Status.MOVING, TaskEvent.DONE),
         )
-        self._step = 0
-        self._holding = False
+        self._step = 4 if start_holding else 0
+        self._holding = bool(start_holding)
         self._dwell_start: float | None = None
         self._t_last = -math.inf
 

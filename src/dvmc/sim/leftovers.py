@@ -1,0 +1,101 @@
+"""What a run left undone and why: the ``unreachable`` summary key and the deadlock verdict.
+
+A run whose robots all rest (or are frozen) with blocks left ends with *no reachable work left*
+(:class:`dvmc.sim.World`). :func:`settle` then explains every block not placed and every cell
+not filled, from the end state and the agents' events:
+
+=============================================  ==========================================
+reason                                         explained by a frozen robot?
+=============================================  ==========================================
+``stranded: held by frozen robot/N``           yes (the block is in its gripper)
+``only in the share of frozen robot(s) ...``   yes (no living agent may take it)
+``given up by robot/i (<why>), ...``           yes if some give-up names a frozen robot
+                                               near the tool (``blocked by frozen ...``)
+``held by robot/N``                            no (a living robot keeps it)
+``no cell left for it`` / ``no block left``    yes if the other kind has an item explained
+                                               directly (the grid and the blocks pair up)
+=============================================  ==========================================
+
+``deadlocked`` is then false exactly when every left block is explained: every block that
+some living robot can reach was placed. Otherwise it is true with the reason
+``no reachable work left, but ...`` naming the unexplained blocks. A run that ended otherwise
+(timeout, caps) keeps its verdict and reason; its leftovers are listed all the same.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from dvmc.task import Assignment
+
+
+def settle(res: Any, assignment: dict[str, Assignment]) -> Any:
+    """Fill ``res.unreachable`` and, for a run ended with no reachable work left, decide
+    ``res.deadlocked`` / ``deadlock_reason`` / ``completion_time_s``. Returns ``res``."""
+    sc = res.scenario
+    lay = sc.layout
+    placed_blocks = set(res.placements)
+    filled_cells = set(res.placements.values())
+    blocks_left = [b for b in range(lay.n_blocks) if b not in placed_blocks]
+    cells_left = [c for c in range(lay.n_cells) if c not in filled_cells]
+    if not blocks_left:  # the task is done (cells may outnumber blocks)
+        res.unreachable = {}
+        return res
+    frozen = set(res.frozen)
+    gave_up: dict[tuple[str, int], dict[str, str]] = {("block", b): {} for b in blocks_left}
+    gave_up.update({("cell", c): {} for c in cells_left})
+    for _, src, kind, info in res.events:
+        if kind == "agent_marked_unreachable":   # under a frozen arm, marked at once
+            for what in ("block", "cell"):
+                for item in info.get(what + "s", []):
+                    if (what, item) in gave_up:
+                        gave_up[(what, item)].setdefault(src, str(info.get("reason", "")))
+        if kind != "agent_gave_up":
+            continue
+        for what in ("block", "cell"):
+            item = info.get(what)
+            if item is not None and (what, item) in gave_up:
+                gave_up[(what, item)].setdefault(src, str(info.get("reason", "")))
+
+    def why(what: str, item: int) -> tuple[str, str]:
+        """(reason, how): how is "direct" (explained), "pair" (explained if the other kind is)
+        or "no" (not explained)."""
+        if what == "block" and item in res.held_at_end:
+            who = res.held_at_end[item]
+            if who in frozen:
+                return f"stranded: held by frozen {who}", "direct"
+            return f"held by {who}", "no"
+        share = [a for a, asg in assignment.items()
+                 if item in (asg.blocks if what == "block" else asg.cells)]
+        takers = [a for a in share if a not in frozen]
+        if not takers:
+            return f"only in the share of frozen robot(s) {', '.join(share)}", "direct"
+        g = gave_up[(what, item)]
+        if g and all(a in g for a in takers):
+            text = ", ".join(f"{a} ({r})" for a, r in sorted(g.items()))
+            how = "direct" if any("frozen" in r for r in g.values()) else "no"
+            return f"given up by {text}", how
+        return ("no cell left for it" if what == "block" else "no block left for it"), "pair"
+
+    blocks = {b: why("block", b) for b in blocks_left}
+    cells = {c: why("cell", c) for c in cells_left}
+    direct = {"block": any(h == "direct" for _, h in blocks.values()),
+              "cell": any(h == "direct" for _, h in cells.values())}
+    res.unreachable = {
+        "blocks": {str(b): r for b, (r, _) in blocks.items()},
+        "cells": {str(c): r for c, (r, _) in cells.items()},
+    }
+    if res.no_work_left:
+        bad = [b for b, (_, h) in blocks.items()
+               if h == "no" or (h == "pair" and not direct["cell"])]
+        if not frozen:
+            bad = list(blocks)   # nobody froze: leftovers are a deadlock of living robots
+        res.deadlocked = bool(bad)
+        if bad:
+            res.deadlock_reason = ("no reachable work left, but block(s) "
+                                   f"{', '.join(map(str, bad))} not explained by a frozen robot "
+                                   f"({blocks[bad[0]][0]})")
+            res.completion_time_s = None
+        else:
+            res.deadlock_reason = ""
+    return res
