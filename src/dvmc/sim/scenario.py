@@ -17,7 +17,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     wall_clock_limit_s = 0.0  # 0: no wall-clock cap
     log_rate_hz = 50.0
     collision_check_period = 5     # cycles between physical collision checks
-    idle_end_s = 3.0          # blocks left, every living robot resting this long: the run ends
+    idle_end_s = 4.0          # blocks left, every living robot resting this long: the run ends
 
     [task]                    # dvmc.agent.TaskParams
     approach_height = 0.10
@@ -204,7 +204,7 @@ class RunSettings:
     wall_clock_limit_s: float = 0.0
     log_rate_hz: float = 50.0
     collision_check_period: int = 5
-    idle_end_s: float = 3.0
+    idle_end_s: float = 4.0
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz", "idle_end_s"):
