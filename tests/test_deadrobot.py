@@ -285,3 +285,28 @@ def test_freeze_option_in_summary(tmp_path):
     assert s["frozen"] == {"robot/2": 0.5}
     assert list(s["unreachable"]["blocks"]) == ["1"]
     assert "frozen robot(s) robot/2" in s["unreachable"]["blocks"]["1"]
+
+
+def test_reported_stop_is_frozen_at_once(tmp_path):
+    """``[[freeze]] report = true`` (a protective stop the robot reports): the survivor treats
+    it as frozen at once and releases its claims within 0.2 s, not after the 2 s lease; the
+    frozen robot's status is recorded as ``frozen``."""
+    base = {"scenario": "B", "layout": {"blocks": [[-0.19, -0.105, 0.015],
+                                                  [0.19, 0.105, 0.015]]}}
+    res = {}
+    for report in (True, False):
+        sc = scenario_from_dict(base | {"freeze": [{"robot": 2, "at_s": 0.5, "report": report}]})
+        res[report] = World(sc).run()
+    for report, r in res.items():
+        t_lease = [t for t, src, kind, ev in r.events
+                   if src == "robot/1" and kind == "agent_lease_expired"]
+        assert len(t_lease) == 1
+        assert (t_lease[0] < 0.5 + 0.2) if report else (t_lease[0] >= 0.5 + 2.0)
+        assert not r.deadlocked and r.blocks_placed == 1
+    s = res[True].series
+    k = list(s["robot_ids"]).index(2)
+    names = list(s["status_names"])
+    assert names[int(s["status"][-1, k])] == "frozen"
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict(base | {"freeze": [{"robot": 2, "at_s": 0.5, "report": "yes"}]})
+    assert_config_error(exc, "freeze[0].report", None)

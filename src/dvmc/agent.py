@@ -57,6 +57,8 @@ paused in the middle of the table):
   approach (the item and the points up to ``approach_height`` above it) is marked unreachable
   for this robot at once (reason ``under frozen robot/N``), and a pair in hand that uses one is
   given up. If that robot is heard again (a restart), its marks are lifted.
+* **Reported stops.** A neighbour whose state says ``frozen`` (a protective stop reported by
+  its controller, :meth:`RobotAgent.report_frozen`) is frozen at once: no 0.5 s / 2 s wait.
 * **Resuming.** A finished robot looks again every ``recheck_s`` for a free item it may take
   (released by a silent robot's lease, or given up by another), and goes back to work.
 """
@@ -244,7 +246,8 @@ class RobotAgent:
         self._prog_step = -1           # progress toward the current waypoint (give-up rule)
         self._prog_best = math.inf
         self._prog_t = 0.0
-        self._putting_back = False     # the held block goes back where it was picked
+        self._putting_back = 0         # 1: the held block goes back where it was picked; 2: parked
+        self._park_why = ""
         self._carried: int | None = None   # block in the gripper while a new cell is settled
         self._recheck_t = -math.inf
         self._n_excl = 0
@@ -268,6 +271,11 @@ class RobotAgent:
             nb.state = msg
             nb.t_heard = t
             self.heard[nb.agent_id] = t
+            if msg.status is Status.FROZEN:
+                # it reports its own stop: frozen now, its lease ends at the next check
+                nb.t_heard = -math.inf
+                self.heard[nb.agent_id] = -math.inf
+                self.events.append((t, "neighbour_reported_frozen", {"robot": msg.robot_id}))
             if self._marked_under and msg.robot_id in self._marked_under:
                 self._unmark_under(t, msg.robot_id)
             changed = True
@@ -379,6 +387,17 @@ class RobotAgent:
                 del book[item]
         self.events.append((t, "unmarked", {"robot": rid}))
 
+    def report_frozen(self, t: float) -> None:
+        """A protective stop: publish one last state with status ``frozen`` (the others need not
+        wait for the lease); the caller then stops stepping this agent."""
+        out = self.last
+        if out is None:
+            return
+        self.status = Status.FROZEN
+        self.transport.publish(self._state_topic, RobotState.unchecked(
+            self.id, float(t), self.cycle, out.points, out.tool, Status.FROZEN, self._holding,
+            False))
+
     def _publish(self, msgs) -> None:
         for m in msgs:
             self.transport.publish(Claim.TOPIC, m)
@@ -386,8 +405,8 @@ class RobotAgent:
     # ---------------------------------------------------------------- task
     def _task(self, t: float, tool: np.ndarray) -> None:
         if self.finished:
-            if t - self._recheck_t < self.config.recheck_s:
-                return
+            if self._carried is not None or t - self._recheck_t < self.config.recheck_s:
+                return  # (a robot stuck holding a block does not resume)
             self._recheck_t = t
             pair = self.selector.next_pair(self.book, t)
             if pair is None:
@@ -420,10 +439,22 @@ class RobotAgent:
             if ev.value == "grasped":
                 self.selector.hold_block()
             if ev.value == "released" and self._putting_back:
-                self.events.append((t, "put_back", info))
-                self._putting_back = False
-                self._publish(self.selector.release_block(
-                    self.book, t, "no cell left that this robot can reach"))
+                parked = self._putting_back == 2
+                self._putting_back = 0
+                if parked:
+                    # off its pick position no one else finds it: used, with the reason
+                    self.events.append((t, "parked", info | {
+                        "reason": f"parked beside robot/{self.id}: no cell it can reach, and "
+                                  f"its pick position blocked ({self._park_why})"}))
+                    msgs = self.selector.release_block(self.book, t, "parked")
+                    done = Claim(self.agent_id, t, ClaimKind.BLOCK, info["block"],
+                                 ClaimAction.DONE)
+                    self.book.ingest(done)
+                    self._publish(msgs + (done,))
+                else:
+                    self.events.append((t, "put_back", info))
+                    self._publish(self.selector.release_block(
+                        self.book, t, "no cell left that this robot can reach"))
                 continue
             self.events.append((t, ev.value, info))
             if ev.value == "released":
@@ -453,20 +484,24 @@ class RobotAgent:
         self.events.append((t, "pair", {"block": b, "cell": c} | (
             {"carried": True} if carried else {})))
 
-    def _put_back(self, t: float) -> None:
-        """No cell left for the held block: put it down where it was picked."""
+    def _put_back(self, t: float, park: bool = False) -> None:
+        """No cell left for the held block: put it down where it was picked — or, when that
+        failed too (``park``), on the table below this robot's rest position, off the grid."""
         b = self._carried
         assert b is not None
         p = self.config.task
-        origin = self.layout.blocks[b]
-        self.sequence = PickPlaceSequence(origin, origin, p.approach_height, p.grasp_time_s,
+        spot = self.layout.blocks[b].copy()
+        if park:
+            spot[:2] = self.rest_position[:2]
+        self.sequence = PickPlaceSequence(spot, spot, p.approach_height, p.grasp_time_s,
                                           p.release_time_s, p.reach_tolerance_m,
                                           start_holding=True)
         self._carried = None
-        self._putting_back = True
+        self._putting_back = 2 if park else 1
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
-        self.events.append((t, "putting_back", {"block": b}))
+        self.events.append((t, "parking" if park else "putting_back",
+                            {"block": b, "at": spot.round(4).tolist()}))
 
     def _progress(self, t: float, tool: np.ndarray) -> None:
         """The give-up rule (module docstring): no progress toward the waypoint for
@@ -518,10 +553,18 @@ class RobotAgent:
         if pair is None or self._putting_back:
             # stuck putting the block back (or after the release): keep what is in hand
             info["block"] = None if pair is None else pair.block
-            self.events.append((t, "gave_up", info))
-            if self._putting_back and pair is not None:
-                self._putting_back = False
+            self.events.append((t, "gave_up", info | {"putting_back": True}))
+            stage = self._putting_back
+            self._putting_back = 0
+            if stage and pair is not None:
                 self._carried = pair.block
+                if stage == 1:           # its pick position is blocked: park it off the grid
+                    self._park_why = why
+                    self._put_back(t, park=True)
+                else:                    # nowhere to put it: stop, holding it
+                    self.events.append((t, "stuck_holding", {"block": pair.block,
+                                                             "reason": why}))
+                    self._finish(t)
             return
         if not seq.holding:
             if seq.step >= 7:  # already released (placed): only the last rise is stuck

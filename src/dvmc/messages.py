@@ -45,6 +45,7 @@ class Status(StrEnum):
     RELEASING = "releasing"
     HOLDING = "holding"
     RESTING = "resting"
+    FROZEN = "frozen"        # protective stop / hardware fault: the arm holds, the agent stops
 
 
 class ClaimKind(StrEnum):

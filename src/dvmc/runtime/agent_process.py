@@ -270,8 +270,9 @@ class AgentProcess:
         """A real arm's bridge latched a fault (``arm/fault/<id>``): hold from now on.
 
         The agent stops stepping (its arm is not moving: the bridge no longer commands it), so
-        it publishes no new state and the other robots keep its last published points, as for
-        any silent robot: a frozen robot, avoided; its claims are released after the lease.
+        it publishes one last state with status ``frozen`` (:meth:`RobotAgent.report_frozen`)
+        and then nothing: the other robots keep its last published points, treat it as frozen
+        at once (avoided, not negotiated with) and release its claims at their next check.
         """
         for m in self._arm_fault.drain():
             if isinstance(m, ClockTick):
@@ -279,6 +280,8 @@ class AgentProcess:
                 log.warning("%s: %s: holding (no more control cycles)", self.name, self.held)
                 if self.agent is not None:
                     self.agent.events.append((m.t, "arm_fault", {"code": m.step % 100}))
+                    # tell the others at once (a last state "frozen"), not only by silence
+                    self.agent.report_frozen(m.t)
                 return
 
     def _service(self, t: float) -> None:

@@ -11,7 +11,11 @@ reason                                         explained by a frozen robot?
 ``only in the share of frozen robot(s) ...``   yes (no living agent may take it)
 ``given up by robot/i (<why>), ...``           yes if some give-up names a frozen robot
                                                near the tool (``blocked by frozen ...``)
-``held by robot/N``                            no (a living robot keeps it)
+``held by robot/N``                            no (a living robot keeps it); yes when it
+                                               can put it down nowhere because of a frozen
+                                               robot (``..., which can put it down nowhere``)
+``parked beside robot/N: ...``                 yes if the reason names a frozen robot (no
+                                               cell it can reach, its pick position blocked)
 ``no cell left for it`` / ``no block left``    yes if the other kind has an item explained
                                                directly (the grid and the blocks pair up)
 =============================================  ==========================================
@@ -44,7 +48,13 @@ def settle(res: Any, assignment: dict[str, Assignment]) -> Any:
     frozen = set(res.frozen)
     gave_up: dict[tuple[str, int], dict[str, str]] = {("block", b): {} for b in blocks_left}
     gave_up.update({("cell", c): {} for c in cells_left})
+    stuck: dict[int, str] = {}
+    parked: dict[int, str] = {}
     for _, src, kind, info in res.events:
+        if kind == "agent_stuck_holding":
+            stuck[int(info["block"])] = str(info.get("reason", ""))
+        if kind == "agent_parked":
+            parked[int(info["block"])] = str(info.get("reason", ""))
         if kind == "agent_marked_unreachable":   # under a frozen arm, marked at once
             for what in ("block", "cell"):
                 for item in info.get(what + "s", []):
@@ -64,7 +74,14 @@ def settle(res: Any, assignment: dict[str, Assignment]) -> Any:
             who = res.held_at_end[item]
             if who in frozen:
                 return f"stranded: held by frozen {who}", "direct"
+            r = stuck.get(item)
+            if r is not None:
+                return (f"held by {who}, which can put it down nowhere ({r})",
+                        "direct" if "frozen" in r else "no")
             return f"held by {who}", "no"
+        if what == "block" and item in parked:
+            r = parked[item]
+            return r, "direct" if "frozen" in r else "no"
         share = [a for a, asg in assignment.items()
                  if item in (asg.blocks if what == "block" else asg.cells)]
         takers = [a for a in share if a not in frozen]

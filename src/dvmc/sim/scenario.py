@@ -43,6 +43,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     [[freeze]]                # fault injection: this robot freezes at this simulated time
     robot = 2                 # (its arm holds its last joint target, its agent stops)
     at_s = 10.0
+    report = false            # true: a protective stop, announced by a last state "frozen"
 
 Default placement (paper Fig. 4): robots 1 and 2 face each other across the table on the x axis,
 robots 3 and 4 sit on the two remaining sides, each base 0.5 m from the grid centre and turned
@@ -226,9 +227,12 @@ class FreezeSpec:
 
     robot: int
     at_s: float
+    report: bool = False   # a protective stop reports itself (a last state "frozen"); a crash not
 
     def __post_init__(self) -> None:
         check_int("freeze.robot", self.robot, minimum=1)
+        if not isinstance(self.report, bool):
+            raise ConfigError("freeze.report", self.report, "must be true or false")
         if check_finite("freeze.at_s", self.at_s) < 0:
             raise ConfigError("freeze.at_s", self.at_s, "must be >= 0 s")
 
@@ -497,12 +501,12 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     for k, ft in enumerate(freeze_tables):
         if not isinstance(ft, dict):
             raise ConfigError(f"freeze[{k}]", ft, "must be a table")
-        check_keys(f"freeze[{k}]", ft, ("robot", "at_s"))
+        check_keys(f"freeze[{k}]", ft, ("robot", "at_s", "report"))
         for key in ("robot", "at_s"):
             if key not in ft:
                 raise ConfigError(f"freeze[{k}].{key}", None, "is required")
         try:
-            freezes.append(FreezeSpec(ft["robot"], ft["at_s"]))
+            freezes.append(FreezeSpec(ft["robot"], ft["at_s"], ft.get("report", False)))
         except ConfigError as exc:
             raise ConfigError(f"freeze[{k}].{exc.field.split('.')[-1]}", exc.value,
                               exc.reason) from exc

@@ -316,6 +316,7 @@ class World:
         self._last_holding: dict[str, int] = {}
         # remote agents: ``dvmc launch`` kills the agent process instead
         self._freeze_at = {} if remote_agents else {f.robot: f.at_s for f in scenario.freezes}
+        self._freeze_report = {f.robot: f.report for f in scenario.freezes}
         self.frozen: dict[str, float] = {}
         self._task_humans = [h.id for h in scenario.humans if h.kind == "task"]
 
@@ -440,6 +441,8 @@ class World:
             drv = self.drivers[rid]
             if self.t >= at - 1e-9 and isinstance(drv, InProcessDriver):
                 del self._freeze_at[rid]
+                if self._freeze_report.get(rid):
+                    drv.agent.report_frozen(self.t)
                 drv.freeze(self.t)
                 a = drv.agent
                 self.events.append((self.t, f"robot/{rid}", "frozen", {
@@ -681,4 +684,4 @@ class _Recorder:
 
 
 _STATUS_CODES = {"idle": 0, "moving": 1, "grasping": 2, "releasing": 3, "holding": 4,
-                 "resting": 5}
+                 "resting": 5, "frozen": 6}

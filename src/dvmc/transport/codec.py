@@ -41,7 +41,7 @@ code message
 Enum codes (fixed; never renumber, only append)
 -----------------------------------------------
 
-- ``Status``: idle 0, moving 1, grasping 2, releasing 3, holding 4, resting 5
+- ``Status``: idle 0, moving 1, grasping 2, releasing 3, holding 4, resting 5, frozen 6
 - ``ClaimKind``: block 0, cell 1
 - ``ClaimAction``: claim 0, release 1, done 2
 
@@ -190,6 +190,7 @@ ENUM_CODES: Mapping[type[StrEnum], Mapping[StrEnum, int]] = MappingProxyType({
         Status.RELEASING: 3,
         Status.HOLDING: 4,
         Status.RESTING: 5,
+        Status.FROZEN: 6,
     }),
     ClaimKind: MappingProxyType({ClaimKind.BLOCK: 0, ClaimKind.CELL: 1}),
     ClaimAction: MappingProxyType({
