@@ -349,6 +349,7 @@ class World:
                                                                           2000 + h.id]))
             self._last_holding[h.agent_id] = -1
         self.s_p = protective_separation_distance(**scenario.ssm).total
+        self._tracked: dict[int, np.ndarray] = {}  # each hand's latest published observation
 
         self._data = {i: m.create_data() for i, m in self.models.items()}
         self._phys_points: dict[int, np.ndarray] = {}
@@ -485,6 +486,7 @@ class World:
             for obs in self.perception[hid].update(self.t + self.dt, hid,
                                                    h.keypoints if vis else None, vis):
                 self._world_ep.publish(f"{HandObservation.TOPIC}/{hid}", obs)
+                self._tracked[hid] = obs.keypoints  # what the robots perceive (paper V-A)
         self.t += self.dt
 
     def run(self, progress: Callable[[float], None] | None = None,
@@ -614,7 +616,8 @@ class _Recorder:
         self.rows: dict[str, list] = {k: [] for k in (
             "t", "tool", "tool_goal", "tool_target", "q", "q_d", "status", "rho", "prioritised",
             "yielding", "forces", "block_pos", "points")}
-        self.bodies: dict[str, list] = {"body_t": [], "body_points": [], "body_hands": []}
+        self.bodies: dict[str, list] = {"body_t": [], "body_points": [], "body_hands": [],
+                                        "body_hands_tracked": []}
         self._hidden = np.full((21, 3), np.nan)
 
     def sample_bodies(self) -> None:
@@ -628,6 +631,10 @@ class _Recorder:
             b["body_hands"].append(np.stack([
                 np.asarray(h.keypoints, dtype=float) if h.visible else self._hidden
                 for h in w.humans.values()]))
+            # the perceived keypoints (latest observation) of every visible hand
+            b["body_hands_tracked"].append(np.stack([
+                w._tracked[i] if h.visible and i in w._tracked else self._hidden
+                for i, h in w.humans.items()]))
 
     def sample(self) -> None:
         w = self.w
@@ -637,7 +644,7 @@ class _Recorder:
         nan3 = np.full(3, np.nan)
         for rid, drv in w.drivers.items():
             v = drv.view()
-            tools.append(w._phys_points[rid][11])
+            tools.append(w._phys_points[rid][TOOL])
             pts.append(w._phys_points[rid])
             qs.append(w.arms[rid].q.copy())
             goals.append(nan3 if v["goal"] is None else v["goal"])
@@ -672,8 +679,9 @@ class _Recorder:
         out["body_points"] = np.asarray(self.bodies["body_points"], dtype=float).reshape(
             -1, n_r, 12, 3)
         if self.w.humans:
-            out["body_hands"] = np.asarray(self.bodies["body_hands"], dtype=float).reshape(
-                -1, len(self.w.humans), 21, 3)
+            for key in ("body_hands", "body_hands_tracked"):
+                out[key] = np.asarray(self.bodies[key], dtype=float).reshape(
+                    -1, len(self.w.humans), 21, 3)
         out["table_z"] = np.asarray(float(self.w.layout.grid.center[2]))
         out["robot_ids"] = np.array(list(self.w.drivers))
         if self.w.humans:
