@@ -20,7 +20,8 @@ arm holds its last joint target. The others see a silent robot, exactly as when 
 killed in the multi-process runtime.
 
 End of a run: all blocks placed (then 1 s more); or *no reachable work left* — blocks are left,
-some robot is frozen or silent, and every living robot has been resting (nothing it may take)
+some robot has been frozen or silent for ``DEAD_AFTER_S`` (2 s, the agents' lease), and every
+living robot has been resting (nothing it may take)
 for ``run.idle_end_s`` — then the
 run ends at once and :func:`dvmc.sim.leftovers.settle` lists what was left and why
 (``unreachable``) and decides ``deadlocked`` (false when every leftover is explained by a frozen
@@ -72,6 +73,8 @@ from dvmc.transport import InProcessBus
 log = logging.getLogger(__name__)
 
 TOOL = TOOL_POINT  # the tool centre point's body-point index
+#: a robot silent (or frozen) this long counts as dead for the end of a run: the agents' lease
+DEAD_AFTER_S = 2.0
 GRASP_TOLERANCE_M = 0.025
 
 
@@ -318,6 +321,7 @@ class World:
         self._freeze_at = {} if remote_agents else {f.robot: f.at_s for f in scenario.freezes}
         self._freeze_report = {f.robot: f.report for f in scenario.freezes}
         self.frozen: dict[str, float] = {}
+        self._silent_since: dict[int, float] = {}
         self._task_humans = [h.id for h in scenario.humans if h.kind == "task"]
 
         for s in scenario.robots:
@@ -463,9 +467,17 @@ class World:
         may be left)."""
         states = {rid: d.liveness() for rid, d in self.drivers.items()}
         for rid, st in states.items():
-            if st == "dead":
-                at = getattr(self.drivers[rid], "frozen_at", None)
-                self.frozen.setdefault(f"robot/{rid}", self.t if at is None else at)
+            key = f"robot/{rid}"
+            if st != "dead":
+                self._silent_since.pop(rid, None)
+                self.frozen.pop(key, None)   # (back again: a restart)
+                continue
+            at = getattr(self.drivers[rid], "frozen_at", None)
+            since = self._silent_since.setdefault(rid, self.t if at is None else at)
+            if self.t - since >= DEAD_AFTER_S - 1e-9:
+                self.frozen.setdefault(key, since)
+            else:
+                states[rid] = "working"  # a short silence (a slow process) is not death
         if "working" in states.values() or self._freeze_at or "dead" not in states.values():
             return False  # (nobody dead: resting robots with blocks left are a deadlock, or
             #              robots without a task -- the run goes on to its timeout or cap)
