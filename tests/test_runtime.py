@@ -181,8 +181,9 @@ def test_kill_agent_mid_task(tmp_path):
     """Robot 1 is SIGKILLed at t = 5 s: its arm holds, robot 2 finishes its own share, the run
     ends (no hang) and the summary says what happened."""
     scen = tmp_path / "b.toml"
-    # robot 2 places a block every ~4.4 s; the run ends 8 s after the last placement
-    scen.write_text('scenario = "B"\nrobots = 2\n[run]\nno_progress_timeout_s = 8.0\n')
+    # the run ends once robot 2 rests with only robot 1's share left (issue 17); the timeout is
+    # only a safety net (robot 2 may need 5 s per target robot 1's arm blocks before it gives up)
+    scen.write_text('scenario = "B"\nrobots = 2\n[run]\nno_progress_timeout_s = 40.0\n')
     out = tmp_path / "out"
     s = _launch(out, str(scen), "--kill-agent", "1", "--kill-at", "5")
     rt = s["runtime"]
