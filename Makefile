@@ -5,9 +5,16 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= results/demo
 
-.PHONY: demo test lint bench clean perception
+.PHONY: demo test lint bench clean perception browser
+
+# Debian libraries of MuJoCo's offscreen renderer (EGL + Mesa; videos of the MuJoCo world).
+# A no-op when they are installed; without apt-get (or root) runs still work, without video.
+GL_PKGS := libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0
 
 $(STAMP): pyproject.toml
+	@dpkg -s $(GL_PKGS) >/dev/null 2>&1 || { command -v apt-get >/dev/null && \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(GL_PKGS)) \
+	  || echo "note: could not install $(GL_PKGS): MuJoCo videos unavailable"; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev]'
 	$(BIN)/python -c "import dvmc.kernels"  # compile the numba kernels once, into __pycache__
@@ -19,6 +26,10 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/lint-imports
+
+# Debian's chromium for the viewer's browser tests (tests/test_viewer.py); no browser download
+browser:
+	command -v chromium >/dev/null || (apt-get update && apt-get install -y chromium)
 
 # Hand perception in its own environment: MediaPipe 0.10.21 (the last release with the hand
 # model in the wheel) needs numpy < 2; dvmc itself goes in without its dependencies (perception
@@ -42,7 +53,7 @@ $(HANDS):
 
 perception: $(PSTAMP) $(HANDS)
 
-test: lint perception
+test: lint perception browser
 	$(BIN)/python -c "import dvmc.kernels"  # (re)compile the kernels before workers start
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 

@@ -151,7 +151,10 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "frozen": {k: _r(v) for k, v in sorted(res.frozen.items())},
         "agents": res.agents_info,
         "source": sc.source,
+        "world": res.world,
     }
+    if res.world_info:  # backend figures, e.g. "mujoco": {friction, lost blocks, video, ...}
+        d[res.world] = res.world_info
     return d
 
 

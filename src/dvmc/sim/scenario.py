@@ -8,6 +8,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
     preset = "medium"         # controller parameter set of the paper's Table II/III
     robots = 2                # number of robots when no [[robot]] tables are given (1-4)
+    world = "kinematic"       # "kinematic" (ideal servos, fast) or "mujoco" (physics engine)
     negotiation = true        # stall detection + priority negotiation (dvmc.negotiation), or
                               # a table: {enabled = true, rho_threshold = 4.0, stall_hold_s = 0.3,
                               #  proximity_m = 0.25, alpha = 1.0, local_radius_m = 0.8, ...}
@@ -33,6 +34,9 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     grid_center = [0.0, 0.0, 0.0]
     jitter_m = 0.0            # randomised trials: blocks moved by up to ±jitter_m (seeded)
     blocks = [[x, y, z], ...] # 16 block centres; default: Layout.paper_default()
+
+    [mujoco]                  # the MuJoCo world (dvmc.sim.mujoco_params.MujocoParams)
+    finger_friction = 1.0     # pads' sliding friction; finger_force_n = 20.0, condim = 4, ...
 
     [[robot]]                 # one table per robot (ids 1..n); defaults: the paper's Fig. 4
     id = 1
@@ -83,8 +87,10 @@ from dvmc.errors import (
     check_int,
     check_keys,
 )
+from dvmc.human import task_rest_pose
 from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
+from dvmc.sim.mujoco_params import MujocoParams
 from dvmc.task import Grid, Layout
 
 MAX_FILE_BYTES = 1 << 20
@@ -224,7 +230,23 @@ class RobotSpec:
         return f"robot/{self.id}"
 
 
-#: default places for humans: the table sides robots 1-2 leave free (paper Fig. 1)
+HUMAN_DISTANCE_M = 0.6
+"""Default standing distance of a human from the grid centre (xy) [m]."""
+#: candidate standing places, in order of preference: the four sides (-y, +y, +x, -x: the
+#: sides robots 1-2 leave free first, paper Fig. 1), then the four corners, opposite ones first
+HUMAN_PLACES_DEG = ((270.0, 90.0, 0.0, 180.0), (225.0, 45.0, 315.0, 135.0))
+HUMAN_ROBOT_CLEARANCE_M = 0.35
+"""A human (where they stand, and their hand at rest) keeps this far (xy) from every robot
+base: the base, the shoulder and the sweep of the upper arm around it."""
+HUMAN_SEPARATION_M = 0.4
+"""Two humans stand at least this far apart (xy)."""
+HUMAN_REACH_M = 0.8
+"""A standing person reaches this far (xy, arm and a lean): every grid cell must be within it."""
+HUMAN_MIN_DISTANCE_M = 0.4
+"""A person stands at least this far (xy) from the grid centre: off the table, behind the
+blocks."""
+#: the default places of two humans beside robots 1-2 (kept for reference; see
+#: :func:`default_human_anchors` for any team)
 DEFAULT_HUMAN_ANCHORS = ((0.0, -0.6, 0.0), (0.0, 0.6, 0.0))
 
 
@@ -373,6 +395,8 @@ class Scenario:
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
     ssm: dict[str, float] = field(default_factory=lambda: dict(paper_tables()["ssm"]))
     profile: Profile = field(default_factory=lambda: PROFILES[DEFAULT_PROFILE])
+    world: str = "kinematic"                 # the backend: "kinematic" or "mujoco"
+    mujoco: MujocoParams = field(default_factory=MujocoParams)  # used by the MuJoCo world
     freezes: tuple[FreezeSpec, ...] = ()
 
     @property
@@ -381,7 +405,9 @@ class Scenario:
 
 
 _TOP_KEYS = ("seed", "profile", "scenario", "preset", "robots", "robot", "negotiation", "run",
-             "task", "layout", "humans", "human", "perception", "ssm", "freeze")
+             "task", "layout", "humans", "human", "perception", "ssm", "world", "mujoco",
+             "freeze")
+WORLDS = ("kinematic", "mujoco")
 _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
                "reach_distance_m", "reaches")
 
@@ -409,19 +435,24 @@ def scenario_from_options(
     humans: int = 0,
     max_time_s: float | None = None,
     profile: str | None = None,
+    world: str | None = None,
     freeze: tuple[str, ...] | list[str] = (),
 ) -> Scenario:
     """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
-    describe the paper's setting. ``profile`` (``--profile``) replaces the file's; ``freeze``
-    (``ID@T`` strings) adds freezes to the file's. Errors name the flag (``--max-time``) where a
-    flag gave the value.
+    describe the paper's setting. ``profile`` (``--profile``) replaces the file's; ``world``
+    (``--world``) overrides the scenario's backend; ``freeze`` (``ID@T`` strings) adds freezes
+    to the file's. Errors name the flag (``--max-time``) where a flag gave the value.
     """
     sc = _scenario_from_options(path, robots=robots, scenario=scenario, seed=seed, preset=preset,
                                 negotiation=negotiation, humans=humans, max_time_s=max_time_s,
                                 profile=profile)
+    if world is not None and world != sc.world:
+        if world not in WORLDS:
+            raise ConfigError("--world", world, f"must be one of {', '.join(WORLDS)}")
+        sc = replace(sc, world=world)
     if freeze:
         extra = tuple(parse_freeze(f) for f in freeze)
         freezes = sc.freezes + extra
@@ -758,9 +789,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                     f"overlaps robot {specs[i].id} (bases {d:.3f} m apart, "
                     f"minimum {MIN_BASE_SEPARATION} m)",
                 )
-    humans = _humans(data, source)
-    if sc == "checkerboard" and not any(h.kind == "task" for h in humans):
-        raise ConfigError("scenario", sc, "needs at least one human of kind 'task'")
+    humans = _humans(data, specs, layout, source)
     per_d = _table(data, "perception")
     check_keys("perception", per_d, PerceptionSettings.__dataclass_fields__)
     perception = _build("perception.", PerceptionSettings, per_d)
@@ -792,12 +821,81 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
             raise ConfigError(f"freeze[{k}].{exc.field.split('.')[-1]}", exc.value,
                               exc.reason) from exc
     check_freezes(tuple(freezes), ids)
+    world = data.get("world", "kinematic")
+    if world not in WORLDS:
+        raise ConfigError("world", world, f"must be one of {', '.join(WORLDS)}")
+    mj_d = data.get("mujoco", {})
+    if not isinstance(mj_d, dict):
+        raise ConfigError("mujoco", mj_d, "must be a table")
+    mj = MujocoParams.from_dict(mj_d)
+    if abs(run.dt / mj.timestep_s - round(run.dt / mj.timestep_s)) > 1e-6:
+        raise ConfigError("mujoco.timestep_s", mj.timestep_s, f"must divide run.dt ({run.dt})")
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
                     humans=humans, perception=perception, ssm=ssm, profile=profile,
-                    freezes=tuple(freezes))
+                    world=world, mujoco=mj, freezes=tuple(freezes))
     check_reach(scen, data)
     return scen
+
+
+def human_place_problem(anchor: Any, robots: Any, layout: Layout,
+                        others: Any = ()) -> str | None:
+    """Why a person cannot stand at ``anchor`` (3,) beside ``robots`` (:class:`RobotSpec`) and
+    the humans ``others`` (``(name, anchor)`` pairs), or None if they can. The rules (xy):
+
+    * off the table: ``‖a − g‖ ≥ HUMAN_MIN_DISTANCE_M`` (0.4 m from the grid centre ``g``);
+    * the hand reaches the grid: every cell centre within ``HUMAN_REACH_M`` (0.8 m) of ``a``;
+    * clear of every robot's base and shoulder: ``a`` and the hand's rest pose
+      (:func:`dvmc.human.task_rest_pose`) at least ``HUMAN_ROBOT_CLEARANCE_M`` (0.35 m) from
+      each base;
+    * clear of the other people: at least ``HUMAN_SEPARATION_M`` (0.4 m) from each.
+    """
+    g = layout.grid.center_array
+    a = np.asarray(anchor, dtype=float)
+    r = float(np.hypot(*(a - g)[:2]))
+    if r < HUMAN_MIN_DISTANCE_M:
+        return (f"stands on the table ({r:.3f} m from the grid centre, minimum "
+                f"{HUMAN_MIN_DISTANCE_M} m)")
+    far = float(np.hypot(*(layout.cell_centers()[:, :2] - a[:2]).T).max())
+    if far > HUMAN_REACH_M:
+        return (f"is out of reach of the grid (farthest cell {far:.3f} m away, a person "
+                f"reaches {HUMAN_REACH_M} m)")
+    rest = task_rest_pose(layout, a)
+    for rs in robots:
+        b = np.asarray(rs.base, dtype=float)
+        for what, p in (("stands", a), ("rests the hand", rest)):
+            d = float(np.hypot(*(p - b)[:2]))
+            if d < HUMAN_ROBOT_CLEARANCE_M:
+                return (f"overlaps robot {rs.id}'s base/shoulder zone ({what} {d:.3f} m from "
+                        f"its base, minimum {HUMAN_ROBOT_CLEARANCE_M} m)")
+    for hid, o in others:
+        d = float(np.hypot(*(a - np.asarray(o, dtype=float))[:2]))
+        if d < HUMAN_SEPARATION_M:
+            return f"overlaps {hid} ({d:.3f} m apart, minimum {HUMAN_SEPARATION_M} m)"
+    return None
+
+
+def default_human_anchors(robots: Any, layout: Layout, n: int,
+                          taken: Any = ()) -> list[tuple[float, float, float]]:
+    """Where ``n`` more people stand by default beside ``robots`` and the people ``taken``
+    (``(id, anchor)`` pairs): the places of :data:`HUMAN_PLACES_DEG` at ``HUMAN_DISTANCE_M``
+    from the grid centre — the free sides first, then the corners between robots — each taken
+    in order if :func:`human_place_problem` finds nothing against it. Fewer than ``n`` are
+    returned when there is no more room."""
+    g = layout.grid.center_array
+    placed = list(taken)
+    out: list[tuple[float, float, float]] = []
+    for tier in HUMAN_PLACES_DEG:
+        for deg in tier:
+            if len(out) == n:
+                return out
+            th = math.radians(deg)
+            p = (round(float(g[0] + HUMAN_DISTANCE_M * math.cos(th)), 12),
+                 round(float(g[1] + HUMAN_DISTANCE_M * math.sin(th)), 12), float(g[2]))
+            if human_place_problem(p, robots, layout, placed) is None:
+                out.append(p)
+                placed.append((f"the default place {len(out)}", p))
+    return out
 
 
 def _recording(field: str, rec: Any, human_id: int, source: str) -> str:
@@ -825,19 +923,38 @@ def _recording(field: str, rec: Any, human_id: int, source: str) -> str:
     return str(p)
 
 
-def _humans(data: dict[str, Any], source: str = "defaults") -> tuple[HumanSpec, ...]:
+def _humans(data: dict[str, Any], robots: list[RobotSpec], layout: Layout,
+            source: str = "defaults") -> tuple[HumanSpec, ...]:
     tables = data.get("human")
     if tables is None:
         n = check_int("humans", data.get("humans", 0), minimum=0)
-        if n > len(DEFAULT_HUMAN_ANCHORS):
-            raise ConfigError("humans", n, f"must be 0-{len(DEFAULT_HUMAN_ANCHORS)} without "
-                              "[[human]] tables")
+        if n > 8:
+            raise ConfigError("humans", n, "must be 0-8 without [[human]] tables")
         tables = [{"id": i + 1} for i in range(n)]
     elif not isinstance(tables, list):
         raise ConfigError("human", tables, "must be an array of tables")
     elif "humans" in data and data["humans"] != len(tables):
         raise ConfigError("humans", data["humans"],
                           f"disagrees with the {len(tables)} [[human]] tables")
+    if not isinstance(tables, list):
+        raise ConfigError("human", tables, "must be an array of tables")
+    # people who say where they stand first, then the others at the free default places
+    given: list[tuple[str, tuple[float, float, float]]] = []
+    for k, ht in enumerate(tables):
+        if isinstance(ht, dict) and "anchor" in ht:
+            anchor = tuple(as_vector(f"human[{k}].anchor", ht["anchor"], 3).tolist())
+            why = human_place_problem(anchor, robots, layout, given)
+            if why is not None:
+                raise ConfigError(f"human[{k}].anchor", list(anchor), why)
+            given.append((f"human[{k}]", anchor))
+    need = [k for k, ht in enumerate(tables) if isinstance(ht, dict) and "anchor" not in ht]
+    free = default_human_anchors(robots, layout, len(need), given)
+    if len(free) < len(need):
+        raise ConfigError("humans", len(tables),
+                          f"no room left around the table: {len(free) + len(given)} place(s) "
+                          f"for people beside {len(robots)} robot(s) (free sides, then "
+                          "corners); give [[human]] anchors or fewer humans")
+    defaults = dict(zip(need, free, strict=True))
     out = []
     for k, ht in enumerate(tables):
         pre = f"human[{k}]."
@@ -847,10 +964,8 @@ def _humans(data: dict[str, Any], source: str = "defaults") -> tuple[HumanSpec, 
         hid = check_int(pre + "id", ht.get("id", k + 1), minimum=1)
         if "anchor" in ht:
             anchor = tuple(as_vector(pre + "anchor", ht["anchor"], 3).tolist())
-        elif hid <= len(DEFAULT_HUMAN_ANCHORS):
-            anchor = DEFAULT_HUMAN_ANCHORS[hid - 1]
         else:
-            raise ConfigError(pre + "anchor", None, "is required for human ids above 2")
+            anchor = defaults[k]
         style = ht.get("style", "brisk")
         if style not in ("brisk", "cautious"):
             raise ConfigError(pre + "style", style, "must be 'brisk' or 'cautious'")
