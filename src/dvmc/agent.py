@@ -95,6 +95,7 @@ from dvmc.messages import (
 from dvmc.negotiation import OwnInfo
 from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
+from dvmc.task.sequence import STEP_PLACE_DESCENT, STEP_RELEASE
 
 log = logging.getLogger(__name__)
 
@@ -757,9 +758,10 @@ class RobotAgent:
         self._holding = holding = self.holding
         self._z_tool = None
         # the held block clears the table, except on the way down to the place position and
-        # while releasing it there (steps 5 and 6): a barrier raised during the release dwell
-        # would lift the block off the table before the gripper opens
-        if holding >= 0 and (self.sequence is None or self.sequence.step not in (5, 6)):
+        # while releasing it there: a barrier raised during the release dwell would lift the
+        # block off the table before the gripper opens
+        if holding >= 0 and (self.sequence is None
+                             or self.sequence.step not in (STEP_PLACE_DESCENT, STEP_RELEASE)):
             self._z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
         self.status = self.current_status()
         self._prioritised = self.negotiator is not None and self.negotiator.prioritised

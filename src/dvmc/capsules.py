@@ -39,14 +39,19 @@ CAPSULE_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "tool
 CAP0 = CAPSULES[:, 0].copy()
 CAP1 = CAPSULES[:, 1].copy()
 TOOL_POINT = 11
-"""Index of the tool centre point among the 12 body points."""
+"""Index of the tool centre point among the 12 body points (the one home of this number;
+:data:`dvmc.kernels.TOOL_INDEX` and :data:`dvmc.robot.TOOL_INDEX` are this)."""
 HAND_KEYPOINT_RADIUS_M = 0.01
 """A hand keypoint is a 1 cm sphere for contacts and body distances."""
 TABLE_TOLERANCE_M = 1e-3
 """A non-tool capsule may dip this far below the table top before it counts as a contact."""
 
 N_BODY_POINTS = 12
-"""Body points per arm (:data:`dvmc.robot.N_POINTS`)."""
+"""Body points per arm (paper Sec. III-A: "twelve virtual points are distributed over each robot
+body"); :data:`dvmc.kernels.N_POINTS` and :data:`dvmc.robot.N_POINTS` are this. This module
+imports numpy only, so processes without numba (the perception process) can use it."""
+N_HAND_KEYPOINTS = 21
+"""Keypoints of one tracked hand (MediaPipe's hand landmarks; paper Sec. IV)."""
 
 for _arr in (CAPSULES, CAPSULE_RADII, CAP0, CAP1):
     _arr.setflags(write=False)

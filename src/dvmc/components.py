@@ -30,6 +30,13 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...i,...i->...", x, x))
 
 
+def _validate(obj: object, check, *names: str) -> None:
+    """Replace each field ``name`` of a frozen dataclass by ``check(name, value)`` (which raises
+    a :class:`ConfigError` naming the field)."""
+    for name in names:
+        object.__setattr__(obj, name, check(name, getattr(obj, name)))
+
+
 @dataclass(frozen=True, slots=True)
 class LinearSpring:
     """Linear spring, paper eq. (1) without damping.
@@ -41,7 +48,7 @@ class LinearSpring:
     stiffness: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "stiffness", check_finite("stiffness", self.stiffness))
+        _validate(self, check_finite, "stiffness")
 
     def force(self, x: np.ndarray) -> np.ndarray:
         return self.stiffness * as_points("x", x)
@@ -80,7 +87,7 @@ class TanhSpring:
     """Saturating goal spring: ``F = f_max · tanh(k‖x‖ / f_max) · x/‖x‖``.
 
     Behaves as a linear spring of stiffness ``k`` near the goal (``F ≈ k x`` for small ``‖x‖``) and
-    never exceeds ``f_max``. This is how the paper gives its goal springs (Table II/III:
+    never exceeds ``f_max``. This is how the paper gives its goal springs (Table II(a)-(c):
     1000 N/m & 10 N, 2000 & 15, 2000 & 20, 3000 & 30). With ``x = x_goal - x_EE`` its energy is
     ``E = (f_max²/k) · ln cosh(k‖x‖/f_max)`` and ``F = ∂E/∂x``.
     Both ``stiffness`` [N/m] and ``f_max`` [N] must be > 0 (attraction).
@@ -90,8 +97,7 @@ class TanhSpring:
     f_max: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "stiffness", check_positive("stiffness", self.stiffness))
-        object.__setattr__(self, "f_max", check_positive("f_max", self.f_max))
+        _validate(self, check_positive, "stiffness", "f_max")
 
     def force(self, x: np.ndarray) -> np.ndarray:
         x = as_points("x", x)
@@ -220,9 +226,7 @@ class UnilateralSaturatingDamper:
     f_max: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "c0", check_positive("c0", self.c0))
-        object.__setattr__(self, "radius", check_positive("radius", self.radius))
-        object.__setattr__(self, "f_max", check_positive("f_max", self.f_max))
+        _validate(self, check_positive, "c0", "radius", "f_max")
 
     def coefficient(self, dist: np.ndarray | float) -> np.ndarray:
         """``c(‖d‖) = c0 (1 - ‖d‖/R)`` inside R, 0 outside."""

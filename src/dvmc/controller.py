@@ -73,6 +73,7 @@ from dvmc.kernels import (
     integrate_kernel,
     mechanism_kernel,
 )
+from dvmc.messages import N_HAND_KEYPOINTS
 from dvmc.robot import N_POINTS, NQ, TOOL_INDEX, UR5Model, VirtualRobotParams, VirtualUR5
 
 #: what ρ (eq. 5) sums over: the component groups (dvmc) or every individual component (paper)
@@ -80,7 +81,7 @@ RHO_OVER = ("groups", "components")
 
 _EMPTY_POINTS = np.zeros((0, 3))
 _EMPTY_POINTS.setflags(write=False)
-_NO_HANDS = np.zeros((0, 21, 3))
+_NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
 
@@ -301,8 +302,13 @@ class VMController:
         """The current waypoint ``x_goal`` (where the moving goal is heading)."""
         return self._target
 
+    def goal_settled(self, t: float) -> bool:
+        """True once the moving goal has reached the waypoint (``t ≥ t0 + T``, eq. 2)."""
+        return self._goal.settled(t)
+
     @property
     def moving_goal(self) -> MovingGoal:
+        """The filtered goal of eq. (2) the goal spring pulls toward."""
         return self._goal
 
     def set_target(self, target: np.ndarray, t: float, speed: float | None = None) -> None:
@@ -317,9 +323,6 @@ class VMController:
     def restart_goal(self, t: float) -> None:
         """Restart the filter from the current tool toward the same target (after yielding)."""
         self.set_target(self._target, t)
-
-    def goal_settled(self, t: float) -> bool:
-        return self._goal.settled(t)
 
     # ------------------------------------------------------------------ the mechanism
     def _kernel_args(self, obs: Observation) -> CycleInputs:

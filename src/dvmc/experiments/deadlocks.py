@@ -1,4 +1,4 @@
-"""Many randomised trials: how often robots deadlock with and without negotiation (Sec. V-B).
+"""Many randomised trials: how often robots deadlock with and without negotiation (Sec. V-C).
 
 For n = 2, 3, 4 robots in Scenario A, ``trials`` seeded runs each way. A trial *deadlocks* when the
 task is not finished within the time cap (no block placed for ``no_progress_timeout_s``, or the
@@ -19,14 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from dvmc.experiments.common import (
-    Options,
-    markdown_table,
-    run_parallel,
-    write_csv,
-    write_text,
-)
-from dvmc.experiments.trials import run_trial
+from dvmc.experiments import common as ex
+from dvmc.experiments.common import Options
+from dvmc.experiments.trials import run_trials
 from dvmc.metrics import intersection_probability
 from dvmc.task import Layout
 
@@ -53,8 +48,7 @@ def tasks(opts: Options, team_sizes=TEAM_SIZES) -> list[dict[str, Any]]:
 
 def run(opts: Options) -> dict[str, Any]:
     opts.out.mkdir(parents=True, exist_ok=True)
-    rows = run_parallel(run_trial, tasks(opts), opts, "deadlock trials")
-    write_csv(rows, opts.out / "trials.csv")
+    rows = run_trials(tasks(opts), opts, "deadlock trials")
     table = []
     summary: dict[str, Any] = {}
     lay = Layout.paper_default()
@@ -83,9 +77,9 @@ def run(opts: Options) -> dict[str, Any]:
           "* **deadlocked** — dvmc's measure: the fraction of whole simulated tasks (all 16 "
           f"blocks, {opts.trials} seeded trials per cell) that do not finish (no placement for "
           "30 s, or the time cap).\n\n"
-          "Paper (Sec. V-B): up to 61.2 % without resolution; no unresolved deadlock with "
+          "Paper (Sec. V-C): up to 61.2 % without resolution; no unresolved deadlock with "
           "negotiation.\n\n"
-          + markdown_table(["robots", "P(paths intersect)", "deadlocked without negotiation",
+          + ex.markdown_table(["robots", "P(paths intersect)", "deadlocked without negotiation",
                             "deadlocked with negotiation", "collisions (all trials)"], table))
-    write_text(opts.out / "deadlocks.md", md)
+    ex.write_text(opts.out / "deadlocks.md", md)
     return summary
