@@ -1,10 +1,12 @@
 """A robot that dies in the shared workspace (issue 17).
 
 Scenario tests: three robots in scenario A, one frozen at several times (early, mid-task while
-holding a block, while prioritised); the survivors place every block they can reach, nothing
-touches, and the run ends because no reachable work is left (``unreachable`` lists the rest),
-never by the no-progress timeout. Unit tests: the no-livelock rule of the negotiation, the
-give-up bookkeeping of the task selector, the ``[[freeze]]`` / ``--freeze`` contract.
+holding a block, while prioritised, late), each time read off the baseline run of the same seed
+so that the case is what it claims to be on any version of the code; the survivors place every
+block they can reach, nothing touches, and the run ends because no reachable work is left
+(``unreachable`` lists the rest), never by the no-progress timeout. Unit tests: the no-livelock
+rule of the negotiation, the give-up bookkeeping of the task selector, the ``[[freeze]]`` /
+``--freeze`` contract.
 (The multi-process kill is in ``tests/test_runtime.py``.)
 """
 
@@ -28,13 +30,8 @@ from dvmc.task import Assignment, ClaimBook, TaskSelector
 # scenario runs
 # ------------------------------------------------------------------------------------------
 
-#: (robot, t) with what the robot is doing then in the seed-0 three-robot run (checked below)
-CASES = {
-    "early": (2, 2.0),
-    "holding": (2, 10.0),
-    "prioritised": (1, 8.2),
-    "late": (3, 30.0),
-}
+#: which robot each case freezes; the time is read off the baseline run (:func:`_freeze_time`)
+CASES = {"early": 2, "holding": 2, "prioritised": 1, "late": 3}
 
 
 def _freeze_run(robots: int, robot: int, at_s: float, seed: int = 0):
@@ -43,9 +40,50 @@ def _freeze_run(robots: int, robot: int, at_s: float, seed: int = 0):
     return World(sc).run()
 
 
+def _intervals(t: np.ndarray, on: np.ndarray) -> list[tuple[float, float]]:
+    """The [start, end) times of the runs of True in the sampled series ``on``."""
+    edges = np.flatnonzero(np.diff(np.r_[0, np.asarray(on, bool).astype(int), 0]))
+    starts, ends = edges[::2], edges[1::2]
+    return [(float(t[a]), float(t[min(b, len(t) - 1)])) for a, b in zip(starts, ends, strict=True)]
+
+
+def _freeze_time(base, case: str, robot: int) -> float:
+    """When to freeze ``robot`` so that it is doing what ``case`` says, read off the baseline
+    run of the same scenario and seed (a run with a freeze is the baseline bit for bit until the
+    freeze): ``early`` half-way to its first grasp; ``holding`` half-way through its second
+    carry (grasped .. placed), mid-task; ``prioritised`` half-way through its first priority
+    period (at least 0.4 s) after its first placement; ``late`` at two thirds of the baseline's
+    completion time."""
+    mine = [(t, kind) for t, src, kind, _ in base.events if src == f"robot/{robot}"]
+    grasps = [t for t, kind in mine if kind == "grasped"]
+    placed = [t for t, kind in mine if kind == "placed"]
+    if case == "early":
+        return round(grasps[0] / 2, 2)
+    if case == "holding":
+        g = grasps[1]
+        return round((g + min(p for p in placed if p > g)) / 2, 2)
+    if case == "prioritised":
+        s = base.series
+        k = list(s["robot_ids"]).index(robot)
+        a, b = next(iv for iv in _intervals(s["t"], s["prioritised"][:, k])
+                    if iv[0] > placed[0] and iv[1] - iv[0] >= 0.4)
+        return round((a + b) / 2, 2)
+    assert case == "late"
+    return round(base.completion_time_s * 2 / 3, 2)
+
+
+@pytest.fixture(scope="module")
+def baseline():
+    """The three-robot scenario-A run (seed 0) without a freeze."""
+    res = World(scenario_from_dict({"robots": 3, "scenario": "A", "seed": 0})).run()
+    assert res.blocks_placed == 16 and not res.deadlocked
+    return res
+
+
 @pytest.fixture(scope="module", params=list(CASES))
-def frozen_run(request):
-    robot, at = CASES[request.param]
+def frozen_run(request, baseline):
+    robot = CASES[request.param]
+    at = _freeze_time(baseline, request.param, robot)
     return request.param, robot, at, _freeze_run(3, robot, at)
 
 
@@ -55,10 +93,24 @@ def _frozen_event(res, robot):
     return ev[0]
 
 
+def test_freeze_run_is_the_baseline_until_the_freeze(frozen_run, baseline):
+    """What makes the freeze times mean what their case says: until the freeze, the run with
+    the freeze is the baseline (same placements, same grasps, same priority periods)."""
+    case, robot, at, res = frozen_run
+    def before(r):
+        return [(round(t, 6), src, kind) for t, src, kind, _ in r.events
+                if t < at and kind in ("placed", "grasped", "agent_negotiation")]
+    assert before(res) == before(baseline)
+    assert before(res), "nothing happened before the freeze"
+
+
 def test_survivors_finish_what_they_can_reach(frozen_run):
     case, robot, at, res = frozen_run
     ev = _frozen_event(res, robot)
     # the case is what it claims to be
+    if case == "early":
+        assert ev["holding"] == -1 and not any(
+            kind == "grasped" and src == f"robot/{robot}" for _, src, kind, _ in res.events)
     if case == "holding":
         assert ev["holding"] >= 0
     if case == "prioritised":
@@ -88,19 +140,18 @@ def test_survivors_finish_what_they_can_reach(frozen_run):
 
 
 def test_survivors_place_blocks_after_the_freeze(frozen_run):
-    """The survivors keep working: blocks are placed after the freeze, and a frozen robot
-    that froze early leaves the survivors most of the task. In the "holding" case the frozen
-    arm stops with its tool 10 cm above the grid centre and its wrist across the grid (seed 0):
-    the survivors then try the cells left and give each of them up because of it."""
+    """The survivors keep working: blocks are placed after the freeze; a robot frozen early
+    leaves the survivors most of the task; every item given up names the frozen robot in at
+    least one of its give-ups (which is what keeps ``deadlocked`` false)."""
     case, robot, at, res = frozen_run
     after = [t for t, src, kind, _ in res.events if kind == "placed" and t > at]
-    if case == "holding":
-        cells = summary_dict(res)["unreachable"]["cells"]
-        given = [r for r in cells.values() if r.startswith("given up")]
-        assert given and all(f"frozen robot(s) robot/{robot}" in r or
-                             f"under frozen robot/{robot}" in r for r in given)
-    else:
-        assert after, "nothing placed after the freeze"
+    assert after, "nothing placed after the freeze"
+    un = summary_dict(res)["unreachable"]
+    for what in ("blocks", "cells"):
+        for item, r in un[what].items():
+            if r.startswith("given up"):
+                assert f"frozen robot(s) robot/{robot}" in r or \
+                    f"under frozen robot/{robot}" in r, (what, item, r)
     if case == "early":
         assert res.blocks_placed >= 8
 
