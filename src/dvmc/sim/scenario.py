@@ -22,6 +22,7 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     collision_check_period = 5     # cycles between physical collision checks (1-1000)
     message_latency_s = 0.001 # latency of every in-process message (default dt / 2); below
                               # the agents' 0.05 s claim-settle window
+    idle_end_s = 4.0          # blocks left, every living robot resting this long: the run ends
 
     [task]                    # dvmc.agent.TaskParams
     approach_height = 0.10
@@ -46,6 +47,11 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     # hold = [0.0, 0.0, 0.15] # or no task at all: hold the tool at this point (Sec. V-A)
     goal_stiffness = 2000.0   # any preset key may be overridden per robot
     avoids_robots = true
+
+    [[freeze]]                # fault injection: this robot freezes at this simulated time
+    robot = 2                 # (its arm holds its last joint target, its agent stops)
+    at_s = 10.0
+    report = false            # true: a protective stop, announced by a last state "frozen"
 
 Input limits: the file is UTF-8 TOML of at most 1 MiB; no value nests deeper than
 :data:`MAX_DEPTH` levels; every number is within ±:data:`MAX_MAGNITUDE` (seeds: ``[0, 2**63)``);
@@ -292,9 +298,10 @@ class RunSettings:
     log_rate_hz: float = 50.0
     collision_check_period: int = 5
     message_latency_s: float | None = None   # None: dt / 2
+    idle_end_s: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz"):
+        for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz", "idle_end_s"):
             v = check_finite(f"run.{name}", getattr(self, name))
             if v <= 0:
                 raise ConfigError(f"run.{name}", v, "must be > 0")
@@ -332,6 +339,46 @@ def _in_range(field: str, value: Any, lo: float, hi: float, unit: str) -> float:
 
 
 @dataclass(frozen=True)
+class FreezeSpec:
+    """A robot that freezes at ``at_s`` [s] of simulated time (a protective stop, a crash of its
+    computer, an operator's pause): from then on its arm holds its last joint target and its
+    agent stops (no more messages). ``dvmc launch`` turns it into a kill of the agent process."""
+
+    robot: int
+    at_s: float
+    report: bool = False   # a protective stop reports itself (a last state "frozen"); a crash not
+
+    def __post_init__(self) -> None:
+        check_int("freeze.robot", self.robot, minimum=1)
+        if not isinstance(self.report, bool):
+            raise ConfigError("freeze.report", self.report, "must be true or false")
+        if check_finite("freeze.at_s", self.at_s) < 0:
+            raise ConfigError("freeze.at_s", self.at_s, "must be >= 0 s")
+
+
+def parse_freeze(text: str) -> FreezeSpec:
+    """``"ID@T"`` (``dvmc run --freeze 2@10``) as a :class:`FreezeSpec`."""
+    rid, sep, at = str(text).partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        return FreezeSpec(int(rid), float(at))
+    except ValueError as exc:
+        raise ConfigError("--freeze", text, "must be ROBOT_ID@SECONDS, e.g. 2@10") from exc
+
+
+def check_freezes(freezes: tuple[FreezeSpec, ...], robot_ids: list[int]) -> None:
+    seen: set[int] = set()
+    for k, f in enumerate(freezes):
+        if f.robot not in robot_ids:
+            raise ConfigError(f"freeze[{k}].robot", f.robot,
+                              f"is not in the scenario (robots: {robot_ids})")
+        if f.robot in seen:
+            raise ConfigError(f"freeze[{k}].robot", f.robot, "is frozen twice")
+        seen.add(f.robot)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A complete, validated description of one run."""
 
@@ -351,6 +398,7 @@ class Scenario:
     profile: Profile = field(default_factory=lambda: PROFILES[DEFAULT_PROFILE])
     world: str = "kinematic"                 # the backend: "kinematic" or "mujoco"
     mujoco: MujocoParams = field(default_factory=MujocoParams)  # used by the MuJoCo world
+    freezes: tuple[FreezeSpec, ...] = ()
 
     @property
     def n_robots(self) -> int:
@@ -358,7 +406,8 @@ class Scenario:
 
 
 _TOP_KEYS = ("seed", "profile", "scenario", "preset", "robots", "robot", "negotiation", "run",
-             "task", "layout", "humans", "human", "perception", "ssm", "world", "mujoco")
+             "task", "layout", "humans", "human", "perception", "ssm", "world", "mujoco",
+             "freeze")
 WORLDS = ("kinematic", "mujoco")
 _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "target",
                "reach_distance_m", "reaches")
@@ -388,14 +437,15 @@ def scenario_from_options(
     max_time_s: float | None = None,
     profile: str | None = None,
     world: str | None = None,
+    freeze: tuple[str, ...] | list[str] = (),
 ) -> Scenario:
     """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
     describe the paper's setting. ``profile`` (``--profile``) replaces the file's; ``world``
-    (``--world``) overrides the scenario's backend. Errors name the flag (``--max-time``) where
-    a flag gave the value.
+    (``--world``) overrides the scenario's backend; ``freeze`` (``ID@T`` strings) adds freezes
+    to the file's. Errors name the flag (``--max-time``) where a flag gave the value.
     """
     sc = _scenario_from_options(path, robots=robots, scenario=scenario, seed=seed, preset=preset,
                                 negotiation=negotiation, humans=humans, max_time_s=max_time_s,
@@ -404,6 +454,11 @@ def scenario_from_options(
         if world not in WORLDS:
             raise ConfigError("--world", world, f"must be one of {', '.join(WORLDS)}")
         sc = replace(sc, world=world)
+    if freeze:
+        extra = tuple(parse_freeze(f) for f in freeze)
+        freezes = sc.freezes + extra
+        check_freezes(freezes, [s.id for s in sc.robots])
+        sc = replace(sc, freezes=freezes)
     return sc
 
 
@@ -750,6 +805,23 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         if check_finite(f"ssm.{k}", v) < 0:
             raise ConfigError(f"ssm.{k}", v, "must be >= 0")
         ssm[k] = float(v)
+    freeze_tables = data.get("freeze", [])
+    if not isinstance(freeze_tables, list):
+        raise ConfigError("freeze", freeze_tables, "must be an array of tables [[freeze]]")
+    freezes = []
+    for k, ft in enumerate(freeze_tables):
+        if not isinstance(ft, dict):
+            raise ConfigError(f"freeze[{k}]", ft, "must be a table")
+        check_keys(f"freeze[{k}]", ft, ("robot", "at_s", "report"))
+        for key in ("robot", "at_s"):
+            if key not in ft:
+                raise ConfigError(f"freeze[{k}].{key}", None, "is required")
+        try:
+            freezes.append(FreezeSpec(ft["robot"], ft["at_s"], ft.get("report", False)))
+        except ConfigError as exc:
+            raise ConfigError(f"freeze[{k}].{exc.field.split('.')[-1]}", exc.value,
+                              exc.reason) from exc
+    check_freezes(tuple(freezes), ids)
     world = data.get("world", "kinematic")
     if world not in WORLDS:
         raise ConfigError("world", world, f"must be one of {', '.join(WORLDS)}")
@@ -762,7 +834,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
                     humans=humans, perception=perception, ssm=ssm, profile=profile,
-                    world=world, mujoco=mj)
+                    world=world, mujoco=mj, freezes=tuple(freezes))
     check_reach(scen, data)
     return scen
 
