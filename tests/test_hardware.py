@@ -502,3 +502,66 @@ def test_a_block_that_slips_from_the_gripper_is_lost_not_placed(fake, tmp_path):
     assert s["deadlocked"] and "lost (gripper empty): block 0 by robot/1" in s["stop_reason"]
     assert any(e[1] == "block_lost" for e in s["agents"]["robot/1"]["events"])
     assert fakes[0].has("gripper: the object slipped")
+
+
+def test_camera_tables_start_perception_whose_hands_reach_the_agents(fake, tmp_path):
+    """A [[camera]] table (a video of the real hand photos, the camera 2 m to the side of the
+    cell so the hand is seen but far from every arm): the launch starts `dvmc perceive`, both
+    agents receive the hand (human 2: the photos show a left hand), the task completes and the
+    perception process is stopped with the run."""
+    from dvmc.perception.geometry import CameraModel
+    from dvmc.runtime.hardware_cli import perception_python
+
+    photos = Path(__file__).resolve().parents[1] / ".cache" / "opencv-doc"
+    video = tmp_path / "hands.avi"
+    subprocess.run([perception_python(), "-m", "dvmc.perception", "make-video",
+                    str(photos / "handSrc.jpg"), str(photos / "handDst.jpg"), "--out", str(video),
+                    "--fps", "10", "--repeat", "5"], check=True, capture_output=True, timeout=120)
+    K = np.array([[900.0, 0, 320], [0, 900.0, 240], [0, 0, 1]])
+    R = np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])       # looking down
+    (tmp_path / "camera.json").write_text(json.dumps(CameraModel(
+        K, np.zeros(5), (640, 480), R, np.array([2.0, 2.0, 1.0])).to_dict()))
+    hosts = (addr(42), addr(43))
+    for i, h in enumerate(hosts, start=1):
+        fake(h, q0=_start_q(i))
+    hw = _hw_file(tmp_path, hosts)
+    hw.write_text(hw.read_text() + '[[camera]]\nhuman = 1\nvideo = "hands.avi"\n'
+                  'camera_file = "camera.json"\nloop = true\n')
+    p = subprocess.run([sys.executable, "-m", "dvmc.cli", "launch", "--hardware", str(hw),
+                        str(CONFLICT), "--out", str(tmp_path / "out"), "--timeout", "300"],
+                       capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-2000:]
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["stop_reason"] == "every block placed" and s["blocks_placed"] == 2
+    for rid in (1, 2):
+        seen = s["agents"][f"robot/{rid}"]["hand_observations"]
+        assert set(seen) == {"2"} and seen["2"] > 5, seen
+    perc = [r for r in s["processes"] if r["role"] == "perception/1"]
+    assert len(perc) == 1 and perc[0]["returncode"] == 0, perc   # ended by the launch's SIGINT
+    assert not any(e[2] == "perception_exit" for e in s["events"])
+
+
+def test_camera_table_validation(tmp_path):
+    (tmp_path / "v.avi").write_bytes(b"x")
+    arm = [{"robot": 1, "host": "a"}]
+    hw = hardware_from_dict({"arm": arm, "camera": [{"human": 3, "video": "v.avi",
+                                                     "loop": True}]}, tmp_path)
+    c = hw.cameras[0]
+    assert c.video == str((tmp_path / "v.avi").resolve())
+    assert c.perceive_args() == ["--human", "3", "--video", c.video, "--loop"]
+    for cams, field in (
+        ([{"video": "v.avi"}], "camera[1].human"),
+        ([{"human": 1}], "camera[1].camera"),
+        ([{"human": 1, "camera": 0, "video": "v.avi"}], "camera[1].camera"),
+        ([{"human": 1, "video": "missing.avi"}], "camera[1].video"),
+        ([{"human": 1, "camera": 0, "camera_file": "nope.json"}], "camera[1].camera_file"),
+        ([{"human": 1, "camera": 0}, {"human": 2, "camera": 1}], "camera[2].human"),
+        ([{"human": 1, "camera": 0, "loop": True}], "camera[1].loop"),
+        ([{"human": 1, "video": "v.avi", "depth": True}], "camera[1].depth"),
+        ([{"human": 1, "camera": -1}], "camera[1].camera"),
+        ([{"human": 1, "camera": 0, "fps": 30}], "camera[1].fps"),
+        ({"human": 1}, "camera"),
+    ):
+        with pytest.raises(ConfigError) as e:
+            hardware_from_dict({"arm": arm, "camera": cams}, tmp_path)
+        assert str(e.value).startswith(field), (str(e.value), field)

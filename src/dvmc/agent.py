@@ -230,6 +230,7 @@ class RobotAgent:
         self.negotiator = negotiator
         self.neighbours: dict[int, _Neighbour] = {}
         self.hands: dict[int, _Hand] = {}
+        self.hand_observations: dict[int, int] = {}   # accepted observations per human id
         self.heard: dict[str, float] = {}
         self.sequence: PickPlaceSequence | None = None
         self.rest_position = (
@@ -316,6 +317,7 @@ class RobotAgent:
             if old is not None:
                 vel = (msg.keypoints - old.obs.keypoints) / (msg.t_capture - old.obs.t_capture)
             self.hands[msg.human_id] = _Hand(msg, vel, t)
+            self.hand_observations[msg.human_id] = self.hand_observations.get(msg.human_id, 0) + 1
         for msg in self._sub_gripper.drain():
             if isinstance(msg, GripperState) and msg.robot_id == self.id and (
                     self.gripper is None or msg.t >= self.gripper.t):

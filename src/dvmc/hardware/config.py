@@ -25,7 +25,16 @@
     robot = 2
     host = "192.168.1.12"
 
-Unknown keys are refused, naming them (``arm[1].hots``); so are duplicate robots or hosts.
+    [[camera]]                    # optional: one `dvmc perceive` process per camera
+    human = 1                     # its right hand is human 1, its left hand human 2
+    camera = 0                    # OpenCV camera index, or: video = "hands.avi"
+    camera_file = "camera.json"   # pose and intrinsics from `dvmc calibrate`
+    # depth = true                # a RealSense (pyrealsense2 in .venv-perception)
+    # mirrored = false            # the image is mirrored (a selfie view)
+    # loop = false                # a video file: replay it forever
+
+Paths are relative to the file. Unknown keys are refused, naming them (``arm[1].hots``); so
+are duplicate robots or hosts.
 """
 
 from __future__ import annotations
@@ -54,10 +63,36 @@ class ArmConfig:
 
 
 @dataclass(frozen=True)
+class CameraConfig:
+    """One hand-perception process (``dvmc perceive``): its hands are humans ``human`` (right)
+    and ``human + 1`` (left)."""
+
+    human: int
+    camera: int | None = None
+    video: str | None = None
+    camera_file: str | None = None
+    depth: bool = False
+    mirrored: bool = False
+    loop: bool = False
+
+    def perceive_args(self) -> list[str]:
+        """The arguments of its ``perceive`` command (without Zenoh and clock options)."""
+        a = ["--human", str(self.human)]
+        a += ["--camera", str(self.camera)] if self.camera is not None else ["--video",
+                                                                              str(self.video)]
+        if self.camera_file is not None:
+            a += ["--camera-file", self.camera_file]
+        a += [f for f, on in (("--depth", self.depth), ("--mirrored", self.mirrored),
+                              ("--loop", self.loop)) if on]
+        return a
+
+
+@dataclass(frozen=True)
 class HardwareConfig:
     arms: tuple[ArmConfig, ...]
     connect_timeout_s: float = 5.0
     start_tolerance_rad: float = 0.05
+    cameras: tuple[CameraConfig, ...] = ()
 
     def arm(self, robot: int) -> ArmConfig:
         return next(a for a in self.arms if a.robot == robot)
@@ -82,8 +117,55 @@ def _check_keys(where: str, d: dict, allowed: tuple[str, ...]) -> None:
             raise ConfigError(f"{where}{k}", d[k], f"is not a known key ({', '.join(allowed)})")
 
 
-def hardware_from_dict(d: dict[str, Any]) -> HardwareConfig:
-    _check_keys("", d, ("arm", "servo", "gripper", "connect_timeout_s", "start_tolerance_rad"))
+def _cameras(cams: Any, base_dir: Path | None) -> tuple[CameraConfig, ...]:
+    if cams is None:
+        return ()
+    if not isinstance(cams, list):
+        raise ConfigError("camera", cams, "must be [[camera]] tables")
+    out: list[CameraConfig] = []
+    for i, c in enumerate(cams, start=1):
+        where = f"camera[{i}]."
+        if not isinstance(c, dict):
+            raise ConfigError(f"camera[{i}]", c, "must be a table")
+        _check_keys(where, c, tuple(CameraConfig.__dataclass_fields__))
+        h = c.get("human")
+        if isinstance(h, bool) or not isinstance(h, int) or h < 1:
+            raise ConfigError(f"{where}human", h, "must be a human id >= 1 (its right hand; "
+                              "the left hand is human + 1)")
+        if any({h, h + 1} & {o.human, o.human + 1} for o in out):
+            raise ConfigError(f"{where}human", h, "overlaps another camera's hands (each "
+                              "camera takes two ids: human and human + 1)")
+        if ("camera" in c) == ("video" in c):
+            raise ConfigError(f"{where}camera", c.get("camera"), "give exactly one of camera "
+                              "(an index) and video (a file)")
+        cam = c.get("camera")
+        if cam is not None and (isinstance(cam, bool) or not isinstance(cam, int) or cam < 0):
+            raise ConfigError(f"{where}camera", cam, "must be a camera index >= 0")
+        paths: dict[str, str] = {}
+        for k in ("video", "camera_file"):
+            if k in c:
+                if not isinstance(c[k], str) or not c[k]:
+                    raise ConfigError(f"{where}{k}", c[k], "must be a file name")
+                p = Path(c[k]) if base_dir is None else base_dir / c[k]
+                if not p.is_file():
+                    raise ConfigError(f"{where}{k}", c[k], "does not exist")
+                paths[k] = str(p.resolve())
+        flags = {}
+        for k in ("depth", "mirrored", "loop"):
+            if k in c and not isinstance(c[k], bool):
+                raise ConfigError(f"{where}{k}", c[k], "must be true or false")
+            flags[k] = bool(c.get(k, False))
+        if flags["loop"] and "video" not in c:
+            raise ConfigError(f"{where}loop", True, "applies to a video file only")
+        if flags["depth"] and "video" in c:
+            raise ConfigError(f"{where}depth", True, "needs a camera (a RealSense), not a video")
+        out.append(CameraConfig(h, cam, paths.get("video"), paths.get("camera_file"), **flags))
+    return tuple(out)
+
+
+def hardware_from_dict(d: dict[str, Any], base_dir: Path | None = None) -> HardwareConfig:
+    _check_keys("", d, ("arm", "servo", "gripper", "camera", "connect_timeout_s",
+                        "start_tolerance_rad"))
     g_base = d.get("gripper")
     if g_base is not None:
         GripperConfig.from_mapping(g_base, "gripper")
@@ -118,7 +200,7 @@ def hardware_from_dict(d: dict[str, Any]) -> HardwareConfig:
         arms.append(ArmConfig(rid, host, servo, _arm_gripper(g_base, a.get("gripper"), i)))
     ct = check_positive("connect_timeout_s", d.get("connect_timeout_s", 5.0))
     tol = check_positive("start_tolerance_rad", d.get("start_tolerance_rad", 0.05))
-    return HardwareConfig(tuple(arms), ct, tol)
+    return HardwareConfig(tuple(arms), ct, tol, _cameras(d.get("camera"), base_dir))
 
 
 def _arm_gripper(base: dict | None, over: Any, i: int) -> GripperConfig | None:
@@ -141,4 +223,4 @@ def load_hardware(path: str | Path) -> HardwareConfig:
         raise ConfigError("--hardware", str(p), f"cannot be read ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("--hardware", str(p), f"is not valid TOML ({exc})") from None
-    return hardware_from_dict(d)
+    return hardware_from_dict(d, p.resolve().parent)

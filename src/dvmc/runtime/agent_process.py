@@ -426,7 +426,9 @@ class AgentProcess:
         info: dict[str, Any] = {}
         events: list = []
         if a is not None:
-            info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
+            info = {"dropped_messages": a.dropped_messages, "finished": a.finished,
+                    "hand_observations": {str(h): n for h, n in
+                                          sorted(a.hand_observations.items())}}
             if a.negotiator is not None:
                 info.update(a.negotiator.summary())
             events = [list(e) for e in a.events]

@@ -88,7 +88,7 @@ def servo_json(arm) -> str:
                        for k, v in s.__dict__.items()})
 
 
-def check_hardware(scenario: Scenario, hw: HardwareConfig) -> None:
+def check_hardware(scenario: Scenario, hw: HardwareConfig, tls: object = None) -> None:
     ids = sorted(s.id for s in scenario.robots)
     arms = sorted(a.robot for a in hw.arms)
     if arms != ids:
@@ -97,6 +97,10 @@ def check_hardware(scenario: Scenario, hw: HardwareConfig) -> None:
     if scenario.humans:
         raise ConfigError("humans", len(scenario.humans),
                           "must be 0 on hardware (people are seen by `dvmc perceive`)")
+    if hw.cameras and tls:
+        raise ConfigError("camera", len(hw.cameras), "cannot be started by the launch with "
+                          "--tls yet (`dvmc perceive` has no TLS identity): run perceive "
+                          "without TLS on a trusted link, or without [[camera]] tables")
     for a in hw.arms:
         if abs(a.servo.dt - scenario.run.dt) > 1e-12:
             raise ConfigError(f"arm[{a.robot}].servo.dt", a.servo.dt,
@@ -157,7 +161,7 @@ def launch_hardware(
     """Run ``scenario`` on the arms of ``hw`` (see the module docstring); returns the summary
     (also ``out_dir/summary.json``). Raises :class:`HardwareError` when an arm cannot be
     connected or is not at its start pose (after stopping everything it started)."""
-    check_hardware(scenario, hw)
+    check_hardware(scenario, hw, tls)
     if timeout_s <= 0:
         raise ConfigError("--timeout", timeout_s, "must be > 0")
     out = Path(out_dir).resolve()
@@ -261,6 +265,19 @@ def launch_hardware(
                     f"{q_meas[a.robot][j]:.3f} rad, the start pose has {q0[j]:.3f} rad (off by "
                     f"{dq[j]:.3f} > start_tolerance_rad {hw.start_tolerance_rad:g}); move it "
                     f"to {np.round(q0, 4).tolist()} first (docs/hardware.md)")
+        # ---------------------------------------------------------------- cameras
+        cameras: dict[int, _Proc] = {}
+        if hw.cameras:
+            from dvmc.runtime.hardware_cli import perception_python
+
+            ppy = perception_python()
+            for c in hw.cameras:
+                argv = [ppy, "-m", "dvmc.perception", "-v", "perceive", *c.perceive_args(),
+                        "--connect", listen, "--run-id", run_id, "--epoch", repr(epoch)]
+                cameras[c.human] = _spawn(f"perception/{c.human}", argv, logs, c.human)
+                procs.append(cameras[c.human])
+            say(f"started {len(cameras)} perception process(es): "
+                + ", ".join(f"humans {h}, {h + 1}" for h in cameras))
         say("arms connected and at their start poses; the run starts")
         greeter.close()
         t_start = time.time() - epoch
@@ -271,6 +288,7 @@ def launch_hardware(
         last_progress = t_start
         end_at: float | None = None
         all_placed_at: float | None = None
+        camera_exits: dict[int, int] = {}
         k = 0
         next_tick = time.monotonic()
         run = scenario.run
@@ -303,6 +321,14 @@ def launch_hardware(
                                        {"fault": fault_name(code)}))
                         say(f"t={m.t - t_start:6.2f} s  arm {rid}: {fault_name(code)} "
                             "(latched: the arm and its agent hold)")
+            for h, p in cameras.items():
+                if p.popen.poll() is not None and h not in camera_exits:
+                    camera_exits[h] = p.popen.returncode
+                    events.append((t - t_start, f"perception/{h}", "perception_exit",
+                                   {"code": p.popen.returncode}))
+                    say(f"t={t - t_start:6.2f} s  perception {h} exited "
+                        f"({p.popen.returncode}): no more hands from that camera; the robots "
+                        "treat its hands as no longer seen")
             for rid, p in bridges.items():
                 if rid not in faults and p.popen.poll() is not None:
                     faults[rid] = {"robot": rid, "t": round(t - t_start, 4),
@@ -350,6 +376,10 @@ def _shutdown(tr: ZenohTransport | None, procs: Sequence[_Proc], *, stop: bool) 
     """Publish ``runtime/stop`` (bridges stop their arms, agents write their reports), then
     stop every process (grace, SIGTERM, SIGKILL) and close the session."""
     try:
+        for p in procs:   # perception loops until interrupted (it closes its session then)
+            if p.role.startswith("perception/") and p.popen.poll() is None:
+                with contextlib.suppress(OSError):
+                    p.popen.send_signal(signal.SIGINT)
         if tr is not None and stop:
             for _ in range(5):
                 tr.publish(STOP, ClockTick(0.0, 0))
