@@ -24,7 +24,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from dvmc.errors import ConfigError, DvmcError, short, writable_dir
+from dvmc.errors import ConfigError, run_command, short, writable_dir
 
 log = logging.getLogger("dvmc")
 
@@ -373,30 +373,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a malformed flag (2, argparse printed why)
         return exc.code if isinstance(exc.code, int) else 2
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
-    try:
-        return int(args.func(args) or 0)
-    except DvmcError as exc:
-        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:  # pragma: no cover
-        print("dvmc: interrupted", file=sys.stderr)
-        return 130
-    except RecursionError:  # pragma: no cover - a malformed input no check caught
-        print("dvmc: error: input nested too deeply", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        if args.verbose:
-            log.exception("I/O error")
-        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # noqa: BLE001 - one line, not a traceback (dvmc -v shows it)
-        if args.verbose:
-            log.exception("internal error")
-        print(f"dvmc: internal error: {type(exc).__name__}: {short(str(exc), 300)} (run "
-              "with dvmc -v for the traceback; please report it)", file=sys.stderr)
-        return 1
+    return run_command(lambda: args.func(args), verbose=args.verbose)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -6,8 +6,10 @@ the offending field and its value, e.g. ``ConfigError: sigma must be > 0, got -0
 
 from __future__ import annotations
 
+import logging
 import math
-from collections.abc import Iterable
+import sys
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -157,3 +159,36 @@ def writable_dir(field: str, path: Any) -> Any:
         raise ConfigError(field, str(p), f"is not a writable folder "
                           f"({exc.strerror or type(exc).__name__})") from exc
     return p
+
+
+def run_command(func: Callable[[], int | None], *, verbose: bool = False) -> int:
+    """Run a command-line entry point and turn what it raises into one line on stderr and an
+    exit status, never a traceback: a :class:`DvmcError` (bad input, a refused run) → 2, a
+    nesting too deep for the parsers → 2, Ctrl-C → 130, an OS error → 1, anything else (a
+    bug) → 1 with the exception's type (``verbose``: the traceback is logged too). Logging is
+    set up first (INFO with ``verbose``, else WARNING)."""
+    log = logging.getLogger("dvmc")
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(func() or 0)
+    except DvmcError as exc:
+        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # pragma: no cover
+        print("dvmc: interrupted", file=sys.stderr)
+        return 130
+    except RecursionError:  # pragma: no cover - a malformed input no check caught
+        print("dvmc: error: input nested too deeply", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if verbose:
+            log.exception("I/O error")
+        print(f"dvmc: error: {short(str(exc), 500)}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - one line, not a traceback (dvmc -v shows it)
+        if verbose:
+            log.exception("internal error")
+        print(f"dvmc: internal error: {type(exc).__name__}: {short(str(exc), 300)} (run "
+              "with dvmc -v for the traceback; please report it)", file=sys.stderr)
+        return 1

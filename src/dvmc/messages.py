@@ -94,6 +94,19 @@ def _int(name: str, value: object, minimum: int = 0) -> int:
     return int(value)
 
 
+def _checked(msg: object, ints: tuple[str, ...] = (), nums: tuple[str, ...] = (),
+             arrays: tuple[tuple[str, tuple[int, ...]], ...] = ()) -> None:
+    """Validate and normalise fields of a frozen message in place: ``ints`` integers >= 0,
+    ``nums`` finite numbers, ``arrays`` finite float arrays of the given shapes (each raising
+    :class:`MessageError` naming the field)."""
+    for n in ints:
+        object.__setattr__(msg, n, _int(n, getattr(msg, n)))
+    for n in nums:
+        object.__setattr__(msg, n, _num(n, getattr(msg, n)))
+    for n, shape in arrays:
+        object.__setattr__(msg, n, _arr(n, getattr(msg, n), shape))
+
+
 def _enum(name: str, value: object, enum: type[StrEnum]) -> StrEnum:
     try:
         return enum(value)
@@ -114,11 +127,8 @@ class RobotState:
     prioritised: bool = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "robot_id", _int("robot_id", self.robot_id))
-        object.__setattr__(self, "t", _num("t", self.t))
-        object.__setattr__(self, "seq", _int("seq", self.seq))
-        object.__setattr__(self, "points", _arr("points", self.points, (N_BODY_POINTS, 3)))
-        object.__setattr__(self, "tool", _arr("tool", self.tool, (3,)))
+        _checked(self, ("robot_id", "seq"), ("t",), (("points", (N_BODY_POINTS, 3)),
+                                                     ("tool", (3,))))
         object.__setattr__(self, "status", _enum("status", self.status, Status))
         object.__setattr__(self, "holding", _int("holding", self.holding, minimum=-1))
         object.__setattr__(self, "prioritised", bool(self.prioritised))
@@ -182,9 +192,7 @@ class NegotiationBid:
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))  # tool, for locality
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "robot_id", _int("robot_id", self.robot_id))
-        object.__setattr__(self, "round_id", _int("round_id", self.round_id))
-        object.__setattr__(self, "t", _num("t", self.t))
+        _checked(self, ("robot_id", "round_id"), ("t",))
         for name in ("stalled", "resting", "handling"):
             v = getattr(self, name)
             if not isinstance(v, bool | np.bool_):
@@ -208,9 +216,7 @@ class PriorityRelease:
     t: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "robot_id", _int("robot_id", self.robot_id))
-        object.__setattr__(self, "round_id", _int("round_id", self.round_id))
-        object.__setattr__(self, "t", _num("t", self.t))
+        _checked(self, ("robot_id", "round_id"), ("t",))
 
 
 @dataclass(frozen=True, slots=True)
@@ -221,11 +227,7 @@ class HandObservation:
     keypoints: np.ndarray        # (21, 3) MediaPipe hand keypoints, world frame [m]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "human_id", _int("human_id", self.human_id))
-        object.__setattr__(self, "t_capture", _num("t_capture", self.t_capture))
-        object.__setattr__(
-            self, "keypoints", _arr("keypoints", self.keypoints, (N_HAND_KEYPOINTS, 3))
-        )
+        _checked(self, ("human_id",), ("t_capture",), (("keypoints", (N_HAND_KEYPOINTS, 3)),))
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,10 +239,7 @@ class JointState:
     dq: np.ndarray               # (6,) [rad/s]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "robot_id", _int("robot_id", self.robot_id))
-        object.__setattr__(self, "t", _num("t", self.t))
-        object.__setattr__(self, "q", _arr("q", self.q, (6,)))
-        object.__setattr__(self, "dq", _arr("dq", self.dq, (6,)))
+        _checked(self, ("robot_id",), ("t",), (("q", (6,)), ("dq", (6,))))
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,9 +250,7 @@ class JointTarget:
     q_d: np.ndarray              # (6,) [rad]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "robot_id", _int("robot_id", self.robot_id))
-        object.__setattr__(self, "t", _num("t", self.t))
-        object.__setattr__(self, "q_d", _arr("q_d", self.q_d, (6,)))
+        _checked(self, ("robot_id",), ("t",), (("q_d", (6,)),))
 
 
 @dataclass(frozen=True, slots=True)
@@ -263,8 +260,7 @@ class ClockTick:
     step: int
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "t", _num("t", self.t))
-        object.__setattr__(self, "step", _int("step", self.step))
+        _checked(self, ("step",), ("t",))
 
 
 @dataclass(frozen=True, slots=True)
@@ -281,10 +277,7 @@ class GripperState:
     closed: bool
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "robot_id", _int("robot_id", self.robot_id))
-        object.__setattr__(self, "t", _num("t", self.t))
-        object.__setattr__(self, "width_m", _num("width_m", self.width_m))
-        object.__setattr__(self, "force_n", _num("force_n", self.force_n))
+        _checked(self, ("robot_id",), ("t", "width_m", "force_n"))
         if not isinstance(self.closed, bool | np.bool_):
             raise MessageError(f"closed must be a bool, got {self.closed!r}")
         object.__setattr__(self, "closed", bool(self.closed))

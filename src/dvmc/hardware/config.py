@@ -42,6 +42,7 @@ from __future__ import annotations
 import ipaddress
 import re
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,17 +118,25 @@ def _check_keys(where: str, d: dict, allowed: tuple[str, ...]) -> None:
             raise ConfigError(f"{where}{k}", d[k], f"is not a known key ({', '.join(allowed)})")
 
 
+def _tables(name: str, value: Any, keys: tuple[str, ...], what: str) -> Iterator[
+        tuple[str, dict]]:
+    """``(where, table)`` for each ``[[name]]`` table (``where`` = ``"name[i]."``, 1-based),
+    each checked to be a table of known keys; ``what`` says what the array must be."""
+    if not isinstance(value, list):
+        raise ConfigError(name, value, what)
+    for i, t in enumerate(value, start=1):
+        if not isinstance(t, dict):
+            raise ConfigError(f"{name}[{i}]", t, "must be a table")
+        _check_keys(f"{name}[{i}].", t, keys)
+        yield f"{name}[{i}].", t
+
+
 def _cameras(cams: Any, base_dir: Path | None) -> tuple[CameraConfig, ...]:
     if cams is None:
         return ()
-    if not isinstance(cams, list):
-        raise ConfigError("camera", cams, "must be [[camera]] tables")
     out: list[CameraConfig] = []
-    for i, c in enumerate(cams, start=1):
-        where = f"camera[{i}]."
-        if not isinstance(c, dict):
-            raise ConfigError(f"camera[{i}]", c, "must be a table")
-        _check_keys(where, c, tuple(CameraConfig.__dataclass_fields__))
+    for where, c in _tables("camera", cams, tuple(CameraConfig.__dataclass_fields__),
+                            "must be [[camera]] tables"):
         h = c.get("human")
         if isinstance(h, bool) or not isinstance(h, int) or h < 1:
             raise ConfigError(f"{where}human", h, "must be a human id >= 1 (its right hand; "
@@ -174,14 +183,12 @@ def hardware_from_dict(d: dict[str, Any], base_dir: Path | None = None) -> Hardw
         raise ConfigError("servo", base, "must be a table")
     ServoConfig.from_mapping(base, "servo")
     arms_d = d.get("arm")
-    if not isinstance(arms_d, list) or not arms_d:
-        raise ConfigError("arm", arms_d, "must be one [[arm]] table per robot (robot, host)")
+    what = "must be one [[arm]] table per robot (robot, host)"
+    if not arms_d:
+        raise ConfigError("arm", arms_d, what)
     arms: list[ArmConfig] = []
-    for i, a in enumerate(arms_d, start=1):
-        where = f"arm[{i}]."
-        if not isinstance(a, dict):
-            raise ConfigError(f"arm[{i}]", a, "must be a table")
-        _check_keys(where, a, ("robot", "host", "servo", "gripper"))
+    for i, (where, a) in enumerate(_tables("arm", arms_d, ("robot", "host", "servo",
+                                                           "gripper"), what), start=1):
         for k in ("robot", "host"):
             if k not in a:
                 raise ConfigError(f"{where}{k}", None, "is required")

@@ -80,6 +80,14 @@ CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_STOPJ, CMD_SET_WATCHDOG, CMD_STOP_SCRIPT = 3
 #: the script's real-time commands when the uploaded script does not list them
 DEFAULT_REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58}
 READY, DONE = 1, 2
+#: dashboard commands whose answer does not depend on the controller's state
+_DASHBOARD_FIXED = {
+    "polyscopeversion": POLYSCOPE, "get serial number": SERIAL, "get robot model": "UR5",
+    "is in remote control": "true", "robotmode": "Robotmode: RUNNING",
+    "play": "Failed to execute: Play",          # no program loaded from a file
+    "close safety popup": "closing safety popup", "close popup": "closing popup",
+    "power on": "Powering on", "brake release": "Brake releasing",
+}
 #: bit offset of each digital-output group in actual_digital_output_bits
 DO_SHIFT = {"standard": 0, "configurable": 8, "tool": 16}
 #: the emulated gripper's closing time: its object-detected input rises this long after closing
@@ -276,17 +284,10 @@ class FakeURController:
     def _dashboard_answer(self, line: str) -> str | None:
         cmd = line.strip()
         low = cmd.lower()
+        fixed = _DASHBOARD_FIXED.get(low)
+        if fixed is not None:
+            return fixed
         with self._lock:
-            if low == "polyscopeversion":
-                return POLYSCOPE
-            if low == "get serial number":
-                return SERIAL
-            if low == "get robot model":
-                return "UR5"
-            if low == "is in remote control":
-                return "true"
-            if low == "robotmode":
-                return "Robotmode: RUNNING"
             if low == "safetystatus" or low == "safetymode":
                 word = "PROTECTIVE_STOP" if self.protective_stopped else "NORMAL"
                 return f"{'Safetystatus' if low == 'safetystatus' else 'Safetymode'}: {word}"
@@ -304,21 +305,11 @@ class FakeURController:
                     self.runtime_state = PAUSED
                     self.servoing = False
                 return "Pausing program"
-            if low == "play":
-                return "Failed to execute: Play"   # no program loaded from a file
             if low == "unlock protective stop":
                 if self.protective_stopped:
                     self.protective_stopped = False
                     self._event("protective stop unlocked from the dashboard")
                 return "Protective stop releasing"
-            if low == "close safety popup":
-                return "closing safety popup"
-            if low == "close popup":
-                return "closing popup"
-            if low == "power on":
-                return "Powering on"
-            if low == "brake release":
-                return "Brake releasing"
             if low == "quit":
                 return None
         return f"could not understand: '{cmd}'"

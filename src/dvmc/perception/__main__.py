@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dvmc.errors import ConfigError, DvmcError
+from dvmc.errors import ConfigError, DvmcError, run_command
 
 log = logging.getLogger("dvmc.perception")
 
@@ -311,13 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
-    try:
-        return int(a.func(a) or 0)
-    except DvmcError as exc:
-        print(f"dvmc: error: {exc}", file=sys.stderr)
-        return 2
+    return run_command(lambda: a.func(a), verbose=a.verbose)
 
 
 if __name__ == "__main__":
