@@ -46,7 +46,9 @@ paused in the middle of the table):
 * **Giving up.** The supervisor tracks the distance ``d`` from the tool to the current
   waypoint. Progress is a new waypoint, or ``d`` shrinking ``progress_m`` below its best since
   the waypoint began. With no progress for ``give_up_s`` (with or without priority, yielding
-  included; ``give_up_frozen_s`` when a frozen robot is within ``frozen_guard_m`` of the tool)
+  included; ``give_up_frozen_s`` when a frozen robot is within ``frozen_guard_m`` of the tool,
+  counted from the end of the last yield: waiting for a living robot's priority period is not
+  being blocked by the frozen one)
   the robot gives the target up (without negotiation — the paper's baseline, where a stall
   between living robots is meant to stay a deadlock — only the frozen-robot case applies):
   before the grasp, the *block* is marked unreachable
@@ -257,6 +259,7 @@ class RobotAgent:
         self._prog_step = -1           # progress toward the current waypoint (give-up rule)
         self._prog_best = math.inf
         self._prog_t = 0.0
+        self._prog_wait_t = -math.inf  # last time this robot yielded (the frozen give-up waits)
         self._putting_back = 0         # 1: the held block goes back where it was picked; 2: parked
         self._park_why = ""
         self._carried: int | None = None   # block in the gripper while a new cell is settled
@@ -527,12 +530,14 @@ class RobotAgent:
         seq = self.sequence
         assert seq is not None
         d = math.dist(tool.tolist(), seq.target.tolist())
+        if not self._mode[0]:
+            self._prog_wait_t = t  # yielding to a living robot: not blocked by a frozen one
         if seq.step != self._prog_step:
             self._prog_step, self._prog_best, self._prog_t = seq.step, d, t
         elif d < self._prog_best - self.config.progress_m:
             self._prog_best, self._prog_t = d, t
-        elif t - self._prog_t > self.config.give_up_frozen_s and self.frozen_neighbours(
-                t, tool, self.config.frozen_guard_m):
+        elif t - max(self._prog_t, self._prog_wait_t) > self.config.give_up_frozen_s and \
+                self.frozen_neighbours(t, tool, self.config.frozen_guard_m):
             self._give_up(t, tool)
         elif t - self._prog_t > self.config.give_up_s and self.negotiator is not None:
             self._give_up(t, tool)
