@@ -1,5 +1,6 @@
 """``dvmc campaign`` and the Dask engine: trials on a small local cluster, rows written, a re-run
-skips them, failures listed with the command that reproduces them (issue 11 §3, §5)."""
+skips them, failures listed with the command that reproduces them (issue 11 §3, §5); freeze
+faults drawn per trial (``--faults freeze``, issue 17)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import csv
 import json
 import math
 import shlex
+import tomllib
 
 import pytest
 
@@ -16,11 +18,15 @@ from dvmc.experiments.campaign import (
     CampaignOptions,
     campaign_trial,
     draw_trial,
+    freeze_window,
     parse_range,
     parse_scenarios,
     scenario_toml,
+    summary_markdown,
 )
 from dvmc.experiments.engine import Engine, run_trials
+from dvmc.sim import scenario_from_dict
+from dvmc.sim.scenario import FreezeSpec
 
 
 def _rows(out):
@@ -158,3 +164,74 @@ def test_ranges_and_scenarios_parsed():
     assert parse_scenarios("B,A,B") == ("B", "A")
     with pytest.raises(ConfigError, match="--scenarios"):
         parse_scenarios("A,C")
+
+
+def test_freeze_faults_draw_a_robot_and_a_time_per_trial():
+    """``--faults freeze``: one robot uniform over the team, a time uniform in
+    ``[1, min(max_time / 2, 150 s / robots)]``, from the trial's own fault generator (the rest
+    of the trial is the same draw as without faults); the scenario file carries it."""
+    assert freeze_window(1, 600.0) == (1.0, 150.0)
+    assert freeze_window(3, 600.0) == (1.0, 50.0)
+    assert freeze_window(2, 40.0) == (1.0, 20.0)
+    assert freeze_window(2, 1.0) == (0.5, 0.5)
+    opts = CampaignOptions(out=None, trials=400, seed=3, faults=("freeze",))
+    plain = CampaignOptions(out=None, trials=400, seed=3)
+    draws = [draw_trial(opts, i) for i in range(400)]
+    for i, d in enumerate(draws):
+        p = draw_trial(plain, i)
+        assert {k: d[k] for k in p} == p
+        lo, hi = freeze_window(d["robots"], 600.0)
+        assert 1 <= d["freeze_robot"] <= d["robots"]
+        assert lo <= d["freeze_at_s"] <= hi
+    for n in (1, 2, 3, 4):
+        sel = [d for d in draws if d["robots"] == n]
+        assert {d["freeze_robot"] for d in sel} == set(range(1, n + 1))
+        t = [d["freeze_at_s"] for d in sel]
+        hi = freeze_window(n, 600.0)[1]
+        assert min(t) < 1.0 + 0.2 * (hi - 1.0) and max(t) > 1.0 + 0.8 * (hi - 1.0)
+    d = draws[0]
+    sc = scenario_from_dict(tomllib.loads(scenario_toml(d, 600.0)))
+    assert sc.freezes == (FreezeSpec(d["freeze_robot"], d["freeze_at_s"]),)
+
+
+def test_freeze_campaign_rows_and_summary(tmp_path):
+    """Two freeze trials of 8 s (two robots, scenario B; window [1, 4] s): each row says which
+    robot froze when (the ``frozen`` column of the run's summary agrees with the draw); the
+    summary has the frozen-robot line."""
+    out = tmp_path / "c"
+    argv = ["campaign", "--trials", "2", "--seed", "1", "--robots", "2", "--humans", "0",
+            "--scenarios", "B", "--max-time", "8", "--faults", "freeze", "--jobs", "1",
+            "--no-progress", "--out", str(out)]
+    assert main(argv) == 0
+    rows = _rows(out)
+    assert sorted(rows) == ["t0000", "t0001"]
+    for r in rows.values():
+        robot, at = int(r["freeze_robot"]), float(r["freeze_at_s"])
+        assert 1 <= robot <= 2 and 1.0 <= at <= 4.0
+        assert json.loads(r["frozen"]) == {f"robot/{robot}": pytest.approx(at, abs=0.01)}
+        assert "[[freeze]]" in (out / "scenarios" / f"{r['trial']}.toml").read_text()
+    md = (out / "summary.md").read_text()
+    placed = sum(int(r["blocks_placed"]) for r in rows.values())
+    assert f"With a frozen robot: 2 trials ran, 0 placed every block a living robot could " \
+           f"reach, 2 deadlocked; {placed} of 32 blocks placed;" in md
+    assert "--faults freeze" in md
+
+
+def test_freeze_summary_counts_blocks_left_by_reason():
+    base = {"cell": "3R-0H-A", "robots": 3, "blocks_total": 16, "collisions": 0,
+            "command": "dvmc run x.toml", "freeze_robot": 2, "freeze_at_s": 10.0}
+    rows = [
+        base | {"trial": "t0000", "outcome": "completed", "blocks_placed": 13, "unreachable": {
+            "blocks": {"1": "stranded: held by frozen robot/2",
+                       "2": "given up by robot/1 (blocked by frozen robot(s) robot/2)",
+                       "3": "no cell left for it"}, "cells": {}}},
+        base | {"trial": "t0001", "outcome": "completed", "blocks_placed": 16,
+                "unreachable": {}},
+        base | {"trial": "t0002", "outcome": "refused", "error": "x"},
+    ]
+    md = summary_markdown(rows, "dvmc campaign")
+    assert ("With a frozen robot: 2 trials ran, 2 placed every block a living robot could "
+            "reach, 0 deadlocked; 29 of 32 blocks placed; blocks left: 1 stranded in the frozen "
+            "gripper, 1 given up, 1 no cell left for them.") in md
+    assert "With a frozen robot" not in summary_markdown(rows[:0] + [
+        {k: v for k, v in rows[1].items() if k != "freeze_robot"}], "dvmc campaign")

@@ -12,8 +12,11 @@ so trial ``i`` is the same whatever ``N`` is (a longer campaign extends a shorte
   the paper's 10 Hz;
 * message latency: uniform in ``[0.001, 0.015]`` s (every in-process message; below the
   negotiation's 0.02 s bid-settle window, which the protocol needs);
-* with ``--faults freeze`` (generator ``default_rng([S, i, 4243])``): one robot frozen at a time
-  uniform in ``[2, max(2, 0.5 * max_time)]`` s (scenario ``[[freeze]]``).
+* with ``--faults freeze`` (generator ``default_rng([S, i, 4243])``): one robot, uniform over the
+  team, frozen at a time uniform in ``[1, W]`` s with ``W = min(0.5 * max_time, 150 s / robots)``
+  — 150 s / robots is about three quarters of the team's task time (three robots in scenario A
+  place the 16 blocks in about 60 s), so the freeze falls while there is work left — written as
+  the scenario's ``[[freeze]]`` (``robot``, ``at_s``): its arm holds, its agent stops.
 
 The message latency is the scenario's ``run.message_latency_s``; perception the
 ``[perception]`` table.
@@ -22,10 +25,12 @@ Every drawn parameter is written into the trial's scenario file ``DIR/scenarios/
 the worker runs exactly that text, and ``dvmc run DIR/scenarios/<trial>.toml --out
 DIR/runs/<trial>`` reproduces the trial bit for bit (the ``command`` column).
 
-Outcome of a trial: ``completed`` (every block placed), ``deadlocked`` (the run ended without:
-its ``deadlock_reason``), ``refused`` (the scenario was refused before it ran: the team does not
-fit, with the error naming the field) or ``error`` (anything else raised: its message; the
-campaign goes on). Contacts are counted separately (``collisions`` and ``contacts_<kind>``).
+Outcome of a trial: ``completed`` (every block placed — with a frozen robot: every block some
+living robot can reach, the rest listed in the ``unreachable`` column with the reason),
+``deadlocked`` (the run ended without: its ``deadlock_reason``), ``refused`` (the scenario was
+refused before it ran: the team does not fit, with the error naming the field) or ``error``
+(anything else raised: its message; the campaign goes on). Contacts are counted separately
+(``collisions`` and ``contacts_<kind>``).
 
 Outputs, rewritten after every finished trial (an interrupted campaign keeps what it ran):
 
@@ -33,7 +38,9 @@ Outputs, rewritten after every finished trial (an interrupted campaign keeps wha
   time, command; re-running the same command skips the trials already there;
 * ``DIR/summary.md`` — a table per cell (``<robots>R-<humans>H-<scenario>``): completed,
   deadlocked with reasons, refused, errors, contacts by kind, smallest distances (tool and whole
-  body, robot-robot and robot-human), completion time; then every failure with its command;
+  body, robot-robot and robot-human), completion time; with ``--faults freeze`` a line on the
+  trials with a frozen robot (blocks placed, blocks left by reason); then every failure with its
+  command;
 * ``DIR/campaign.json`` — the options; a re-run into ``DIR`` with other draw options is refused.
 """
 
@@ -64,6 +71,10 @@ MAX_TRIALS = 1_000_000
 DRAW_SALT = 4242
 FAULT_SALT = 4243
 FAULTS = ("freeze",)
+#: ``--faults freeze``: the freeze time is uniform in [FREEZE_FROM_S, min(0.5 max_time,
+#: FREEZE_WORK_S / robots)] (module doc)
+FREEZE_FROM_S = 1.0
+FREEZE_WORK_S = 150.0
 #: ranges of the drawn numbers (module doc)
 PERCEPTION_LATENCY_S = (0.0, 0.15)
 PERCEPTION_NOISE_M = (0.0, 0.01)
@@ -139,12 +150,6 @@ class CampaignOptions:
         for f in self.faults:
             if f not in FAULTS:
                 raise ConfigError("--faults", f, f"must be one of {', '.join(FAULTS)}")
-        if "freeze" in self.faults:
-            from dvmc.sim import scenario
-
-            if "freeze" not in scenario._TOP_KEYS:
-                raise ConfigError("--faults", "freeze", "needs the scenario option [[freeze]] "
-                                  "(issue 17), which this version does not have")
         if self.scenarios == ("checkerboard",) and max(self.humans) == 0:
             raise ConfigError("--scenarios", "checkerboard",
                               "needs humans (--humans 0 leaves no team to draw)")
@@ -180,8 +185,15 @@ def draw_trial(opts: CampaignOptions, i: int) -> dict[str, Any]:
     if "freeze" in opts.faults:
         frng = np.random.default_rng([opts.seed, i, FAULT_SALT])
         row["freeze_robot"] = int(frng.integers(1, n_r + 1))
-        row["freeze_at_s"] = round(float(frng.uniform(2.0, max(2.0, 0.5 * opts.max_time_s))), 2)
+        row["freeze_at_s"] = round(float(frng.uniform(*freeze_window(n_r, opts.max_time_s))), 2)
     return row
+
+
+def freeze_window(robots: int, max_time_s: float) -> tuple[float, float]:
+    """``[1, min(0.5 max_time, 150 s / robots)]`` s: where ``--faults freeze`` draws the time
+    (module doc); a cap below 2 s gives the single time ``0.5 max_time``."""
+    hi = min(0.5 * max_time_s, FREEZE_WORK_S / robots)
+    return min(FREEZE_FROM_S, hi), hi
 
 
 def trial_id(i: int) -> str:
@@ -326,6 +338,35 @@ def is_failure(r: dict[str, Any]) -> bool:
     return r.get("outcome") != "completed" or _n(r, "collisions") > 0
 
 
+#: the kinds of reasons of ``unreachable`` blocks (dvmc.sim.leftovers), by their first words
+_LEFT_KINDS = (("stranded", "stranded in the frozen gripper"),
+               ("only in the share", "only in the frozen robot's share"),
+               ("given up", "given up"), ("no cell left", "no cell left for them"),
+               ("held by", "held by a living robot"), ("parked", "parked"))
+
+
+def _freeze_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The summary of the trials with a frozen robot (``--faults freeze``), or nothing."""
+    sel = [r for r in rows if r.get("freeze_robot") is not None
+           and r.get("outcome") in ("completed", "deadlocked")]
+    if not sel:
+        return []
+    left: Counter[str] = Counter()
+    for r in sel:
+        un = r.get("unreachable")
+        for reason in (un.get("blocks", {}) if isinstance(un, dict) else {}).values():
+            kind = next((text for key, text in _LEFT_KINDS if str(reason).startswith(key)),
+                        "other")
+            left[kind] += 1
+    o = Counter(str(r.get("outcome")) for r in sel)
+    placed = sum(_n(r, "blocks_placed") for r in sel)
+    total = sum(_n(r, "blocks_total") for r in sel)
+    text = ", ".join(f"{v} {k}" for k, v in left.most_common()) or "none"
+    return ["", f"With a frozen robot: {len(sel)} trials ran, {o['completed']} placed every "
+            f"block a living robot could reach, {o['deadlocked']} deadlocked; {placed} of "
+            f"{total} blocks placed; blocks left: {text}."]
+
+
 def summary_markdown(rows: Sequence[dict[str, Any]], command: str,
                      planned: int | None = None) -> str:
     """``summary.md``: the totals, a table per cell and the failures with their commands
@@ -370,6 +411,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], command: str,
         done = [r.get("completion_time_s") for r in sel if r.get("outcome") == "completed"]
         lines.append(f"| {cell} | {len(sel)} | {o['completed']} | {dead} | {o['refused']} | "
                      f"{o['error']} | {ct} | {rr} | {rh} | {_fmt_time(done)} |")
+    lines += _freeze_lines(rows)
     fails = [r for r in rows if is_failure(r)]
     lines += ["", f"## Failures ({len(fails)})", ""]
     if not fails:
@@ -483,5 +525,5 @@ def run_campaign(opts: CampaignOptions) -> list[dict[str, Any]]:
     return [rows[k] for k in sorted(rows)]
 
 
-__all__ = ["CampaignOptions", "campaign_trial", "draw_trial", "parse_range", "parse_scenarios",
-           "run_campaign", "scenario_toml", "summary_markdown"]
+__all__ = ["CampaignOptions", "campaign_trial", "draw_trial", "freeze_window", "parse_range",
+           "parse_scenarios", "run_campaign", "scenario_toml", "summary_markdown"]
