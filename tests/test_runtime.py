@@ -195,7 +195,7 @@ def test_kill_agent_mid_task(tmp_path):
     assert rt["agents"]["robot/2"]["exit_reason"] == "stop"
     # the survivor's share done, the dead robot's share left with the reason (issue 17)
     assert not s["deadlocked"], s["deadlock_reason"]
-    assert "robot/1" in s["frozen"]
+    assert set(s["frozen"]) == {"robot/1"}   # the survivor, however slow, is not dead
     left = set(range(16)) - {int(b) for b in s["placements"]}
     assert left and {int(b) for b in s["unreachable"]["blocks"]} == left
     assert all("frozen" in r and "robot/1" in r for r in s["unreachable"]["blocks"].values())
@@ -226,7 +226,7 @@ def test_kill_agent_in_shared_workspace_survivor_finishes(tmp_path):
     _check_processes_exited(s, killed=("robot/2",))
     assert not s["deadlocked"], s["deadlock_reason"]
     assert s["collisions"] == 0 and s["double_takes"] == 0
-    assert "robot/2" in s["frozen"]
+    assert set(s["frozen"]) == {"robot/2"}   # the survivor, however slow, is not dead
     events = _events(out)
     placed_after = [ev["block"] for t, src, kind, ev in events
                     if src == "robot/1" and kind == "placed" and t > 10.0]

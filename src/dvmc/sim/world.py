@@ -20,8 +20,11 @@ arm holds its last joint target. The others see a silent robot, exactly as when 
 killed in the multi-process runtime.
 
 End of a run: all blocks placed (then 1 s more); or *no reachable work left* — blocks are left,
-some robot has been frozen or silent for ``DEAD_AFTER_S`` (2 s, the agents' lease), and every
-living robot has been resting (nothing it may take)
+some robot has been frozen or silent for ``DEAD_AFTER_S`` (2 s, the agents' lease; a remote
+agent's silence must also have lasted ``DEAD_AFTER_WALL_S``, 5 s, of wall-clock time: in lockstep
+an agent descheduled on a loaded machine is left behind by the world for seconds of simulated
+time in a fraction of a second, and is not dead; and with agents in other processes at least
+one must be heard resting), and every living robot has been resting (nothing it may take)
 for ``run.idle_end_s`` — then the
 run ends at once and :func:`dvmc.sim.leftovers.settle` lists what was left and why
 (``unreachable``) and decides ``deadlocked`` (false when every leftover is explained by a frozen
@@ -81,6 +84,8 @@ log = logging.getLogger(__name__)
 TOOL = TOOL_POINT  # the tool centre point's body-point index
 #: a robot silent (or frozen) this long counts as dead for the end of a run: the agents' lease
 DEAD_AFTER_S = 2.0
+#: ... and, for an agent in another process, this long in wall-clock time (module doc)
+DEAD_AFTER_WALL_S = 5.0
 GRASP_TOLERANCE_M = 0.025
 
 
@@ -338,6 +343,7 @@ class World:
         self._freeze_report = {f.robot: f.report for f in scenario.freezes}
         self.frozen: dict[str, float] = {}
         self._silent_since: dict[int, float] = {}
+        self._silent_wall: dict[int, float] = {}   # remote agents: wall clock when fell silent
         self._task_humans = [h.id for h in scenario.humans if h.kind == "task"]
 
         for s in scenario.robots:
@@ -510,17 +516,25 @@ class World:
             key = f"robot/{rid}"
             if st != "dead":
                 self._silent_since.pop(rid, None)
+                self._silent_wall.pop(rid, None)
                 self.frozen.pop(key, None)   # (back again: a restart)
                 continue
             at = getattr(self.drivers[rid], "frozen_at", None)
             since = self._silent_since.setdefault(rid, self.t if at is None else at)
-            if self.t - since >= DEAD_AFTER_S - 1e-9:
+            dead = self.t - since >= DEAD_AFTER_S - 1e-9
+            if at is None:  # a remote agent (a frozen in-process one is dead for sure)
+                wall = self._silent_wall.setdefault(rid, time.monotonic())
+                dead = dead and time.monotonic() - wall >= DEAD_AFTER_WALL_S
+            if dead:
                 self.frozen.setdefault(key, since)
             else:
                 states[rid] = "working"  # a short silence (a slow process) is not death
         if "working" in states.values() or self._freeze_at or "dead" not in states.values():
             return False  # (nobody dead: resting robots with blocks left are a deadlock, or
             #              robots without a task -- the run goes on to its timeout or cap)
+        if "resting" not in states.values() and all(
+                getattr(d, "remote", False) for d in self.drivers.values()):
+            return False  # every remote agent silent: a stalled machine, not proof of death
         return all(bool(getattr(self.humans[h], "finished", True)) for h in self._task_humans)
 
     def step(self) -> None:
