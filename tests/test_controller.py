@@ -22,7 +22,15 @@ from dvmc.components import (
 )
 from dvmc.controller import ControllerParams, Observation, VMController
 from dvmc.errors import ConfigError
-from dvmc.robot import N_POINTS, NQ, Q_HOME, TOOL_INDEX, PositionServoArm, UR5Model
+from dvmc.robot import (
+    N_POINTS,
+    NQ,
+    Q_HOME,
+    TOOL_INDEX,
+    PositionServoArm,
+    UR5Model,
+    VirtualRobotParams,
+)
 
 NAN = math.nan
 DT = 0.002
@@ -350,8 +358,9 @@ def _mechanism_energy(ctrl: VMController, target: np.ndarray) -> float:
     vr = ctrl.virtual
     p = ctrl.params
     kin = vr.kinematics()
-    lo = vr.model.q_lower + p.virtual.limit_margin
-    hi = vr.model.q_upper - p.virtual.limit_margin
+    q_min, q_max = p.virtual.joint_range(vr.model)
+    lo = q_min + p.virtual.limit_margin
+    hi = q_max - p.virtual.limit_margin
     over = np.maximum(vr.q - hi, 0.0) + np.minimum(vr.q - lo, 0.0)
     z_eff = p.table_z + ctrl.table_lift
     return (
@@ -376,8 +385,11 @@ def test_passive_controller_never_gains_energy(ur5: UR5Model, spring: TanhSpring
     gain energy beyond round-off (~1e-15 E(0)): we allow 1e-9 E(0) per step.
     """
     rng = np.random.default_rng(seed)
+    # the URDF's elbow range: a random target 0.2 m away may need a straighter elbow than the
+    # workcell's elbow-up range allows (the goal is then not reached and E stays up)
     ctrl = VMController(ur5, Q_HOME + rng.uniform(-0.4, 0.4, size=NQ),
-                        ControllerParams(goal_spring=spring))
+                        ControllerParams(goal_spring=spring,
+                                         virtual=VirtualRobotParams(elbow_range=None)))
     ctrl.virtual.v = rng.normal(scale=0.5, size=NQ)
     target = ctrl.virtual.kinematics().tool + rng.uniform(-0.2, 0.2, size=3)
     ctrl.set_target(target, 0.0)

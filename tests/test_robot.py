@@ -331,7 +331,7 @@ def test_intrinsic_torque_damping_limits_and_twin(ur5: UR5Model) -> None:
                                -np.array(params.joint_damping) * v)
     # dead zone: no torque inside [q_min + margin, q_max - margin], a spring outside
     q = Q_HOME.copy()
-    q[2] = ur5.q_upper[2] - 0.05  # 0.05 rad into the margin of the elbow
+    q[2] = params.elbow_range[1] - 0.05  # 0.05 rad into the margin of the elbow (its range)
     q[0] = -params.pan_range + 0.02  # 0.08 rad into the margin of the base (its workcell range)
     vr.reset(q)
     tau = vr.total_torque(vr.kinematics(), zero)
@@ -347,6 +347,45 @@ def test_intrinsic_torque_damping_limits_and_twin(ur5: UR5Model) -> None:
     assert vr.total_torque(vr.kinematics(), zero)[0] == pytest.approx(-200.0 * 0.1)
     free = VirtualUR5(ur5, q, replace(params, pan_range=None))
     assert free.total_torque(free.kinematics(), zero)[0] == pytest.approx(0.0, abs=1e-9)
+    # the elbow range narrows the URDF's ±π to the elbow-up branch
+    assert (lo[2], hi[2]) == params.elbow_range == (0.5, 3.0) and ur5.q_lower[2] < -3.0
+    q[0], q[2] = 0.0, 0.55          # 0.05 rad into the lower margin of the elbow
+    vr.reset(q)
+    assert vr.total_torque(vr.kinematics(), zero)[2] == pytest.approx(200.0 * 0.05)
+    free = VirtualUR5(ur5, q, replace(params, elbow_range=None))
+    assert free.total_torque(free.kinematics(), zero)[2] == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("bad", [(0.5,), (1.0, 0.5), (-4.0, 1.0), (0.5, 0.6), "ab", None])
+def test_elbow_range_is_validated(bad) -> None:
+    if bad is None:   # None is allowed: the URDF's range
+        assert VirtualRobotParams(elbow_range=None).elbow_range is None
+        return
+    with pytest.raises(ConfigError) as err:
+        VirtualRobotParams(elbow_range=bad)
+    assert err.value.field == "elbow_range"
+
+
+def test_hard_stop_holds_the_elbow_up_against_a_push(ur5: UR5Model) -> None:
+    """A steady push on the tool that straightens the arm (up and back over the base, as the
+    springs of several hands do to a yielding arm) stretches a spring-only elbow to the
+    straight-arm singularity q_3 = 0, the gate to the elbow-down branch; with the hard stops the
+    elbow ends on its stop (0.5 rad), at rest there, and never below it."""
+    push = np.zeros((N_POINTS, 3))
+    push[TOOL_INDEX] = (-150.0, 0.0, 150.0)   # the robot faces +x: back and up
+    ends = {}
+    for stops in (True, False):
+        vr = VirtualUR5(ur5, Q_HOME, VirtualRobotParams(hard_stops=stops))
+        low = math.inf
+        for _ in range(1500):                 # 3 s
+            vr.integrate(vr.total_torque(vr.kinematics(), push), 0.002)
+            low = min(low, vr.q[2])
+        ends[stops] = (low, vr.q[2], vr.v[2])
+    low, q3, v3 = ends[True]
+    assert low >= 0.5 - 1e-12 and q3 == pytest.approx(0.5) and v3 >= 0.0
+    # without stops the dead-zone spring alone (200 N m/rad from 0.6 rad) is overpowered: the
+    # arm is stretched to the singularity, from which any sideways push flips the elbow
+    assert ends[False][0] < 0.1
 
 
 def _passive_energy(vr: VirtualUR5, spring: TanhSpring, target: np.ndarray) -> float:

@@ -397,7 +397,7 @@ class VMController:
 
         Per substep ``h``: Pinocchio's ``computeJointJacobians`` (placements and WORLD Jacobian),
         the compiled mechanism (:mod:`dvmc.kernels`: forces, ``τ``), Pinocchio's ABA for ``q̈``,
-        then semi-implicit Euler ``q̇ += h q̈; q += h q̇``.
+        then semi-implicit Euler ``q̇ += h q̈; q += h q̇`` with the virtual robot's hard stops.
         """
         vr = self.virtual
         model, data = self._pin_model, vr.data
@@ -419,7 +419,7 @@ class VMController:
                 first = res
             a = pin.aba(model, data, q, v, tau)
             q_new, v_new = np.empty(NQ), np.empty(NQ)
-            if not integrate_kernel(q, v, a, h, q_new, v_new):
+            if not integrate_kernel(q, v, a, h, vr.stop_lo, vr.stop_hi, q_new, v_new):
                 raise DvmcError(f"the virtual robot diverged at t={t:.3f} s (q={q.tolist()}, "
                                 f"q̇={v.tolist()}, q̈={a.tolist()}); its state is kept")
             vr.q, vr.v = q_new, v_new

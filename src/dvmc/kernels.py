@@ -486,15 +486,25 @@ def servo_kernel(q, q_d, gain, v_max, q_lo, q_hi, dt, q_new, dq):
         q_new[k] = qn
 
 
-@njit(types.boolean(_R1, _R1, _R1, _F, _W1, _W1), cache=True)
-def integrate_kernel(q, v, a, h, q_new, v_new):
-    """Semi-implicit Euler: ``q̇' = q̇ + h q̈``, ``q' = q + h q̇'`` (into ``q_new``, ``v_new``).
-    Returns whether the new state is finite."""
+@njit(types.boolean(_R1, _R1, _R1, _F, _R1, _R1, _W1, _W1), cache=True)
+def integrate_kernel(q, v, a, h, q_lo, q_hi, q_new, v_new):
+    """Semi-implicit Euler: ``q̇' = q̇ + h q̈``, ``q' = q + h q̇'`` (into ``q_new``, ``v_new``),
+    with hard stops at ``[q_lo, q_hi]``: a joint that would pass a stop ends on it (or where it
+    was, if it already lay beyond) with its velocity into the stop set to 0 (an inelastic stop;
+    it never jumps inward). Returns whether the new state is finite."""
     finite = True
     for k in range(q.shape[0]):
-        v_new[k] = v[k] + h * a[k]
-        q_new[k] = q[k] + h * v_new[k]
-        finite = finite and math.isfinite(q_new[k]) and math.isfinite(v_new[k])
+        vk = v[k] + h * a[k]
+        qk = q[k] + h * vk
+        if qk > q_hi[k] and vk > 0.0:
+            qk = max(q_hi[k], q[k])
+            vk = 0.0
+        elif qk < q_lo[k] and vk < 0.0:
+            qk = min(q_lo[k], q[k])
+            vk = 0.0
+        v_new[k] = vk
+        q_new[k] = qk
+        finite = finite and math.isfinite(qk) and math.isfinite(vk)
     return finite
 
 

@@ -44,7 +44,7 @@ import numpy as np
 import pinocchio as pin
 
 from dvmc.errors import ConfigError, DvmcError, as_points, as_vector, check_finite, check_positive
-from dvmc.kernels import N_POINTS, TOOL_INDEX, points_kernel, servo_kernel
+from dvmc.kernels import N_POINTS, TOOL_INDEX, integrate_kernel, points_kernel, servo_kernel
 
 NQ = 6
 _URDF_REL = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
@@ -68,6 +68,10 @@ DEFAULT_BODY_POINTS: tuple[tuple[int, tuple[float, float, float]], ...] = (
 PAN_RANGE_RAD = 1.4
 """Default shoulder pan range of the virtual robot, ±1.4 rad about facing the grid (the URDF
 allows ±2π); see :class:`VirtualRobotParams`."""
+ELBOW_RANGE_RAD = (0.5, 3.0)
+"""Default elbow range of the virtual robot, elbow up (the URDF allows ±π); every block, cell and
+approach point of the workcell is reached with the elbow in [1.3, 2.6] rad; see
+:class:`VirtualRobotParams`."""
 
 #: A comfortable elbow-up configuration with the tool pointing down in front of the robot.
 Q_HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
@@ -306,6 +310,17 @@ class VirtualRobotParams:
     cell lies within ±35° of facing the grid; without the range, hands reaching in from a table
     corner could push an arm round past its side until it wrapped behind its own base, where the
     goal spring turns it further (a trap of four-robot, two-human runs).
+    ``elbow_range`` [rad] ``(low, high)``: the elbow joint is held within it (None: the URDF's
+    ±π). The default keeps the elbow up and bent (``q_3 ≥ 0.5 rad``): several hands pushing a
+    yielding arm up and back could stretch it through the straight-arm singularity ``q_3 = 0``
+    into the elbow-down branch, where the goal spring then pulls the arm flat onto the table
+    barrier, a posture from which no force of the mechanism leads back (a trap of three-robot,
+    four-human runs).
+
+    ``hard_stops``: besides the dead-zone springs, the virtual joints stop inelastically at
+    ``joint_range`` (:func:`dvmc.kernels.integrate_kernel`): a spring of ``limit_stiffness``
+    can be overpowered by the avoidance springs of several hands (hundreds of newtons on a
+    0.8 m lever), a stop cannot.
     """
 
     joint_damping: tuple[float, ...] = (4.0, 4.0, 3.0, 1.0, 1.0, 0.5)
@@ -316,6 +331,8 @@ class VirtualRobotParams:
     twin_stiffness: float = 0.0
     substeps: int = 1
     pan_range: float | None = PAN_RANGE_RAD
+    elbow_range: tuple[float, float] | None = ELBOW_RANGE_RAD
+    hard_stops: bool = True
 
     def __post_init__(self) -> None:
         jd = as_vector("joint_damping", self.joint_damping, NQ)
@@ -329,13 +346,28 @@ class VirtualRobotParams:
             raise ConfigError("substeps", self.substeps, "must be an integer >= 1")
         if self.pan_range is not None:
             check_positive("pan_range", self.pan_range)
+        if self.elbow_range is not None:
+            er = self.elbow_range
+            try:
+                lo, hi = (float(x) for x in er)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError("elbow_range", er, "must be a pair (low, high) [rad]") from exc
+            if not (-math.pi <= lo < hi <= math.pi) or hi - lo <= 2 * self.limit_margin:
+                raise ConfigError("elbow_range", er, "must satisfy -pi <= low < high <= pi, "
+                                  "wider than twice limit_margin")
+            object.__setattr__(self, "elbow_range", (lo, hi))
+        if not isinstance(self.hard_stops, bool):
+            raise ConfigError("hard_stops", self.hard_stops, "must be true or false")
 
     def joint_range(self, model: UR5Model) -> tuple[np.ndarray, np.ndarray]:
         """``(q_min, q_max)`` of the virtual robot: the model's limits, the pan narrowed to
-        ``±pan_range``; the dead zone starts ``limit_margin`` inside them."""
+        ``±pan_range`` and the elbow to ``elbow_range``; the dead zone starts ``limit_margin``
+        inside them (and, with ``hard_stops``, the joints stop at them)."""
         lo, hi = model.q_lower.copy(), model.q_upper.copy()
         if self.pan_range is not None:
             lo[0], hi[0] = max(lo[0], -self.pan_range), min(hi[0], self.pan_range)
+        if self.elbow_range is not None:
+            lo[2], hi[2] = max(lo[2], self.elbow_range[0]), min(hi[2], self.elbow_range[1])
         return lo, hi
 
 
@@ -348,7 +380,8 @@ class VirtualUR5:
     with ``m_att = k_att (a × (-ẑ)) - c_att ω_tool`` for tool axis ``a``,
     ``τ_lim = -k_lim · deadzone(q)`` outside ``[q_min + margin, q_max - margin]``, and
     ``τ_twin = -k_twin (q - q_measured)``. Integrated with semi-implicit Euler
-    (``q̇ += h q̈; q += h q̇``), ``q̈`` from Pinocchio's ABA.
+    (``q̇ += h q̈; q += h q̇``), ``q̈`` from Pinocchio's ABA; with ``params.hard_stops`` a joint
+    reaching ``joint_range`` stops there (position clamped, velocity into the stop zeroed).
     """
 
     model: UR5Model
@@ -365,6 +398,12 @@ class VirtualUR5:
         lo, hi = self.params.joint_range(self.model)
         self._lo = lo + self.params.limit_margin
         self._hi = hi - self.params.limit_margin
+        if self.params.hard_stops:
+            self.stop_lo, self.stop_hi = lo, hi
+        else:
+            self.stop_lo, self.stop_hi = np.full(NQ, -np.inf), np.full(NQ, np.inf)
+        self.stop_lo.setflags(write=False)
+        self.stop_hi.setflags(write=False)
 
     def kinematics(self) -> Kinematics:
         return self.model.kinematics(self.data, self.q)
@@ -405,10 +444,12 @@ class VirtualUR5:
         return self.model.generalized_force(kin, forces, m) + tau_j
 
     def integrate(self, tau: np.ndarray, h: float) -> None:
-        """Advance ``(q, q̇)`` by ``h`` under total joint torque ``tau`` (semi-implicit Euler)."""
+        """Advance ``(q, q̇)`` by ``h`` under total joint torque ``tau`` (semi-implicit Euler,
+        with the hard stops of :func:`dvmc.kernels.integrate_kernel`)."""
         a = pin.aba(self.model.model, self.data, self.q, self.v, tau)
-        self.v = self.v + h * a
-        self.q = self.q + h * self.v
+        q_new, v_new = np.empty(NQ), np.empty(NQ)
+        integrate_kernel(self.q, self.v, a, h, self.stop_lo, self.stop_hi, q_new, v_new)
+        self.q, self.v = q_new, v_new
 
     def kinetic_energy(self) -> float:
         M = self.model.mass_matrix(self.data, self.q)
