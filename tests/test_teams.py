@@ -158,6 +158,9 @@ def test_hand_waits_for_an_arm_in_its_way_and_goes_around() -> None:
 @pytest.mark.parametrize(("robots", "humans", "scen", "seed"), [
     (3, 1, "A", 11), (3, 1, "B", 12), (4, 2, "A", 13), (4, 2, "B", 14), (3, 1, "A", 15),
     (4, 2, "B", 16),
+    # crowded teams that deadlocked before the elbow-up range and hard stops of the virtual
+    # robot (an arm pushed through the straight-arm singularity, trapped elbow-down)
+    (3, 4, "A", 301), (4, 4, "A", 301),
 ])
 def test_bigger_mixed_teams_complete_without_contact(robots, humans, scen, seed) -> None:
     sc = scenario_from_dict({"robots": robots, "humans": humans, "scenario": scen,
