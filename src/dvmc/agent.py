@@ -164,6 +164,8 @@ class RobotAgent:
         self.agent_id = config.agent_id
         self.model = model
         self.layout = layout
+        #: the centre of the grid this robot works at (the nearest to its base)
+        self._home_grid = layout.grid_near(model.base_position).center_array
         self.ctrl = VMController(model, q0, config.controller)
         self.book = ClaimBook(settle_s=claim_settle_s)
         self.selector = TaskSelector(self.agent_id, assignment, order)
@@ -419,7 +421,7 @@ class RobotAgent:
         cfg = self.config
         for hid, h in list(self.hands.items()):
             if t - h.obs.t_capture > cfg.hand_forget_s:
-                wrist = h.obs.keypoints[0, :2] - self.layout.grid.center_array[:2]
+                wrist = h.obs.keypoints[0, :2] - self._home_grid[:2]
                 if float(np.hypot(*wrist)) > cfg.workspace_radius_m:
                     del self.hands[hid]
                     self.events.append((t, "hand_forgotten", {"human": hid}))

@@ -54,6 +54,7 @@ def _scenario_from_args(args: argparse.Namespace):
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
         max_time_s=args.max_time, profile=args.profile, world=getattr(args, "world", None),
+        layout=getattr(args, "layout", None),
     )
 
 
@@ -288,7 +289,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="simulate the block-placement task")
     r.add_argument("scenario_file", nargs="?", help="scenario TOML (see dvmc.sim.scenario)")
-    r.add_argument("--robots", type=int, default=2, help="number of UR5s, 1-4 (default 2)")
+    r.add_argument("--robots", type=int, default=2,
+                   help="number of UR5s, 1-4 on the paper's table, up to 64 on a line "
+                        "or grid (default 2)")
+    r.add_argument("--layout", default=None, choices=("table", "line", "grid"),
+                   help="workcell: the paper's table (default up to 4 robots), a line of "
+                        "stations (default above 4) or a grid of them (dvmc.task.workcell)")
     r.add_argument("--scenario", default="A", choices=("A", "B", "checkerboard"))
     r.add_argument("--seed", type=int, default=None)
     r.add_argument("--preset", default="medium", help="slow | medium | fast | scalability")

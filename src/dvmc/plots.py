@@ -265,9 +265,11 @@ def bool_spans(t: Any, mask: Any) -> list[tuple[float, float]]:
     return [(float(tt[a]), float(tt[min(b, n - 1)])) for a, b in zip(starts, ends, strict=True)]
 
 
-def _draw_table(ax: Any, layout: Layout) -> None:
+def _draw_table(ax: Any, layout: Layout, cells: np.ndarray | None = None) -> None:
+    """The grid cells: ``cells`` (the run's recorded ``cell_centers``, every station of a line
+    or grid) or the layout's."""
     cs = layout.grid.cell_size
-    for c in layout.cell_centers():
+    for c in (layout.cell_centers() if cells is None else cells):
         ax.add_patch(Rectangle((c[0] - cs / 2, c[1] - cs / 2), cs, cs, facecolor="#f2f2f2",
                                edgecolor="#9a9a9a", lw=0.8, zorder=0))
 
@@ -319,7 +321,9 @@ def plot_top_view(run_dir: str | Path | RunData, out: str | Path | None = None, 
     out_p = _out_path(out, run, "top_view.png")
     s = run.series
     lay = layout or Layout.paper_default()
-    extent = [s["tool"], lay.cell_centers()]
+    cells = (s["cell_centers"] if layout is None and "cell_centers" in s
+             else lay.cell_centers())
+    extent = [s["tool"], cells]
     extent += [s["block_pos"]] if "block_pos" in s else []
     extent += [s["points"][0, :, 0]] if "points" in s else []
     hands, names = _hands(run)
@@ -330,7 +334,7 @@ def plot_top_view(run_dir: str | Path | RunData, out: str | Path | None = None, 
         size_px = (1000, int(np.clip(900 * (y1 - y0) / (x1 - x0) + 130, 450, 1000)))
     fig = _figure(size_px)
     ax = fig.add_subplot()
-    _draw_table(ax, lay)
+    _draw_table(ax, lay, cells)
     handles: list[Any] = [Patch(facecolor="#f2f2f2", edgecolor="#9a9a9a", label="grid cell")]
     if "block_pos" in s and s["block_pos"].shape[0]:
         _block_patches(ax, s["block_pos"][0], lay.block_size, filled=False)
@@ -815,7 +819,7 @@ def animate_top_view(run_dir: str | Path | RunData, out: str | Path | None = Non
     dpi = 80
     fig = _figure(size_px, dpi=dpi, constrained=False)
     ax = fig.add_axes((0.1, 0.1, 0.87, 0.82))
-    _draw_table(ax, lay)
+    _draw_table(ax, lay, s["cell_centers"] if layout is None and "cell_centers" in s else None)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal", adjustable="box")

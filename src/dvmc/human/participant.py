@@ -306,15 +306,30 @@ def _check_step(t: Any, dt: Any, t_now: float) -> tuple[float, float]:
     return t, dt
 
 
+STATION_BLOCKS_M = 0.25
+"""On a layout of several grids, the blocks of a person's station are those within this xy
+distance of its grid centre (its ring; a neighbour's ring starts 0.26 m away at the smallest
+pitch)."""
+
+
+def _station_blocks(layout: Layout, g: np.ndarray) -> np.ndarray:
+    """The blocks around the grid centred at ``g``: all of them on a one-grid table."""
+    if not layout.extra_grids:
+        return layout.blocks
+    b = layout.blocks
+    return b[np.hypot(*(b - g)[:, :2].T) < STATION_BLOCKS_M]
+
+
 def task_rest_pose(layout: Layout, anchor: Any, rest_offset_m: float = 0.35,
                    rest_height_m: float = 0.15) -> np.ndarray:
     """The rest pose of a :class:`SimulatedHuman` standing at ``anchor`` (module doc):
     ``g + (r_edge + rest_offset_m)·u`` at ``table_z + rest_height_m``."""
-    g = layout.grid.center_array
     a = as_vector("anchor", anchor, 3)
+    grid = layout.grid_near(a)   # the station the person works at (the only grid on a table)
+    g = grid.center_array
     u = _unit_xy(a - g, "anchor", anchor)
-    r_edge = max(layout.grid.half_size,
-                 float(np.max((layout.blocks - g) @ u)) + 0.5 * layout.block_size)
+    r_edge = max(grid.half_size,
+                 float(np.max((_station_blocks(layout, g) - g) @ u)) + 0.5 * layout.block_size)
     p = g + (r_edge + rest_offset_m) * u
     p[2] = g[2] + rest_height_m
     return p
@@ -423,11 +438,12 @@ class SimulatedHuman:
         self.book = ClaimBook(settle_s=claim_settle_s)
         self.selector = TaskSelector(self.agent_id, assignment, order)
 
-        grid = layout.grid
+        grid = layout.grid_near(self.anchor)   # the person's station (the table's only grid)
         g = grid.center_array
         u = _unit_xy(self.anchor - g, "anchor", anchor)
         s = layout.block_size
-        r_edge = max(grid.half_size, float(np.max((layout.blocks - g) @ u)) + 0.5 * s)
+        r_edge = max(grid.half_size,
+                     float(np.max((_station_blocks(layout, g) - g) @ u)) + 0.5 * s)
         self.table_z = float(g[2])
         self.rest_pose = task_rest_pose(layout, self.anchor, rest_offset_m, rest_height_m)
         r_anchor = float(np.hypot(*(self.anchor - g)[:2]))

@@ -23,7 +23,12 @@ log = logging.getLogger(__name__)
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario_file", nargs="?", help="scenario TOML (see dvmc.sim.scenario)")
-    p.add_argument("--robots", type=int, default=2, help="number of UR5s, 1-4 (default 2)")
+    p.add_argument("--robots", type=int, default=2,
+                   help="number of UR5s, 1-4 on the paper's table, up to 64 on a line "
+                        "or grid (default 2)")
+    p.add_argument("--layout", default=None, choices=("table", "line", "grid"),
+                   help="workcell: the paper's table (default up to 4 robots), a line of "
+                        "stations (default above 4) or a grid of them (dvmc.task.workcell)")
     p.add_argument("--scenario", default="A", choices=("A", "B", "checkerboard"))
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--preset", default="medium", help="slow | medium | fast | scalability")
@@ -165,6 +170,7 @@ def scenario_from_args(args: argparse.Namespace):
         args.scenario_file, robots=args.robots, scenario=args.scenario, seed=args.seed,
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
         max_time_s=args.max_time, world=getattr(args, "world", None),
+        layout=getattr(args, "layout", None),
     )
 
 

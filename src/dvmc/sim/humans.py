@@ -9,7 +9,6 @@ import numpy as np
 
 from dvmc.human import BRISK, CAUTIOUS, ReachingHuman, RecordedHand, SimulatedHuman
 from dvmc.sim.scenario import HumanSpec, Scenario
-from dvmc.task import placement_order
 
 STYLES = {"brisk": BRISK, "cautious": CAUTIOUS}
 
@@ -28,11 +27,12 @@ def make_human(spec: HumanSpec, scenario: Scenario, assignment: dict, rng: np.ra
         return RecordedHand.load(spec.recording, human_id=spec.id)
     if spec.kind == "reaching":
         target = (np.asarray(spec.target) if spec.target is not None
-                  else scenario.layout.grid.center_array + np.array([0.0, 0.0, 0.2]))
+                  else scenario.layout.grid_near(spec.anchor).center_array
+                  + np.array([0.0, 0.0, 0.2]))
         return ReachingHuman(spec.id, target, np.asarray(spec.anchor), human_style(spec), rng,
                              reach_distance_m=spec.reach_distance_m, jitter_m=0.03,
                              n_reaches=spec.reaches)
     a = assignment[spec.agent_id]
-    order = placement_order(scenario.layout.grid, a.cells, rng)
+    order = scenario.cell_plan.placement_order(spec.anchor, a.cells, rng)
     return SimulatedHuman(spec.id, np.asarray(spec.anchor), scenario.layout, a, order,
                           transport, human_style(spec), rng)

@@ -18,7 +18,7 @@ key                shape        meaning
 ``prioritised``    (T, R)       robot holds the priority
 ``yielding``       (T, R)       robot suspends its goal for another's priority
 ``forces``         (T, R, G, 3) net force per component group [N], names in ``force_groups``
-``block_pos``      (T, 16, 3)   block centres [m]
+``block_pos``      (T, B, 3)    block centres [m] (16 per station)
 ``hands``          (T, H, 21, 3) true hand keypoints, NaN when not visible [m]
 ``human_ids``      (H,)         human ids (only with humans)
 ``body_t``         (S,)         times of the world's physical checks [s]
@@ -27,6 +27,7 @@ key                shape        meaning
 ``body_hands_tracked`` (S, H, 21, 3) the keypoints the robots perceive then (each visible
                   hand's latest observation: rate, latency, noise), NaN when not visible [m]
 ``table_z``        ()           height of the table top [m]
+``cell_centers``   (C, 3)       centres of the layout's cells, every grid of a line / grid [m]
 =================  ===========  ==================================================
 
 The ``body_*`` keys are sampled at the world's physical check rate (``run.collision_check_period``

@@ -7,7 +7,8 @@ A scenario file (TOML) — every key optional, unknown keys refused::
                               # dvmc departs from them; see PROFILES and docs/paper-map.md)
     scenario = "A"            # "A" (share everything), "B" (own part), "checkerboard"
     preset = "medium"         # controller parameter set of the paper's Table II(b)/(c)
-    robots = 2                # number of robots when no [[robot]] tables are given (1-4)
+    robots = 2                # number of robots when no [[robot]] tables are given (1-4 on
+                              # the paper's table, up to 64 on the line / grid layouts)
     world = "kinematic"       # "kinematic" (ideal servos, fast) or "mujoco" (physics engine)
     negotiation = true        # stall detection + priority negotiation (dvmc.negotiation), or
                               # a table: {enabled = true, rho_threshold = 4.0, stall_hold_s = 0.3,
@@ -30,9 +31,14 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     reach_tolerance_m = 0.01
 
     [layout]
-    grid_center = [0.0, 0.0, 0.0]
+    kind = "table"            # "table" (the paper's, 1-4 robots; default up to 4 robots),
+                              # "line" (default above 4) or "grid": see dvmc.task.workcell
+    pitch_m = 0.5             # line/grid: distance between neighbouring stations (0.45-2 m)
+    row_pitch_m = 1.4         # grid: distance between rows of stations (1.3-4 m)
+    columns = 4               # grid: stations per row (default ceil(sqrt(2 * stations)))
+    grid_center = [0.0, 0.0, 0.0]   # the table's grid centre, or the centre of the line / grid
     jitter_m = 0.0            # randomised trials: blocks moved by up to ±jitter_m (seeded)
-    blocks = [[x, y, z], ...] # 16 block centres; default: Layout.paper_default()
+    blocks = [[x, y, z], ...] # table only: 16 block centres; default: Layout.paper_default()
 
     [mujoco]                  # the MuJoCo world (dvmc.sim.mujoco_params.MujocoParams)
     finger_friction = 1.0     # pads' sliding friction; finger_force_n = 20.0, condim = 4, ...
@@ -87,6 +93,15 @@ from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
 from dvmc.sim.mujoco_params import MujocoParams
 from dvmc.task import Grid, Layout
+from dvmc.task.workcell import KINDS as LAYOUT_KINDS
+from dvmc.task.workcell import (
+    LINE_PITCH_M,
+    MAX_ROBOTS,
+    ROW_PITCH_M,
+    Workcell,
+    build_workcell,
+    default_kind,
+)
 
 MAX_FILE_BYTES = 1 << 20
 MAX_DEPTH = 6
@@ -351,10 +366,17 @@ class Scenario:
     profile: Profile = field(default_factory=lambda: PROFILES[DEFAULT_PROFILE])
     world: str = "kinematic"                 # the backend: "kinematic" or "mujoco"
     mujoco: MujocoParams = field(default_factory=MujocoParams)  # used by the MuJoCo world
+    workcell: Workcell | None = None         # line / grid stations; None: the paper's table
 
     @property
     def n_robots(self) -> int:
         return len(self.robots)
+
+    @property
+    def cell_plan(self) -> Workcell:
+        """The stations of the workcell (:mod:`dvmc.task.workcell`): ``workcell``, or the
+        paper's table built on ``layout``."""
+        return self.workcell if self.workcell is not None else Workcell.table(self.layout)
 
 
 _TOP_KEYS = ("seed", "profile", "scenario", "preset", "robots", "robot", "negotiation", "run",
@@ -366,11 +388,14 @@ _HUMAN_KEYS = ("id", "anchor", "style", "kind", "peak_speed_mps", "recording", "
 
 def default_scenario(
     robots: int = 2, scenario: str = "A", seed: int = 0, preset: str = "medium",
-    negotiation: bool = True, **run: Any,
+    negotiation: bool = True, layout: str | None = None, **run: Any,
 ) -> Scenario:
-    """The paper's setting with ``robots`` UR5s (Fig. 4 placement)."""
+    """The paper's setting with ``robots`` UR5s (Fig. 4 placement; above 4 robots, or with
+    ``layout``, the stations of :mod:`dvmc.task.workcell`)."""
     data: dict[str, Any] = {"robots": robots, "scenario": scenario, "seed": seed,
                             "preset": preset, "negotiation": negotiation}
+    if layout is not None:
+        data["layout"] = {"kind": layout}
     if run:
         data["run"] = run
     return scenario_from_dict(data)
@@ -388,27 +413,34 @@ def scenario_from_options(
     max_time_s: float | None = None,
     profile: str | None = None,
     world: str | None = None,
+    layout: str | None = None,
 ) -> Scenario:
     """The scenario of the command-line options shared by ``dvmc run`` and ``dvmc launch``.
 
     With ``path`` the file is read and ``seed``, ``negotiation=False`` and ``max_time_s``
     override it (``humans`` then must come from ``[[human]]`` tables); without, the options
     describe the paper's setting. ``profile`` (``--profile``) replaces the file's; ``world``
-    (``--world``) overrides the scenario's backend. Errors name the flag (``--max-time``) where
-    a flag gave the value.
+    (``--world``) overrides the scenario's backend; ``layout`` (``--layout``) is the workcell
+    kind (``layout.kind``; with a file it must agree with the file's). Errors name the flag
+    (``--max-time``) where a flag gave the value.
     """
     sc = _scenario_from_options(path, robots=robots, scenario=scenario, seed=seed, preset=preset,
                                 negotiation=negotiation, humans=humans, max_time_s=max_time_s,
-                                profile=profile)
+                                profile=profile, layout=layout)
     if world is not None and world != sc.world:
         if world not in WORLDS:
             raise ConfigError("--world", world, f"must be one of {', '.join(WORLDS)}")
+        if world != "kinematic" and sc.workcell is not None:
+            raise ConfigError("--world", world, f"the {sc.workcell.kind} layout runs on the "
+                              "kinematic world only (the MuJoCo model holds the paper's table)")
         sc = replace(sc, world=world)
     return sc
 
 
 def _scenario_from_options(path, *, robots, scenario, seed, preset, negotiation, humans,
-                           max_time_s, profile) -> Scenario:
+                           max_time_s, profile, layout=None) -> Scenario:
+    if layout is not None and layout not in LAYOUT_KINDS:
+        raise ConfigError("--layout", layout, f"must be one of {', '.join(LAYOUT_KINDS)}")
     if seed is not None and check_int("--seed", seed, minimum=0) > MAX_SEED:
         raise ConfigError("--seed", seed, "must be < 2**63 (a 63-bit seed)")
     if max_time_s is not None:
@@ -420,6 +452,9 @@ def _scenario_from_options(path, *, robots, scenario, seed, preset, negotiation,
             sc = scenario_from_dict(data, source=str(path))
         else:
             sc = load_scenario(path)
+        if layout is not None and layout != sc.cell_plan.kind:
+            raise ConfigError("--layout", layout, f"disagrees with the scenario file's layout "
+                              f"({sc.cell_plan.kind!r}); set [layout] kind in the file")
         overrides: dict[str, Any] = {}
         if seed is not None:
             overrides["seed"] = seed
@@ -435,6 +470,8 @@ def _scenario_from_options(path, *, robots, scenario, seed, preset, negotiation,
                             "preset": preset, "negotiation": negotiation}
     if profile is not None:
         data["profile"] = profile
+    if layout is not None:
+        data["layout"] = {"kind": layout}
     if max_time_s is not None:
         data["run"] = {"max_time_s": max_time_s}
     if humans:
@@ -450,7 +487,7 @@ def _scenario_from_options(path, *, robots, scenario, seed, preset, negotiation,
 
 #: the scenario key each ``dvmc run`` flag sets (errors name the flag the user typed)
 _FLAG_OF = {"robots": "--robots", "humans": "--humans", "preset": "--preset",
-            "scenario": "--scenario", "run.max_time_s": "--max-time"}
+            "scenario": "--scenario", "run.max_time_s": "--max-time", "layout.kind": "--layout"}
 
 
 def read_toml(path: str | Path, field: str = "scenario file") -> dict[str, Any]:
@@ -638,10 +675,42 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     check_keys("task", task_d, TaskParams.__dataclass_fields__)
     task = _build("task.", TaskParams, task_d)
 
+    robot_tables = data.get("robot")
+    if robot_tables is None:
+        n = check_int("robots", data.get("robots", 2), minimum=1)
+        if n > MAX_ROBOTS:
+            raise ConfigError("robots", n, f"must be 1-{MAX_ROBOTS} without [[robot]] tables")
+        robot_tables = [{"id": i + 1} for i in range(n)]
+    if not isinstance(robot_tables, list) or not robot_tables:
+        raise ConfigError("robot", robot_tables, "must be a non-empty array of tables")
     lay_d = _table(data, "layout")
-    check_keys("layout", lay_d, ("grid_center", "blocks", "jitter_m"))
+    check_keys("layout", lay_d, ("kind", "pitch_m", "row_pitch_m", "columns", "grid_center",
+                                 "blocks", "jitter_m"))
     center = as_vector("layout.grid_center", lay_d.get("grid_center", (0.0, 0.0, 0.0)), 3)
-    if "blocks" in lay_d:
+    kind = lay_d.get("kind", default_kind(len(robot_tables)))
+    if kind not in LAYOUT_KINDS:
+        raise ConfigError("layout.kind", kind, f"must be one of {', '.join(LAYOUT_KINDS)}")
+    for key in ("pitch_m", "row_pitch_m", "columns"):
+        if key in lay_d and kind == "table":
+            raise ConfigError(f"layout.{key}", lay_d[key], "applies to the line and grid "
+                              "layouts only (layout.kind is 'table')")
+    if "columns" in lay_d and kind != "grid":
+        raise ConfigError("layout.columns", lay_d["columns"], "applies to the grid layout only")
+    if "blocks" in lay_d and kind != "table":
+        raise ConfigError("layout.blocks", "…", f"applies to the table layout only (the {kind} "
+                          "layout places its blocks by its stations)")
+    workcell: Workcell | None = None
+    if kind != "table":
+        workcell = build_workcell(
+            kind, len(robot_tables), center=center,
+            pitch_m=lay_d.get("pitch_m", LINE_PITCH_M),
+            row_pitch_m=lay_d.get("row_pitch_m", ROW_PITCH_M),
+            columns=lay_d.get("columns"))
+        layout = workcell.layout
+    elif len(robot_tables) > 4 and data.get("robot") is None:
+        raise ConfigError("robots", len(robot_tables), "must be 1-4 on the table layout (the "
+                          "paper's table); use --layout line or grid for more")
+    elif "blocks" in lay_d:
         blocks = as_points("layout.blocks", lay_d["blocks"])
         if blocks.ndim != 2:
             raise ConfigError("layout.blocks", list(blocks.shape), "must be a list of [x, y, z]")
@@ -651,7 +720,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                               f"must be at most {grid.n_cells}, one per cell of the grid "
                               "(more blocks than cells could never all be placed)")
         layout = Layout(grid, blocks)
-    else:
+    elif kind == "table":
         layout = Layout.paper_default(center=tuple(center))
     jitter = check_finite("layout.jitter_m", lay_d.get("jitter_m", 0.0))
     if not 0.0 <= jitter <= 0.02:
@@ -661,16 +730,9 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         rng = seeds.stream(seed, seeds.LAYOUT_JITTER)
         blocks = layout.blocks.copy()
         blocks[:, :2] += rng.uniform(-jitter, jitter, size=(len(blocks), 2))
-        layout = Layout(layout.grid, blocks, layout.block_size)
-
-    robot_tables = data.get("robot")
-    if robot_tables is None:
-        n = check_int("robots", data.get("robots", 2), minimum=1)
-        if n > 4:
-            raise ConfigError("robots", n, "must be 1-4 without [[robot]] tables")
-        robot_tables = [{"id": i + 1} for i in range(n)]
-    if not isinstance(robot_tables, list) or not robot_tables:
-        raise ConfigError("robot", robot_tables, "must be a non-empty array of tables")
+        layout = Layout(layout.grid, blocks, layout.block_size, layout.extra_grids)
+        if workcell is not None:
+            workcell = replace(workcell, layout=layout)
     if "robots" in data and data["robots"] != len(robot_tables):
         raise ConfigError("robots", data["robots"],
                           f"disagrees with the {len(robot_tables)} [[robot]] tables")
@@ -683,14 +745,16 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         check_keys(f"robot[{k}]", rt,
                    ("id", "base", "yaw_deg", "blocks", "cells", "hold") + PRESET_KEYS)
         rid = check_int(pre + "id", rt.get("id", k + 1), minimum=1)
+        places = DEFAULT_BASES if workcell is None else workcell.robot_places
         if "base" in rt:
             base = tuple(as_vector(pre + "base", rt["base"], 3).tolist())
-        elif rid <= 4:
-            base = DEFAULT_BASES[rid - 1][0]
+        elif rid <= len(places):
+            base = places[rid - 1][0]
         else:
-            raise ConfigError(pre + "base", None, "is required for robot ids above 4")
+            raise ConfigError(pre + "base", None, f"is required for robot ids above "
+                              f"{len(places)} (the {kind} layout's places)")
         yaw = (math.radians(check_finite(pre + "yaw_deg", rt["yaw_deg"])) if "yaw_deg" in rt
-               else _facing_yaw(base, center))
+               else _facing_yaw(base, layout.grid_near(base).center_array))
         overrides = {k2: v for k2, v in rt.items() if k2 in PRESET_KEYS}
         params = controller_params({**preset, **overrides}, pre, profile)
         explicit = {}
@@ -735,7 +799,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
                     f"overlaps robot {specs[i].id} (bases {d:.3f} m apart, "
                     f"minimum {MIN_BASE_SEPARATION} m)",
                 )
-    humans = _humans(data, specs, layout, source)
+    humans = _humans(data, specs, layout, source, workcell)
     per_d = _table(data, "perception")
     check_keys("perception", per_d, PerceptionSettings.__dataclass_fields__)
     perception = _build("perception.", PerceptionSettings, per_d)
@@ -762,9 +826,28 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     scen = Scenario(tuple(sorted(specs, key=lambda s: s.id)), layout, sc, seed, preset_name,
                     negotiation, run, task, source, negotiation_params=neg_params,
                     humans=humans, perception=perception, ssm=ssm, profile=profile,
-                    world=world, mujoco=mj)
+                    world=world, mujoco=mj, workcell=workcell)
+    if workcell is not None:
+        if world != "kinematic":
+            raise ConfigError("world", world, f"the {kind} layout runs on the kinematic world "
+                              "only (the MuJoCo model holds the paper's table)")
+        _check_stations_staffed(scen)
     check_reach(scen, data)
     return scen
+
+
+def _check_stations_staffed(scen: Scenario) -> None:
+    """Every station of a line / grid needs an agent (a robot or a task human) working at it,
+    else its blocks could never be placed."""
+    wc = scen.cell_plan
+    staffed = {wc.station_of(s.base).index for s in scen.robots if s.hold is None}
+    staffed |= {wc.station_of(h.anchor).index for h in scen.humans if h.kind == "task"}
+    idle = [st for st in wc.stations if st.index not in staffed]
+    if idle:
+        g = idle[0].grid.center
+        raise ConfigError("robot", [s.id for s in scen.robots],
+                          f"leave station {idle[0].index} (grid at {list(g)}) without any agent: "
+                          "its blocks could never be placed")
 
 
 def human_place_problem(anchor: Any, robots: Any, layout: Layout,
@@ -778,19 +861,26 @@ def human_place_problem(anchor: Any, robots: Any, layout: Layout,
       (:func:`dvmc.human.task_rest_pose`) at least ``HUMAN_ROBOT_CLEARANCE_M`` (0.35 m) from
       each base;
     * clear of the other people: at least ``HUMAN_SEPARATION_M`` (0.4 m) from each.
+
+    On a layout of several grids (line, grid) ``g`` and the cells are those of the grid nearest
+    ``a``: the station the person works at.
     """
-    g = layout.grid.center_array
     a = np.asarray(anchor, dtype=float)
+    k = layout.nearest_grid(a)
+    grid = layout.grids[k]
+    g = grid.center_array
     r = float(np.hypot(*(a - g)[:2]))
     if r < HUMAN_MIN_DISTANCE_M:
         return (f"stands on the table ({r:.3f} m from the grid centre, minimum "
                 f"{HUMAN_MIN_DISTANCE_M} m)")
-    far = float(np.hypot(*(layout.cell_centers()[:, :2] - a[:2]).T).max())
+    far = float(np.hypot(*(grid.cell_centers(layout.block_size)[:, :2] - a[:2]).T).max())
     if far > HUMAN_REACH_M:
         return (f"is out of reach of the grid (farthest cell {far:.3f} m away, a person "
                 f"reaches {HUMAN_REACH_M} m)")
     rest = task_rest_pose(layout, a)
     for rs in robots:
+        if math.dist(rs.base[:2], a[:2]) > 2.0:
+            continue   # far down the line
         b = np.asarray(rs.base, dtype=float)
         for what, p in (("stands", a), ("rests the hand", rest)):
             d = float(np.hypot(*(p - b)[:2]))
@@ -804,16 +894,28 @@ def human_place_problem(anchor: Any, robots: Any, layout: Layout,
     return None
 
 
-def default_human_anchors(robots: Any, layout: Layout, n: int,
-                          taken: Any = ()) -> list[tuple[float, float, float]]:
+def default_human_anchors(robots: Any, layout: Layout, n: int, taken: Any = (),
+                          workcell: Workcell | None = None) -> list[tuple[float, float, float]]:
     """Where ``n`` more people stand by default beside ``robots`` and the people ``taken``
     (``(id, anchor)`` pairs): the places of :data:`HUMAN_PLACES_DEG` at ``HUMAN_DISTANCE_M``
     from the grid centre — the free sides first, then the corners between robots — each taken
     in order if :func:`human_place_problem` finds nothing against it. Fewer than ``n`` are
-    returned when there is no more room."""
+    returned when there is no more room.
+
+    On a line or grid ``workcell`` the candidates are its free places
+    (:meth:`~dvmc.task.workcell.Workcell.free_places`: robot places left free, then the ends of
+    each row), under the same checks."""
     g = layout.grid.center_array
     placed = list(taken)
     out: list[tuple[float, float, float]] = []
+    if workcell is not None and workcell.kind != "table":
+        for p in workcell.free_places(len(robots)):
+            if len(out) == n:
+                break
+            if human_place_problem(p, robots, layout, placed) is None:
+                out.append(p)
+                placed.append((f"the default place {len(out)}", p))
+        return out
     for tier in HUMAN_PLACES_DEG:
         for deg in tier:
             if len(out) == n:
@@ -853,7 +955,8 @@ def _recording(field: str, rec: Any, human_id: int, source: str) -> str:
 
 
 def _humans(data: dict[str, Any], robots: list[RobotSpec], layout: Layout,
-            source: str = "defaults") -> tuple[HumanSpec, ...]:
+            source: str = "defaults", workcell: Workcell | None = None
+            ) -> tuple[HumanSpec, ...]:
     tables = data.get("human")
     if tables is None:
         n = check_int("humans", data.get("humans", 0), minimum=0)
@@ -877,7 +980,7 @@ def _humans(data: dict[str, Any], robots: list[RobotSpec], layout: Layout,
                 raise ConfigError(f"human[{k}].anchor", list(anchor), why)
             given.append((f"human[{k}]", anchor))
     need = [k for k, ht in enumerate(tables) if isinstance(ht, dict) and "anchor" not in ht]
-    free = default_human_anchors(robots, layout, len(need), given)
+    free = default_human_anchors(robots, layout, len(need), given, workcell)
     if len(free) < len(need):
         raise ConfigError("humans", len(tables),
                           f"no room left around the table: {len(free) + len(given)} place(s) "
@@ -932,7 +1035,12 @@ def robot_model(spec: RobotSpec) -> UR5Model:
     return UR5Model(spec.base, spec.yaw)
 
 
-@lru_cache(maxsize=1024)
+#: a UR5 reaches no point farther than this from its base (xy) [m]: robots beyond it are not
+#: asked (their inverse kinematics would only fail, slowly)
+REACH_BOUND_M = 1.0
+
+
+@lru_cache(maxsize=16384)
 def _reachable(base: tuple[float, float, float], yaw: float, target: tuple[float, ...]) -> bool:
     model = UR5Model(base, yaw)
     try:
@@ -966,6 +1074,9 @@ def check_reach(scen: Scenario, written: dict[str, Any] | None = None) -> None:
     blocks = scen.layout.blocks
     cells = scen.layout.cell_centers()
 
+    def near(s: RobotSpec, pts: np.ndarray) -> np.ndarray:
+        return pts[np.hypot(*(pts[:, :2] - np.asarray(s.base)[:2]).T) <= REACH_BOUND_M]
+
     def reaches(s: RobotSpec, p: np.ndarray) -> bool:
         return (_reachable(s.base, s.yaw, tuple(p.tolist()))
                 and _reachable(s.base, s.yaw, tuple((p + (0, 0, h)).tolist())))
@@ -980,15 +1091,16 @@ def check_reach(scen: Scenario, written: dict[str, Any] | None = None) -> None:
                     if not reaches(s, pts[j]):
                         raise ConfigError(f"robot[{k}].{key}", j, f"is out of robot {s.id}'s "
                                           "reach from its base")
-        elif s.id in given_base and not (any(reaches(s, c) for c in cells)
-                                         or any(reaches(s, b) for b in blocks)):
+        elif s.id in given_base and not (any(reaches(s, c) for c in near(s, cells))
+                                         or any(reaches(s, b) for b in near(s, blocks))):
             raise ConfigError(f"robot[{k}].base", list(s.base), "is out of reach of the grid "
                               "(no block or cell is reachable from it)")
     lay = written.get("layout") if isinstance(written.get("layout"), dict) else {}
     pts = [("layout.blocks", i, b) for i, b in enumerate(blocks)]
     pts += [("cell", i, c) for i, c in enumerate(cells)]
     for name, i, p in pts:
-        if any(reaches(s, p) for s in scen.robots):
+        d = [(math.dist(s.base[:2], p[:2]), k) for k, s in enumerate(scen.robots)]
+        if any(reaches(scen.robots[k], p) for dk, k in sorted(d) if dk <= REACH_BOUND_M):
             continue
         if name == "layout.blocks" and "blocks" in lay:
             raise ConfigError(f"{name}[{i}]", p.round(3).tolist(), "is out of every robot's "
@@ -1012,10 +1124,10 @@ def home_configuration(model: UR5Model) -> np.ndarray:
 
 def rest_position(spec: RobotSpec, layout: Layout) -> np.ndarray:
     """Where a robot waits with nothing to do: its ``hold`` point if given, else 0.22 m in front
-    of its base, 0.3 m up."""
+    of its base toward its (nearest) grid centre, 0.3 m up."""
     if spec.hold is not None:
         return np.asarray(spec.hold, dtype=float)
-    c = layout.grid.center_array
+    c = layout.grid_near(spec.base).center_array
     b = np.asarray(spec.base)
     u = (c - b)[:2]
     u = u / np.linalg.norm(u)

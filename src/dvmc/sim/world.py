@@ -50,7 +50,7 @@ from dvmc.negotiation import Negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.humans import make_human
 from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
-from dvmc.task import Assignment, assign, placement_order
+from dvmc.task import Assignment
 from dvmc.transport import InProcessBus
 
 log = logging.getLogger(__name__)
@@ -103,7 +103,7 @@ def build_assignment(scenario: Scenario) -> dict[str, Assignment]:
     anchors = {s.agent_id: np.asarray(s.base) for s in scenario.robots}
     anchors.update({h.agent_id: np.asarray(h.anchor) for h in scenario.humans
                     if h.kind == "task"})
-    assignment = assign(scenario.layout, anchors, scenario.scenario)
+    assignment = scenario.cell_plan.assign(anchors, scenario.scenario)
     for s in scenario.robots:
         if s.blocks is not None:
             assignment[s.agent_id] = Assignment(s.agent_id, tuple(sorted(s.cells)), s.blocks)
@@ -134,7 +134,8 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
     model, q0 = initial_configuration(scenario, robot_id)
     rng = seeds.stream(scenario.seed, seeds.ROBOT_AGENT, robot_id)
     order = (list(spec.cells) if spec.cells is not None
-             else placement_order(lay.grid, assignment[spec.agent_id].cells, rng))
+             else scenario.cell_plan.placement_order(spec.base, assignment[spec.agent_id].cells,
+                                                     rng))
     cfg = AgentConfig(robot_id=robot_id, controller=spec.params, task=scenario.task,
                       dt=scenario.run.dt)
     negotiator = (Negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
@@ -381,7 +382,7 @@ class World:
         half = self.layout.block_size / 2
         pos = np.array([tool[0], tool[1], self.layout.grid.center[2] + half])
         self.block_pos[b] = pos
-        cell = int(self.layout.grid.cell_of(pos))
+        cell = self.layout.cell_of(pos)
         info = {"block": int(b), "cell": cell}
         if cell >= 0:
             if self.cell_filled_by[cell] >= 0:
@@ -604,6 +605,7 @@ class _Recorder:
                 out[key] = np.asarray(self.bodies[key], dtype=float).reshape(
                     -1, len(self.w.humans), N_HAND_KEYPOINTS, 3)
         out["table_z"] = np.asarray(float(self.w.layout.grid.center[2]))
+        out["cell_centers"] = self.w.layout.cell_centers()
         out["robot_ids"] = np.array(list(self.w.drivers))
         if self.w.humans:
             out["human_ids"] = np.array(list(self.w.humans))

@@ -122,12 +122,19 @@ class Layout:
     * no block's footprint overlaps the grid (``|x - cx| < H + s/2`` and ``|y - cy| < H + s/2``
       with ``H = grid.half_size``).
 
+    A workcell of several stations (:mod:`dvmc.task.workcell`) has more grids: ``extra_grids``
+    (default none), all with the same ``n``, ``cell_size`` and table height as ``grid``, none
+    overlapping another. :attr:`grids` is ``(grid, *extra_grids)``; cells are numbered grid by
+    grid: cell ``c`` is cell ``c mod n²`` of grid ``c // n²`` (:meth:`grid_of_cell`), so a
+    one-grid layout numbers its cells exactly as before. No block may overlap any grid.
+
     The block array is stored read-only. Equality is identity (arrays inside).
     """
 
     grid: Grid
     blocks: np.ndarray
     block_size: float = 0.03
+    extra_grids: tuple[Grid, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.grid, Grid):
@@ -139,6 +146,24 @@ class Layout:
         b = np.array(as_points("blocks", self.blocks), dtype=float)
         if b.ndim != 2 or b.shape[0] < 1:
             raise ConfigError("blocks", b.shape, "must be shaped (N, 3) with N >= 1")
+        extra = tuple(self.extra_grids)
+        g0 = self.grid
+        for k, g in enumerate(extra):
+            if not isinstance(g, Grid):
+                raise ConfigError(f"extra_grids[{k}]", g, "must be a Grid")
+            if g.n != g0.n or g.cell_size != g0.cell_size or abs(g.center[2] - g0.center[2]) > _TOL:
+                raise ConfigError(f"extra_grids[{k}]", g.center, "must have the first grid's n, "
+                                  "cell_size and table height")
+        grids = (g0, *extra)
+        gc = np.array([g.center for g in grids])
+        if len(grids) > 1:
+            sep = np.max(np.abs(gc[:, None, :2] - gc[None, :, :2]), axis=-1)
+            np.fill_diagonal(sep, np.inf)
+            if np.any(sep < 2 * g0.half_size - _TOL):
+                i, j = (int(v) for v in np.argwhere(sep < 2 * g0.half_size - _TOL)[0])
+                raise ConfigError("extra_grids", list(grids[max(i, j)].center),
+                                  f"overlaps grid {min(i, j)}")
+        object.__setattr__(self, "extra_grids", extra)
         cx, cy, cz = self.grid.center
         low = np.flatnonzero(b[:, 2] - 0.5 * s < cz - 1e-9)
         if low.size:
@@ -151,10 +176,13 @@ class Layout:
             i, j = (int(v) for v in np.argwhere(clash)[0])
             raise ConfigError(f"blocks[{j}]", b[j].tolist(), f"overlaps blocks[{i}]")
         reach = self.grid.half_size + 0.5 * s - _TOL
-        on_grid = np.flatnonzero((np.abs(b[:, 0] - cx) < reach) & (np.abs(b[:, 1] - cy) < reach))
-        if on_grid.size:
-            i = int(on_grid[0])
-            raise ConfigError(f"blocks[{i}]", b[i].tolist(), "overlaps the grid")
+        for k, (gx, gy, _) in enumerate(gc):
+            on_grid = np.flatnonzero((np.abs(b[:, 0] - gx) < reach)
+                                     & (np.abs(b[:, 1] - gy) < reach))
+            if on_grid.size:
+                i = int(on_grid[0])
+                raise ConfigError(f"blocks[{i}]", b[i].tolist(),
+                                  "overlaps the grid" + (f" {k}" if len(grids) > 1 else ""))
         b.setflags(write=False)
         object.__setattr__(self, "blocks", b)
         object.__setattr__(self, "block_size", s)
@@ -177,9 +205,42 @@ class Layout:
         return int(self.blocks.shape[0])
 
     @property
+    def grids(self) -> tuple[Grid, ...]:
+        """Every grid: ``(grid, *extra_grids)``."""
+        return (self.grid, *self.extra_grids)
+
+    @property
     def n_cells(self) -> int:
-        return self.grid.n_cells
+        return self.grid.n_cells * (1 + len(self.extra_grids))
 
     def cell_centers(self) -> np.ndarray:
-        """Where blocks go: ``grid.cell_centers(block_size)``, shape ``(n², 3)``."""
-        return self.grid.cell_centers(self.block_size)
+        """Where blocks go: each grid's ``cell_centers(block_size)`` in grid order, shape
+        ``(n_grids · n², 3)``."""
+        if not self.extra_grids:
+            return self.grid.cell_centers(self.block_size)
+        return np.concatenate([g.cell_centers(self.block_size) for g in self.grids])
+
+    def grid_of_cell(self, cell: int) -> tuple[int, int]:
+        """``(grid index, cell index in that grid)`` of a layout cell: ``divmod(cell, n²)``."""
+        c = check_int("cell", cell, minimum=0)
+        if c >= self.n_cells:
+            raise ConfigError("cell", cell, f"must be < {self.n_cells}")
+        return divmod(c, self.grid.n_cells)
+
+    def cell_of(self, point: Any) -> int:
+        """The layout cell containing ``point`` (3,) (xy only, as :meth:`Grid.cell_of`), or -1."""
+        for k, g in enumerate(self.grids):
+            c = int(g.cell_of(point))
+            if c >= 0:
+                return k * g.n_cells + c
+        return -1
+
+    def nearest_grid(self, point: Any) -> int:
+        """Index of the grid whose centre is nearest ``point`` in xy (ties: the lower index)."""
+        p = as_vector("point", point, 3) if np.size(point) == 3 else as_vector("point", point, 2)
+        gc = np.array([g.center[:2] for g in self.grids])
+        return int(np.argmin(np.hypot(*(gc - p[:2]).T)))
+
+    def grid_near(self, point: Any) -> Grid:
+        """The grid nearest ``point`` (xy): the grid an agent standing there works at."""
+        return self.grids[self.nearest_grid(point)]
