@@ -11,6 +11,7 @@ from helpers import assert_config_error
 
 from dvmc.cli import main
 from dvmc.errors import ConfigError
+from dvmc.robot import UR5Model
 from dvmc.sim import scenario_from_dict
 from dvmc.sim.scenario import DEFAULT_BASES, human_place_problem, scenario_from_options
 from dvmc.sim.world import build_assignment
@@ -22,7 +23,6 @@ from dvmc.task.workcell import (
     PLUS_X_BLOCKS,
     Workcell,
 )
-from dvmc.robot import UR5Model
 
 
 def test_up_to_four_robots_keep_the_papers_table() -> None:
