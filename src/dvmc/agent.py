@@ -28,6 +28,15 @@ negotiation message. Everything the supervisor decides on is slower than 10 ms (
 rate changes no decision; it saves the per-cycle Python work the workcell benchmark measures.
 ``supervisor_period = 1`` runs everything every cycle.
 
+Neighbourhood (issue 12, :mod:`dvmc.neighbourhood`): with a :class:`Neighbourhood` the agent
+listens only to the robots that could ever reach it (``candidates``, from the fixed bases: one
+subscription ``state/robot/<id>`` each) and gives its controller only the robots and hands that
+can matter before the next recomputation: every ``period`` cycles it takes the newest state of
+every candidate and keeps those whose bounding sphere comes within ``robot_radius_m`` of its own
+(hands: ``hand_radius_m``). Between recomputations the states of the kept robots are read every
+cycle; the others' queues are left alone and read at the next recomputation (newest message
+only). Without one (``neighbourhood=None``) it listens to every robot and applies all pairs.
+
 Stale neighbours: a robot whose state has not been heard for ``neighbour_timeout_s`` is not
 forgotten: its last published body points stay in the avoidance springs (it may still be there);
 after ``lease_s`` its block and cell claims are released in this agent's claim book
@@ -44,6 +53,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from dvmc import neighbourhood as nbh
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
 from dvmc.errors import ConfigError, MessageError, check_positive
 from dvmc.messages import (
@@ -128,6 +138,28 @@ class AgentConfig:
         return f"robot/{self.robot_id}"
 
 
+@dataclass(frozen=True)
+class Neighbourhood:
+    """The broad phase of one agent (module docstring; the margins: :mod:`dvmc.neighbourhood`).
+
+    ``candidates``: ids of the robots to listen to at all; ``robot_radius_m`` / ``hand_radius_m``:
+    the interaction radii (bounding-sphere gap) of robots and hands; ``period``: cycles between
+    recomputations of the neighbour set (``horizon_s / dt``).
+    """
+
+    candidates: tuple[int, ...]
+    robot_radius_m: float
+    hand_radius_m: float
+    period: int = 10
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "candidates", tuple(sorted(int(c) for c in self.candidates)))
+        check_positive("robot_radius_m", self.robot_radius_m)
+        check_positive("hand_radius_m", self.hand_radius_m)
+        if isinstance(self.period, bool) or not isinstance(self.period, int) or self.period < 1:
+            raise ConfigError("period", self.period, "must be an integer >= 1")
+
+
 @dataclass
 class _Neighbour:
     state: RobotState
@@ -158,6 +190,7 @@ class RobotAgent:
         rest_position: np.ndarray | None = None,
         negotiator: Any | None = None,
         claim_settle_s: float = 0.05,
+        neighbourhood: Neighbourhood | None = None,
     ) -> None:
         self.config = config
         self.id = config.robot_id
@@ -169,8 +202,25 @@ class RobotAgent:
         self.ctrl = VMController(model, q0, config.controller)
         self.book = ClaimBook(settle_s=claim_settle_s)
         self.selector = TaskSelector(self.agent_id, assignment, order)
+        #: with a neighbourhood, only claims on this agent's own blocks and cells are kept (the
+        #: claim book decides each item from that item's claims alone)
+        self._my_items: set[tuple[ClaimKind, int]] | None = None if neighbourhood is None else (
+            {(ClaimKind.BLOCK, b) for b in assignment.blocks}
+            | {(ClaimKind.CELL, c) for c in assignment.cells})
         self.transport = transport
-        self._sub_state = transport.subscribe(RobotState.TOPIC)
+        self.neighbourhood = neighbourhood
+        if neighbourhood is None:
+            self._sub_state = transport.subscribe(RobotState.TOPIC)
+            self._sub_states: dict[int, Any] = {}
+        else:
+            self._sub_state = None
+            self._sub_states = {rid: transport.subscribe(f"{RobotState.TOPIC}/{rid}")
+                                for rid in neighbourhood.candidates if rid != config.robot_id}
+        #: robots (ids) and hands (human ids) in the controller's mechanism this period
+        self.near_robots: set[int] = set()
+        self._near_list: list[int] = []
+        self._near_subs: list[Any] = []
+        self.far_hands: set[int] = set()   # hands classified far (a new hand counts as near)
         self._sub_claim = transport.subscribe(Claim.TOPIC)
         self._sub_negotiation = transport.subscribe("negotiation")
         self._sub_hand = transport.subscribe(HandObservation.TOPIC)
@@ -190,6 +240,9 @@ class RobotAgent:
         self.events: list[tuple[float, str, dict]] = []
         self.cycle = 0
         self.dropped_messages = 0
+        #: every message delivered into this agent's subscriptions (states, claims, negotiation,
+        #: hands), counted when drained
+        self.received_messages = 0
         self.last: ControlOutput | None = None
         self._foreign = np.zeros((0, 3))
         self._foreign_dirty = True
@@ -205,24 +258,80 @@ class RobotAgent:
         self._state_topic = f"{RobotState.TOPIC}/{self.id}"
 
     # ---------------------------------------------------------------- messages
-    def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
+    def _take_state(self, msg: Any, t: float) -> bool:
+        """Keep ``msg`` if it is the newest state of another robot; True if it was."""
+        if not isinstance(msg, RobotState):
+            self.dropped_messages += 1
+            return False
+        if msg.robot_id == self.id:
+            return False
+        nb = self.neighbours.get(msg.robot_id)
+        if nb is None:
+            self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, f"robot/{msg.robot_id}")
+        elif msg.seq <= nb.state.seq:
+            return False  # late or duplicated: keep the newest
+        nb.state = msg
+        nb.t_heard = t
+        self.heard[nb.agent_id] = t
+        return True
+
+    def _drain_states(self, t: float) -> bool:
+        if self._sub_state is not None:
+            changed = False
+            msgs = self._sub_state.drain()
+            self.received_messages += len(msgs)
+            for msg in msgs:
+                changed |= self._take_state(msg, t)
+            return changed
+        recompute = self.cycle % self.neighbourhood.period == 0
         changed = False
-        for msg in self._sub_state.drain():
-            if not isinstance(msg, RobotState):
-                self.dropped_messages += 1
-                continue
-            if msg.robot_id == self.id:
-                continue
-            nb = self.neighbours.get(msg.robot_id)
-            if nb is None:
-                self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, f"robot/{msg.robot_id}")
-            elif msg.seq <= nb.state.seq:
-                continue  # late or duplicated: keep the newest
-            nb.state = msg
-            nb.t_heard = t
-            self.heard[nb.agent_id] = t
+        for sub in (self._sub_states.values() if recompute else self._near_subs):
+            msgs = sub.drain()
+            if msgs:
+                self.received_messages += len(msgs)
+                # the newest well-formed message suffices (one robot's queue is in seq order)
+                for msg in reversed(msgs):
+                    if type(msg) is RobotState:
+                        changed |= self._take_state(msg, t)
+                        break
+                    self.dropped_messages += 1
+        if recompute:
+            self._recompute_neighbourhood()
             changed = True
-        for msg in self._sub_claim.drain():
+        return changed
+
+    def _recompute_neighbourhood(self) -> None:
+        """The robots (and hands) within the interaction radii of this robot's own points
+        (:func:`dvmc.neighbourhood.neighbours` on bounding spheres)."""
+        nh = self.neighbourhood
+        own = (self.last.points if self.last is not None
+               else self.ctrl.virtual.kinematics().points)
+        ids = list(self.neighbours)
+        if ids:
+            pts = np.stack([self.neighbours[i].state.points for i in ids])
+            mask = nbh.neighbours(own, pts, nh.robot_radius_m)
+            self.near_robots = {i for i, m in zip(ids, mask.tolist(), strict=True) if m}
+        else:
+            self.near_robots = set()
+        self._near_list = sorted(self.near_robots)
+        self._near_subs = [self._sub_states[i] for i in self._near_list if i in self._sub_states]
+        if self.hands:
+            hids = list(self.hands)
+            kps = np.stack([self.hands[h].obs.keypoints for h in hids])
+            mask = nbh.neighbours(own, kps, nh.hand_radius_m)
+            self.far_hands = {h for h, m in zip(hids, mask.tolist(), strict=True) if not m}
+        else:
+            self.far_hands = set()
+
+    def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
+        changed = self._drain_states(t)
+        claims = self._sub_claim.drain()
+        hands = self._sub_hand.drain()
+        self.received_messages += len(claims) + len(hands)
+        mine = self._my_items
+        for msg in claims:
+            if mine is not None and type(msg) is Claim and (msg.kind, msg.item) not in mine:
+                continue   # an item this agent may never take: its claims cannot matter here
             try:
                 self.book.ingest(msg)
             except (MessageError, ConfigError) as exc:
@@ -230,7 +339,7 @@ class RobotAgent:
                 log.warning("robot %d dropped a bad claim: %s", self.id, exc)
                 continue
             self.heard[msg.agent_id] = max(self.heard.get(msg.agent_id, t), t)
-        for msg in self._sub_hand.drain():
+        for msg in hands:
             if not isinstance(msg, HandObservation):
                 self.dropped_messages += 1
                 log.warning("robot %d dropped a malformed hand observation: %r", self.id,
@@ -254,6 +363,7 @@ class RobotAgent:
                 self.gripper = msg
         neg = self._sub_negotiation.drain()
         if neg:
+            self.received_messages += len(neg)
             neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
         return neg, changed
 
@@ -392,8 +502,13 @@ class RobotAgent:
 
     # ---------------------------------------------------------------- control
     def foreign_points(self) -> np.ndarray:
+        """The body points of the other robots in the mechanism: every robot heard (no
+        neighbourhood) or the robots of the current neighbour set."""
         if self._foreign_dirty:
-            pts = [nb.state.points for nb in self.neighbours.values()]
+            if self.neighbourhood is None:
+                pts = [nb.state.points for nb in self.neighbours.values()]
+            else:
+                pts = [self.neighbours[i].state.points for i in self._near_list]
             if len(pts) == 1:
                 self._foreign = pts[0]  # read-only already: no copy needed
             else:
@@ -427,9 +542,14 @@ class RobotAgent:
                     self.events.append((t, "hand_forgotten", {"human": hid}))
         if not self.hands:
             return _NO_HANDS, None
-        kps = np.stack([h.obs.keypoints for h in self.hands.values()])
-        vel = np.stack([h.velocity for h in self.hands.values()])
-        ages = np.array([t - h.obs.t_capture for h in self.hands.values()])
+        hands = list(self.hands.values())
+        if self.far_hands:
+            hands = [h for hid, h in self.hands.items() if hid not in self.far_hands]
+            if not hands:
+                return _NO_HANDS, None
+        kps = np.stack([h.obs.keypoints for h in hands])
+        vel = np.stack([h.velocity for h in hands])
+        ages = np.array([t - h.obs.t_capture for h in hands])
         stale = ages > self.config.hand_timeout_s
         if stale.any() and self.last is not None:
             tool = self.last.tool

@@ -23,6 +23,8 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     collision_check_period = 5     # cycles between physical collision checks (1-1000)
     message_latency_s = 0.001 # latency of every in-process message (default dt / 2); below
                               # the agents' 0.05 s claim-settle window
+    broad_phase = true        # each agent evaluates only the robots and hands near it
+                              # (dvmc.neighbourhood); false: all pairs
 
     [task]                    # dvmc.agent.TaskParams
     approach_height = 0.10
@@ -307,6 +309,7 @@ class RunSettings:
     log_rate_hz: float = 50.0
     collision_check_period: int = 5
     message_latency_s: float | None = None   # None: dt / 2
+    broad_phase: bool = True   # agents evaluate only their neighbourhood (dvmc.neighbourhood)
 
     def __post_init__(self) -> None:
         for name in ("dt", "max_time_s", "no_progress_timeout_s", "log_rate_hz"):
@@ -326,6 +329,8 @@ class RunSettings:
         p = check_int("run.collision_check_period", self.collision_check_period, minimum=1)
         if p > 1000:
             raise ConfigError("run.collision_check_period", p, "must be <= 1000 cycles")
+        if not isinstance(self.broad_phase, bool):
+            raise ConfigError("run.broad_phase", self.broad_phase, "must be true or false")
         if self.message_latency_s is not None:
             v = check_finite("run.message_latency_s", self.message_latency_s)
             if not 0.0 <= v < CLAIM_SETTLE_S:

@@ -33,14 +33,16 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import neighbourhood as nbh
 from dvmc import seeds
-from dvmc.agent import AgentConfig, RobotAgent
+from dvmc.agent import MAX_STALE_SHIFT_M, AgentConfig, Neighbourhood, RobotAgent
 from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
     N_BODY_POINTS,
     N_HAND_KEYPOINTS,
     TOOL_POINT,
     segment_distances,
 )
+from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
 from dvmc.kernels import GROUPS
@@ -49,7 +51,13 @@ from dvmc.metrics import BodySafety, body_safety, protective_separation_distance
 from dvmc.negotiation import Negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.humans import make_human
-from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
+from dvmc.sim.scenario import (
+    CLAIM_SETTLE_S,
+    Scenario,
+    home_configuration,
+    rest_position,
+    robot_model,
+)
 from dvmc.task import Assignment
 from dvmc.transport import InProcessBus
 
@@ -122,6 +130,42 @@ def initial_configuration(scenario: Scenario, robot_id: int) -> tuple[UR5Model, 
     return model, q0
 
 
+def build_neighbourhood(scenario: Scenario, robot_id: int) -> Neighbourhood | None:
+    """The broad phase of robot ``robot_id`` (:mod:`dvmc.neighbourhood`), or None when the
+    scenario turns it off (``run.broad_phase = false``: all pairs).
+
+    Margins: the robot springs' cut-off (the wider of robot avoidance and the priority safety
+    spring) plus ``2·v_max·(T_h + L)``, at least ``negotiation.proximity_m``; the hands' cut-off
+    plus ``(v_max + v_hand)·(T_h + L)`` plus the stale-hand shift, at least the damper's radius.
+    ``v_max`` is :func:`~dvmc.neighbourhood.point_speed_bound` of the fastest robot's goal speed,
+    ``T_h`` the recomputation period (``DEFAULT_HORIZON_S`` rounded up to whole cycles), ``L``
+    the claim-settle window (0.05 s), which every message latency must stay below.
+    """
+    if not scenario.run.broad_phase:
+        return None
+    spec = next(s for s in scenario.robots if s.id == robot_id)
+    p = spec.params
+    dt = scenario.run.dt
+    period = max(1, math.ceil(nbh.DEFAULT_HORIZON_S / dt - 1e-9))
+    horizon = period * dt
+    v = max(nbh.point_speed_bound(s.params.goal_speed) for s in scenario.robots)
+    lat = CLAIM_SETTLE_S
+    springs = [sp for sp in (p.robot_avoidance, p.priority_safety) if sp is not None]
+    springs = springs or [ControllerParams().robot_avoidance]
+    r_robot = max(nbh.Margin(sp.sigma, sp.f_max, 2 * v, lat, horizon,
+                             floor_m=scenario.negotiation_params.proximity_m).radius_m
+                  for sp in springs)
+    h = p.human_avoidance
+    floor = p.human_damper.radius if p.human_damper is not None else 0.0
+    r_hand = nbh.Margin(h.sigma, h.f_max, v + nbh.HAND_SPEED_MPS, lat, horizon,
+                        floor_m=floor).radius_m + MAX_STALE_SHIFT_M
+    bases = np.array([s.base for s in scenario.robots])
+    mask = nbh.candidates(np.asarray(spec.base), bases, r_robot)
+    ids = tuple(s.id for s, m in zip(scenario.robots, mask.tolist(), strict=True)
+                if m and s.id != robot_id)
+    return Neighbourhood(ids, r_robot, r_hand, period)
+
+
 def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
     """The agent of robot ``robot_id`` exactly as every runtime builds it (same code in-process
     and in the multi-process runtime; only ``transport`` differs)."""
@@ -141,7 +185,8 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
     negotiator = (Negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
                   if scenario.negotiation else None)
     return RobotAgent(cfg, model, q0, lay, assignment[spec.agent_id], order, transport,
-                      rest_position=rest_position(spec, lay), negotiator=negotiator)
+                      rest_position=rest_position(spec, lay), negotiator=negotiator,
+                      neighbourhood=build_neighbourhood(scenario, robot_id))
 
 
 _NO_FORCES = np.zeros((len(GROUPS), 3))
