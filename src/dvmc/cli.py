@@ -55,6 +55,7 @@ def _scenario_from_args(args: argparse.Namespace):
         preset=args.preset, negotiation=not args.no_negotiation, humans=args.humans,
         max_time_s=args.max_time, profile=args.profile, world=getattr(args, "world", None),
         layout=getattr(args, "layout", None),
+        freeze=getattr(args, "freeze", ()),
     )
 
 
@@ -301,6 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--humans", type=int, default=0, help="number of simulated humans")
     r.add_argument("--no-negotiation", action="store_true", help="turn stall negotiation off")
     r.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
+    r.add_argument("--freeze", action="append", default=[], metavar="ID@T",
+                   help="freeze robot ID at simulated time T [s]: its arm holds, its agent "
+                        "stops (repeatable; adds to the file's [[freeze]] tables)")
     r.add_argument("--profile", default=None, choices=("dvmc", "paper"),
                    help="dvmc's defaults or the paper's rules where they differ (default: the "
                         "scenario file's, else dvmc; see docs/paper-map.md)")
