@@ -101,7 +101,7 @@ CASES = [
     ("damper-flag", lambda f: _run(f, "damper.toml"), "robot[0].damper"),
     ("message-latency", lambda f: _run(f, "latency.toml"), "run.message_latency_s"),
     # flags of dvmc run
-    ("run-robots", lambda f: ["run", "--robots", "9", "--out", f["_out"]], "--robots"),
+    ("run-robots", lambda f: ["run", "--robots", "65", "--out", f["_out"]], "--robots"),
     ("run-robots-text", lambda f: ["run", "--robots", "x"], "--robots"),
     ("run-humans", lambda f: ["run", "--humans", "-1", "--out", f["_out"]], "--humans"),
     ("run-seed", lambda f: ["run", "--seed", str(2**70), "--out", f["_out"]], "--seed"),

@@ -105,7 +105,7 @@ def test_command_reproduces_the_trial(campaign):
 def test_trial_failures_are_rows():
     base = {"config": {"trial": "t0009", "cell": "2R-0H-A"}, "path": "x.toml",
             "command": "dvmc run x.toml"}
-    refused = campaign_trial({**base, "toml": "robots = 9\n"})
+    refused = campaign_trial({**base, "toml": "robots = 65\n"})
     assert refused["outcome"] == "refused" and "robots" in refused["error"]
     broken = campaign_trial({**base, "toml": "robots = = 2\n"})
     assert broken["outcome"] == "error" and broken["error"].startswith("TOMLDecodeError")

@@ -200,7 +200,7 @@ def test_three_and_four_robots_complete(robots, seed):
         ({"bogus": 1}, "bogus"),
         ({"run": {"dtt": 0.002}}, "run.dtt"),
         ({"run": {"dt": math.nan}}, "run.dt"),
-        ({"robots": 5}, "robots"),
+        ({"robots": 65}, "robots"),
         ({"scenario": "C"}, "scenario"),
         ({"preset": "warp"}, "preset"),
         ({"robot": [{"id": 1}, {"id": 2, "base": [-0.45, 0.05, 0.0]}]}, "robot[1].base"),

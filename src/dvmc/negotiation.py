@@ -45,6 +45,9 @@ negotiation messages it receives; it returns its mode and the messages to publis
   robots only (:class:`dvmc.agent.RobotAgent` leaves out every robot not heard for its
   ``neighbour_timeout_s``): a stall against a frozen arm alone sends no bid — priority cannot
   move a robot that does not run.
+* **Local rounds** (``rounds = "local"``, :class:`LocalNegotiator`): no global epoch; rounds
+  are named by the robot that opens them and groups far apart negotiate concurrently (see the
+  class). The line and grid workcells use them by default (``local_radius_m`` 0.8 m).
 * **Faults.** If the prioritised robot falls silent (no state heard for ``lease_s``) or keeps the
   priority beyond ``max_priority_s + lease_s``, the others end its period themselves.
   Late bids for past epochs are ignored; bids arriving in any order give the same set.
@@ -54,7 +57,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -85,6 +88,7 @@ class NegotiationParams:
     reach_tolerance_m: float = 0.002  # the winner "reached its goal" (or its target changed)
     max_futile_grants: int = 2        # futile periods for one target before exclusion
     progress_m: float = 0.02          # a period shrinking the distance less than this is futile
+    rounds: str = "global"            # "global" epochs (Negotiator) or "local" (LocalNegotiator)
 
     def __post_init__(self) -> None:
         for name in ("rho_threshold", "proximity_m", "near_target_m", "alpha", "window_s",
@@ -96,6 +100,11 @@ class NegotiationParams:
         check_positive("stall_hold_s", self.stall_hold_s, allow_zero=True)
         if self.local_radius_m is not None:
             check_positive("local_radius_m", self.local_radius_m)
+        if self.rounds not in ("global", "local"):
+            raise ConfigError("rounds", self.rounds, "must be 'global' or 'local'")
+        if self.rounds == "local" and self.local_radius_m is None:
+            raise ConfigError("local_radius_m", None, "must be set when rounds = 'local' (who "
+                              "joins a round and who yields to its winner)")
 
 
 class StallDetector:
@@ -364,3 +373,280 @@ class Negotiator:
             "own_priority_count": self.count,
             "negotiations": len(self.log),
         }
+
+
+# ------------------------------------------------------------------------------------------------
+# Local rounds (issue 12): disjoint groups of stalled robots negotiate concurrently
+
+#: a local round's id is ``seq · ROUND_ID_BASE + initiator`` (robot ids below 2**20)
+ROUND_ID_BASE = 1 << 20
+
+
+def make_negotiator(robot_id: int, params: NegotiationParams | None = None,
+                    seed: int = 0) -> Negotiator:
+    """:class:`LocalNegotiator` when ``params.rounds == "local"``, else :class:`Negotiator`."""
+    p = params or NegotiationParams()
+    return (LocalNegotiator if p.rounds == "local" else Negotiator)(robot_id, p, seed=seed)
+
+
+def round_key(seq: int, initiator: int) -> int:
+    """The id of the ``seq``-th round opened by robot ``initiator``."""
+    if not 0 <= initiator < ROUND_ID_BASE:
+        raise ConfigError("robot_id", initiator, f"must be in [0, {ROUND_ID_BASE}) for local "
+                          "rounds")
+    return int(seq) * ROUND_ID_BASE + int(initiator)
+
+
+def round_initiator(round_id: int) -> int:
+    """The robot that opened local round ``round_id``."""
+    return int(round_id) % ROUND_ID_BASE
+
+
+@dataclass
+class _Grant:
+    round_id: int
+    winner: int
+    since: float
+    position: np.ndarray       # the winner's tool at its bid
+
+
+@dataclass
+class _Closed:
+    t_first: float
+    initiator_position: np.ndarray
+    t_closed: float
+
+
+class LocalNegotiator(Negotiator):
+    """The protocol of :class:`Negotiator` with **local rounds** (``local_radius_m = L`` required).
+
+    * **Rounds are named by who opens them**: ``round_id = seq·2²⁰ + initiator``
+      (:func:`round_key`), so rounds opened far apart are distinct and independent; there is no
+      global epoch. A round's bid set, closing time and winner are as in :class:`Negotiator`
+      (bids stamped within ``window_s`` of its first bid, decided at ``t_first + window_s +
+      settle_s``, :func:`decide`): every robot that heard its bids computes the same decision,
+      whether it took part or not, and no robot waits for a round it is not part of.
+    * **Who joins which round** (the rule for overlapping groups): a robot that wants to bid,
+      is not prioritised, does not yield to anyone and is in no open round joins the open round
+      (window not yet over) whose *initiator's* bid position is within ``L`` of its tool,
+      the earliest by ``(t_first, round_id)`` if several; with none it opens its own round. A
+      robot is in at most one open round at a time.
+    * **Rounds opened at once near each other are one round**: when round X is decided, every
+      open round Y opened within X's window (``t_first(Y) ≤ t_first(X) + window_s``, later by
+      ``(t_first, round_id)``) whose initiator is within ``L`` of X's initiator is merged into
+      X: its bids join X's bid set (still only bids stamped within X's window count), so robots
+      that stalled against each other in the same instant negotiate together under rules i–iv.
+      A round opened later, but while an earlier round near it was still being decided
+      (``(t_first, id)`` after that round's, closed less than ``window_s + settle_s`` ago), is
+      *void*: its robots bid again, or yield to the earlier round's winner. Every robot applies
+      the same rules to the same bids, so all agree.
+    * **Priority is local**: a winner drops its robot avoidance until it releases (as before);
+      every other robot within ``L`` of a winner (its tool at its bid) yields, whether it bid or
+      not; a robot far from every winner carries on and may start its own round. Several winners
+      far apart hold priority at the same time. :attr:`holder` is this robot itself when it is
+      prioritised, else the earliest grant it yields to (the one its ``holder_alive`` is for).
+    * A release names its round; grants of a silent winner end after ``max_priority_s +
+      lease_s`` (or at once when the caller reports the robot it yields to dead).
+
+    Negotiation messages must reach every robot within ``2·L`` of the sender (the in-process bus
+    and the Zenoh runtime broadcast them). The no-livelock rule (futile periods, exclusions) is
+    :class:`Negotiator`'s.
+    """
+
+    def __init__(self, robot_id: int, params: NegotiationParams | None = None, seed: int = 0):
+        super().__init__(robot_id, params, seed)
+        if self.params.local_radius_m is None:
+            raise ConfigError("local_radius_m", None, "must be set for local rounds")
+        round_key(0, robot_id)   # validates the id range
+        self._seq = 0
+        self._open: dict[int, _Round] = {}
+        self._closed: dict[int, _Closed] = {}
+        self.grants: dict[int, _Grant] = {}
+        self._my_round: int | None = None
+        self._my_grant: int | None = None
+        self._yield_to: int | None = None
+
+    @property
+    def yielding(self) -> bool:
+        return self._yield_to is not None and self.holder != self.id
+
+    @property
+    def rounds_open(self) -> tuple[int, ...]:
+        return tuple(sorted(self._open))
+
+    def _near(self, a: np.ndarray, b: np.ndarray) -> bool:
+        return float(np.linalg.norm(np.asarray(a) - np.asarray(b))) <= self.params.local_radius_m
+
+    def _ingest_local(self, t: float, msgs) -> None:
+        for m in msgs:
+            if isinstance(m, PriorityRelease):
+                g = self.grants.pop(m.round_id, None)
+                if g is not None:
+                    self._log_end(m.round_id, m.t - g.since, "release")
+            elif isinstance(m, NegotiationBid):
+                if m.round_id in self._closed:
+                    continue   # late bid of a decided round
+                self._open.setdefault(m.round_id, _Round()).bids.setdefault(m.robot_id, m)
+
+    def _log_end(self, round_id: int, after: float, reason: str) -> None:
+        for e in reversed(self.log):
+            if e["round"] == round_id:
+                e.setdefault("resolved_after_s", after)
+                e.setdefault("ended_by", reason)
+                return
+
+    def _void(self, rid: int, r: _Round, t: float) -> bool:
+        first = r.bids.get(round_initiator(rid))
+        if first is None:
+            return False
+        key = (r.t_first, rid)
+        for oid, o in self._open.items():
+            if oid != rid and (o.t_first, oid) < key:
+                ob = o.bids.get(round_initiator(oid))
+                if ob is not None and self._near(ob.position, first.position):
+                    return True
+        for oid, c in self._closed.items():
+            if (c.t_first, oid) < key and self._near(c.initiator_position, first.position):
+                return True
+        return False
+
+    def _close_rounds(self, t: float, own: OwnInfo) -> None:
+        p = self.params
+        horizon = p.window_s + p.settle_s
+        self._closed = {k: c for k, c in self._closed.items() if t - c.t_closed <= horizon}
+        due = sorted((r.t_first, rid) for rid, r in self._open.items()
+                     if t >= r.t_first + horizon)
+        for _, rid in due:
+            r = self._open.get(rid)
+            if r is None:
+                continue   # merged into an earlier round
+            t0 = r.t_first
+            void = self._void(rid, r, t)
+            del self._open[rid]
+            first = r.bids.get(round_initiator(rid))
+            mine = self._my_round == rid
+            pool = dict(r.bids)
+            if first is not None:
+                self._closed[rid] = _Closed(t0, first.position, t)
+                for oid, o in list(self._open.items()):   # rounds opened at once nearby: merged
+                    ob = o.bids.get(round_initiator(oid))
+                    if (ob is not None and (o.t_first, oid) > (t0, rid)
+                            and o.t_first <= t0 + p.window_s
+                            and self._near(ob.position, first.position)):
+                        for k, b in o.bids.items():
+                            if k not in pool or b.t < pool[k].t:
+                                pool[k] = b
+                        del self._open[oid]
+                        self._closed[oid] = _Closed(o.t_first, ob.position, t)
+                        mine = mine or self._my_round == oid
+            # one bid set under X's id (the draw is seeded with it), in robot order
+            bids = sorted((b if b.round_id == rid else replace(b, round_id=rid)
+                           for b in pool.values() if b.t <= t0 + p.window_s),
+                          key=lambda b: b.robot_id)
+            if mine:
+                self._my_round = None
+            if void:
+                if mine:
+                    self.log.append({"t": t, "round": rid, "participants":
+                                     sorted(b.robot_id for b in bids), "rule": "void",
+                                     "winner": None, "probabilities": {},
+                                     "resolved_after_s": 0.0, "ended_by": "overlap"})
+                continue
+            d = decide(bids, p, self.seed)
+            if d.winner is None:
+                if mine:
+                    self.log.append({"t": t, "round": rid, "participants": list(d.participants),
+                                     "rule": d.rule, "winner": None, "probabilities": {},
+                                     "resolved_after_s": 0.0, "ended_by": "void"})
+                continue
+            wb = next(b for b in bids if b.robot_id == d.winner)
+            self.grants[rid] = _Grant(rid, d.winner, t, wb.position)
+            self.counts[d.winner] = self.counts.get(d.winner, 0) + 1
+            if mine or d.winner == self.id or self._near(wb.position, own.position):
+                self.log.append({"t": t, "round": rid, "participants": list(d.participants),
+                                 "rule": d.rule, "winner": d.winner,
+                                 "probabilities": d.probabilities})
+            if d.winner == self.id:
+                self.count += 1
+                self._my_grant = rid
+                self.holder_since = t
+                self.holder_target = np.asarray(own.target, dtype=float).copy()
+                self._grant_distance = own.target_distance_m
+
+    def update(
+        self, t: float, own: OwnInfo, msgs, *, holder_alive: bool = True
+    ) -> tuple[tuple[bool, bool], list]:
+        p = self.params
+        self._own_pos = own.position
+        out: list = []
+        stalled = self.stall.update(t, own.rho)
+        self._ingest_local(t, msgs)
+        # this robot's own priority period
+        g = self.grants.get(self._my_grant) if self._my_grant is not None else None
+        if g is not None:
+            ht = None if self.holder_target is None else self.holder_target.tolist()
+            reached = (ht is not None and not own.handling
+                       and math.dist(own.position.tolist(), ht) <= p.reach_tolerance_m)
+            changed = ht is not None and own.target.tolist() != ht
+            timeout = t - g.since >= p.max_priority_s
+            if reached or changed or timeout:
+                self._end_own_period(t, own, reached or changed)
+                out.append(PriorityRelease(self.id, g.round_id, t))
+                del self.grants[g.round_id]
+                self._log_end(g.round_id, t - g.since,
+                              "reached" if (reached or changed) else "timeout")
+                self._my_grant = None
+                self.holder_target = None
+        elif self._my_grant is not None:
+            self._my_grant = None   # released by someone else's view (cannot happen) or expired
+        # grants of others that outlived their lease, or whose winner the caller reports dead
+        for rid, gr in list(self.grants.items()):
+            if gr.winner == self.id:
+                continue
+            dead = gr.winner == self.holder and not holder_alive
+            if dead or t - gr.since >= p.max_priority_s + p.lease_s:
+                del self.grants[rid]
+                self._log_end(rid, t - gr.since, "lease")
+        self._close_rounds(t, own)
+        # whom this robot yields to: the earliest grant whose winner is within L
+        self._yield_to = None
+        if self._my_grant is not None:
+            self.holder = self.id
+        else:
+            near = sorted((gr.since, rid) for rid, gr in self.grants.items()
+                          if gr.winner != self.id and self._near(gr.position, own.position))
+            self._yield_to = near[0][1] if near else None
+            self.holder = self.grants[self._yield_to].winner if near else None
+            if near:
+                gr = self.grants[self._yield_to]
+                self.holder_since, self.holder_position = gr.since, gr.position
+        # bidding
+        if self.holder is None and self._my_round is None:
+            others = math.isfinite(own.nearest_robot_m) and own.nearest_robot_m <= p.local_radius_m
+            wants = others and (stalled or (own.handling and own.nearest_robot_m < p.proximity_m))
+            if wants and self._futile and self.excluded(own.target):
+                wants = False
+            if wants:
+                joinable = sorted(
+                    (r.t_first, rid) for rid, r in self._open.items()
+                    if t <= r.t_first + p.window_s
+                    and (b := r.bids.get(round_initiator(rid))) is not None
+                    and self._near(b.position, own.position))
+                if joinable:
+                    rid = joinable[0][1]
+                else:
+                    rid = round_key(self._seq, self.id)
+                    self._seq += 1
+                bid = NegotiationBid(
+                    self.id, rid, t, stalled, own.resting, own.handling,
+                    min(own.nearest_robot_m, 1e6), own.target_distance_m, self.count,
+                    own.position,
+                )
+                out.append(bid)
+                self._open.setdefault(rid, _Round()).bids.setdefault(self.id, bid)
+                self._my_round = rid
+        if self.holder == self.id:
+            return (True, False), out
+        if self.yielding:
+            return (False, True), out
+        return (True, True), out

@@ -24,7 +24,10 @@ EXPERIMENTS: dict[str, str] = {
     "agent-agnostic": "dvmc.experiments.humans:run_agent_agnostic",
     "spring-profiles": "dvmc.experiments.humans:run_spring_profiles",
     "mixed": "dvmc.experiments.humans:run_mixed",
+    "scale": "dvmc.experiments.scale",
 }
+#: experiments beyond the paper, left out of ``all`` (long: 64 robots)
+NOT_IN_ALL = ("scale",)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,6 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.add_argument("--world", default="kinematic", choices=("kinematic", "mujoco"),
                    help="world backend of every trial (default kinematic: fast)")
+    p.add_argument("--robots", default=None, metavar="N1,N2,...",
+                   help="scale only: team sizes (default 2,4,8,16,32,64)")
 
 
 def run_one(name: str, opts: Options) -> dict:
@@ -54,14 +59,24 @@ def run_one(name: str, opts: Options) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    from dvmc.errors import ConfigError
+
+    names = ([n for n in EXPERIMENTS if n not in NOT_IN_ALL] if args.name == "all"
+             else [args.name])
+    robots = getattr(args, "robots", None)
+    if robots is not None and names != ["scale"]:
+        raise ConfigError("--robots", robots, "applies to the scale experiment only")
+    if "scale" in names:
+        from dvmc.experiments.scale import parse_robots
+
+        parse_robots(robots)   # refused before anything runs
     for name in names:
         out = Path(args.out or "results") / name if (args.name == "all" or not args.out) \
             else Path(args.out)
         opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
                        horizon_s=args.horizon, progress=args.progress,
                        scheduler=args.scheduler, profile=args.profile,
-                       world=getattr(args, "world", "kinematic"))
+                       world=getattr(args, "world", "kinematic"), robots=robots)
         writable_dir("--out", out)
         print(f"experiment {name} -> {out}/", file=sys.stderr)
         summary = run_one(name, opts)

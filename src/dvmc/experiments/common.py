@@ -33,6 +33,7 @@ class Options:
     scheduler: str | None = None     # a Dask scheduler address instead of local workers
     profile: str = "paper"   # the paper's rules, or "dvmc" (dvmc.sim.scenario.PROFILES)
     world: str = "kinematic"  # the world backend every trial runs in (--world)
+    robots: str | None = None  # the scale experiment's team sizes (--robots "2,4,8")
 
     def __post_init__(self) -> None:
         n = check_int("--trials", self.trials, minimum=1)

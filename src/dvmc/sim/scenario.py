@@ -12,7 +12,9 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     world = "kinematic"       # "kinematic" (ideal servos, fast) or "mujoco" (physics engine)
     negotiation = true        # stall detection + priority negotiation (dvmc.negotiation), or
                               # a table: {enabled = true, rho_threshold = 4.0, stall_hold_s = 0.3,
-                              #  proximity_m = 0.25, alpha = 1.0, local_radius_m = 0.8, ...}
+                              #  proximity_m = 0.25, alpha = 1.0, local_radius_m = 0.8, ...,
+                              #  rounds = "global" | "local"}; the line and grid layouts default
+                              #  to rounds = "local" with local_radius_m = 0.8
 
     [run]
     dt = 0.002                # control cycle [s] (500 Hz), 1e-4 to 0.01
@@ -117,6 +119,9 @@ MAX_MAGNITUDE = 1e9
 MAX_SEED = 2**63 - 1
 #: the agents' claim-settle window: message latency must stay below it (dvmc.task.claims)
 CLAIM_SETTLE_S = 0.05
+#: the line and grid workcells negotiate in local rounds; who joins a round and who yields to its
+#: winner: robots within this distance (tool to tool) [m]
+LOCAL_ROUNDS_RADIUS_M = 0.8
 BASE_DISTANCE = 0.5
 #: (base position, yaw) of robots 1-4, each facing the grid centre (paper Fig. 4).
 DEFAULT_BASES: tuple[tuple[tuple[float, float, float], float], ...] = (
@@ -719,7 +724,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
         check_keys("negotiation", neg_d, ("enabled", *NegotiationParams.__dataclass_fields__))
         negotiation = neg_d.pop("enabled", True)
         for k, v in neg_d.items():
-            if k == "local_radius_m" and v is None:
+            if (k == "local_radius_m" and v is None) or k == "rounds":
                 continue
             check_finite(f"negotiation.{k}", v)
         try:
@@ -768,6 +773,11 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
             row_pitch_m=lay_d.get("row_pitch_m", ROW_PITCH_M),
             columns=lay_d.get("columns"))
         layout = workcell.layout
+        given = data.get("negotiation") if isinstance(data.get("negotiation"), dict) else {}
+        if "rounds" not in given:   # many stations: local rounds by default (dvmc.negotiation)
+            neg_params = replace(neg_params, rounds="local",
+                                 local_radius_m=(neg_params.local_radius_m
+                                                 or LOCAL_ROUNDS_RADIUS_M))
     elif len(robot_tables) > 4 and data.get("robot") is None:
         raise ConfigError("robots", len(robot_tables), "must be 1-4 on the table layout (the "
                           "paper's table); use --layout line or grid for more")

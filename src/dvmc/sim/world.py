@@ -70,7 +70,7 @@ from dvmc.messages import (
     Status,
 )
 from dvmc.metrics import BodySafety, body_safety, protective_separation_distance
-from dvmc.negotiation import Negotiator
+from dvmc.negotiation import make_negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.humans import make_human
 from dvmc.sim.leftovers import settle
@@ -211,7 +211,7 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
                                                      rng))
     cfg = AgentConfig(robot_id=robot_id, controller=spec.params, task=scenario.task,
                       dt=scenario.run.dt)
-    negotiator = (Negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
+    negotiator = (make_negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
                   if scenario.negotiation else None)
     return RobotAgent(cfg, model, q0, lay, assignment[spec.agent_id], order, transport,
                       rest_position=rest_position(spec, lay), negotiator=negotiator,
