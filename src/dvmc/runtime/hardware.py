@@ -28,8 +28,10 @@ This process plays the world's part that is not physics:
    and stops every process it started (grace, SIGTERM, SIGKILL);
 5. it writes ``<out>/summary.json``: ``completion_time_s``, ``blocks_placed``, ``blocks_total``,
    ``deadlocked``/``deadlock_reason`` (a run that ended without every block),
-   ``stop_reason``, ``faults`` (robot, fault, time), ``arms`` (each bridge's report: the
-   driver's refused/clamped targets, the streaming loop's period p50/p99), ``agents`` (each
+   ``stop_reason``, ``lost_blocks`` (a gripper that read empty while its agent held a block:
+   block, robot, time; not placements), ``faults`` (robot, fault, time), ``arms`` (each
+   bridge's report: the driver's refused/clamped targets, its gripper's commands, the
+   streaming loop's period p50/p99), ``agents`` (each
    agent's report), ``events`` and ``processes``.
 """
 
@@ -86,7 +88,7 @@ def servo_json(arm) -> str:
                        for k, v in s.__dict__.items()})
 
 
-def check_hardware(scenario: Scenario, hw: HardwareConfig) -> None:
+def check_hardware(scenario: Scenario, hw: HardwareConfig, tls: object = None) -> None:
     ids = sorted(s.id for s in scenario.robots)
     arms = sorted(a.robot for a in hw.arms)
     if arms != ids:
@@ -95,6 +97,10 @@ def check_hardware(scenario: Scenario, hw: HardwareConfig) -> None:
     if scenario.humans:
         raise ConfigError("humans", len(scenario.humans),
                           "must be 0 on hardware (people are seen by `dvmc perceive`)")
+    if hw.cameras and tls:
+        raise ConfigError("camera", len(hw.cameras), "cannot be started by the launch with "
+                          "--tls yet (`dvmc perceive` has no TLS identity): run perceive "
+                          "without TLS on a trusted link, or without [[camera]] tables")
     for a in hw.arms:
         if abs(a.servo.dt - scenario.run.dt) > 1e-12:
             raise ConfigError(f"arm[{a.robot}].servo.dt", a.servo.dt,
@@ -155,7 +161,7 @@ def launch_hardware(
     """Run ``scenario`` on the arms of ``hw`` (see the module docstring); returns the summary
     (also ``out_dir/summary.json``). Raises :class:`HardwareError` when an arm cannot be
     connected or is not at its start pose (after stopping everything it started)."""
-    check_hardware(scenario, hw)
+    check_hardware(scenario, hw, tls)
     if timeout_s <= 0:
         raise ConfigError("--timeout", timeout_s, "must be > 0")
     out = Path(out_dir).resolve()
@@ -234,6 +240,8 @@ def launch_hardware(
         for a in hw.arms:
             argv = [*py, "bridge", "--robot", str(a.robot), "--host", a.host, "--connect",
                     listen, "--epoch", repr(epoch), "--servo-json", servo_json(a), *common]
+            if a.gripper is not None:
+                argv += ["--gripper-json", json.dumps(a.gripper.to_dict())]
             logs.mkdir(parents=True, exist_ok=True)
             log_path = logs / f"arm_{a.robot}.log"
             with open(log_path, "ab") as fh:
@@ -257,6 +265,19 @@ def launch_hardware(
                     f"{q_meas[a.robot][j]:.3f} rad, the start pose has {q0[j]:.3f} rad (off by "
                     f"{dq[j]:.3f} > start_tolerance_rad {hw.start_tolerance_rad:g}); move it "
                     f"to {np.round(q0, 4).tolist()} first (docs/hardware.md)")
+        # ---------------------------------------------------------------- cameras
+        cameras: dict[int, _Proc] = {}
+        if hw.cameras:
+            from dvmc.runtime.hardware_cli import perception_python
+
+            ppy = perception_python()
+            for c in hw.cameras:
+                argv = [ppy, "-m", "dvmc.perception", "-v", "perceive", *c.perceive_args(),
+                        "--connect", listen, "--run-id", run_id, "--epoch", repr(epoch)]
+                cameras[c.human] = _spawn(f"perception/{c.human}", argv, logs, c.human)
+                procs.append(cameras[c.human])
+            say(f"started {len(cameras)} perception process(es): "
+                + ", ".join(f"humans {h}, {h + 1}" for h in cameras))
         say("arms connected and at their start poses; the run starts")
         greeter.close()
         t_start = time.time() - epoch
@@ -267,6 +288,7 @@ def launch_hardware(
         last_progress = t_start
         end_at: float | None = None
         all_placed_at: float | None = None
+        camera_exits: dict[int, int] = {}
         k = 0
         next_tick = time.monotonic()
         run = scenario.run
@@ -299,6 +321,14 @@ def launch_hardware(
                                        {"fault": fault_name(code)}))
                         say(f"t={m.t - t_start:6.2f} s  arm {rid}: {fault_name(code)} "
                             "(latched: the arm and its agent hold)")
+            for h, p in cameras.items():
+                if p.popen.poll() is not None and h not in camera_exits:
+                    camera_exits[h] = p.popen.returncode
+                    events.append((t - t_start, f"perception/{h}", "perception_exit",
+                                   {"code": p.popen.returncode}))
+                    say(f"t={t - t_start:6.2f} s  perception {h} exited "
+                        f"({p.popen.returncode}): no more hands from that camera; the robots "
+                        "treat its hands as no longer seen")
             for rid, p in bridges.items():
                 if rid not in faults and p.popen.poll() is not None:
                     faults[rid] = {"robot": rid, "t": round(t - t_start, 4),
@@ -346,6 +376,10 @@ def _shutdown(tr: ZenohTransport | None, procs: Sequence[_Proc], *, stop: bool) 
     """Publish ``runtime/stop`` (bridges stop their arms, agents write their reports), then
     stop every process (grace, SIGTERM, SIGKILL) and close the session."""
     try:
+        for p in procs:   # perception loops until interrupted (it closes its session then)
+            if p.role.startswith("perception/") and p.popen.poll() is None:
+                with contextlib.suppress(OSError):
+                    p.popen.send_signal(signal.SIGINT)
         if tr is not None and stop:
             for _ in range(5):
                 tr.publish(STOP, ClockTick(0.0, 0))
@@ -373,7 +407,18 @@ def _summary(out: Path, scenario: Scenario, run_id: str, stop_reason: str, t_sta
         agents[s.agent_id] = ({"report": "missing"} if not reps else
                               {**reps[-1]["stats"], **reps[-1]["info"],
                                "events": reps[-1]["events"]})
+    # a block an agent lost (its gripper read closed and empty while it held it) is marked
+    # done by a claim like a placement (nobody else takes it): the agents' reports tell
+    lost = {int(e[2]["block"]): (round(e[0] - t_start, 4), who)
+            for who, rep in agents.items() for e in rep.get("events", [])
+            if len(e) >= 3 and e[1] == "block_lost" and isinstance(e[2], dict)}
+    placed = {b: v for b, v in placed.items() if b not in lost}
     complete = bool(task_blocks) and all(b in placed for b in task_blocks)
+    if lost and not complete:
+        if stop_reason == "every block placed":
+            stop_reason = "every block placed or lost"
+        stop_reason = (f"{stop_reason}; lost (gripper empty): "
+                       + ", ".join(f"block {b} by {who}" for b, (_, who) in sorted(lost.items())))
     completion = max(tp for tp, _ in placed.values()) - t_start if complete else None
     summary = {
         "hardware": True, "run_id": run_id, "scenario": scenario.scenario,
@@ -381,6 +426,8 @@ def _summary(out: Path, scenario: Scenario, run_id: str, stop_reason: str, t_sta
         "completion_time_s": None if completion is None else round(completion, 4),
         "blocks_placed": len(placed), "blocks_total": len(task_blocks),
         "placements": {str(b): who for b, (_, who) in sorted(placed.items())},
+        "lost_blocks": [{"block": b, "robot": who, "t": tl}
+                        for b, (tl, who) in sorted(lost.items())],
         "deadlocked": not complete, "deadlock_reason": "" if complete else stop_reason,
         "stop_reason": stop_reason, "wall_time_s": round(t_end - t_start, 4),
         "faults": sorted(faults.values(), key=lambda f: f["robot"]),
