@@ -50,14 +50,16 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import neighbourhood as nbh
 from dvmc import seeds
-from dvmc.agent import AgentConfig, RobotAgent
+from dvmc.agent import MAX_STALE_SHIFT_M, AgentConfig, Neighbourhood, RobotAgent
 from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
     N_BODY_POINTS,
     N_HAND_KEYPOINTS,
     TOOL_POINT,
     segment_distances,
 )
+from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
 from dvmc.kernels import GROUPS
@@ -71,12 +73,18 @@ from dvmc.messages import (
     Status,
 )
 from dvmc.metrics import BodySafety, body_safety, protective_separation_distance
-from dvmc.negotiation import Negotiator
+from dvmc.negotiation import make_negotiator
 from dvmc.robot import PositionServoArm, UR5Model
 from dvmc.sim.humans import make_human
 from dvmc.sim.leftovers import settle
-from dvmc.sim.scenario import Scenario, home_configuration, rest_position, robot_model
-from dvmc.task import Assignment, assign, placement_order
+from dvmc.sim.scenario import (
+    CLAIM_SETTLE_S,
+    Scenario,
+    home_configuration,
+    rest_position,
+    robot_model,
+)
+from dvmc.task import Assignment
 from dvmc.transport import InProcessBus
 
 log = logging.getLogger(__name__)
@@ -137,7 +145,7 @@ def build_assignment(scenario: Scenario) -> dict[str, Assignment]:
     anchors = {s.agent_id: np.asarray(s.base) for s in scenario.robots}
     anchors.update({h.agent_id: np.asarray(h.anchor) for h in scenario.humans
                     if h.kind == "task"})
-    assignment = assign(scenario.layout, anchors, scenario.scenario)
+    assignment = scenario.cell_plan.assign(anchors, scenario.scenario)
     for s in scenario.robots:
         if s.blocks is not None:
             assignment[s.agent_id] = Assignment(s.agent_id, tuple(sorted(s.cells)), s.blocks)
@@ -156,6 +164,42 @@ def initial_configuration(scenario: Scenario, robot_id: int) -> tuple[UR5Model, 
     return model, q0
 
 
+def build_neighbourhood(scenario: Scenario, robot_id: int) -> Neighbourhood | None:
+    """The broad phase of robot ``robot_id`` (:mod:`dvmc.neighbourhood`), or None when the
+    scenario turns it off (``run.broad_phase = false``: all pairs).
+
+    Margins: the robot springs' cut-off (the wider of robot avoidance and the priority safety
+    spring) plus ``2·v_max·(T_h + L)``, at least ``negotiation.proximity_m``; the hands' cut-off
+    plus ``(v_max + v_hand)·(T_h + L)`` plus the stale-hand shift, at least the damper's radius.
+    ``v_max`` is :func:`~dvmc.neighbourhood.point_speed_bound` of the fastest robot's goal speed,
+    ``T_h`` the recomputation period (``DEFAULT_HORIZON_S`` rounded up to whole cycles), ``L``
+    the claim-settle window (0.05 s), which every message latency must stay below.
+    """
+    if not scenario.run.broad_phase:
+        return None
+    spec = next(s for s in scenario.robots if s.id == robot_id)
+    p = spec.params
+    dt = scenario.run.dt
+    period = max(1, math.ceil(nbh.DEFAULT_HORIZON_S / dt - 1e-9))
+    horizon = period * dt
+    v = max(nbh.point_speed_bound(s.params.goal_speed) for s in scenario.robots)
+    lat = CLAIM_SETTLE_S
+    springs = [sp for sp in (p.robot_avoidance, p.priority_safety) if sp is not None]
+    springs = springs or [ControllerParams().robot_avoidance]
+    r_robot = max(nbh.Margin(sp.sigma, sp.f_max, 2 * v, lat, horizon,
+                             floor_m=scenario.negotiation_params.proximity_m).radius_m
+                  for sp in springs)
+    h = p.human_avoidance
+    floor = p.human_damper.radius if p.human_damper is not None else 0.0
+    r_hand = nbh.Margin(h.sigma, h.f_max, v + nbh.HAND_SPEED_MPS, lat, horizon,
+                        floor_m=floor).radius_m + MAX_STALE_SHIFT_M
+    bases = np.array([s.base for s in scenario.robots])
+    mask = nbh.candidates(np.asarray(spec.base), bases, r_robot)
+    ids = tuple(s.id for s, m in zip(scenario.robots, mask.tolist(), strict=True)
+                if m and s.id != robot_id)
+    return Neighbourhood(ids, r_robot, r_hand, period)
+
+
 def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
     """The agent of robot ``robot_id`` exactly as every runtime builds it (same code in-process
     and in the multi-process runtime; only ``transport`` differs)."""
@@ -168,13 +212,15 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
     model, q0 = initial_configuration(scenario, robot_id)
     rng = seeds.stream(scenario.seed, seeds.ROBOT_AGENT, robot_id)
     order = (list(spec.cells) if spec.cells is not None
-             else placement_order(lay.grid, assignment[spec.agent_id].cells, rng))
+             else scenario.cell_plan.placement_order(spec.base, assignment[spec.agent_id].cells,
+                                                     rng))
     cfg = AgentConfig(robot_id=robot_id, controller=spec.params, task=scenario.task,
                       dt=scenario.run.dt)
-    negotiator = (Negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
+    negotiator = (make_negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
                   if scenario.negotiation else None)
     return RobotAgent(cfg, model, q0, lay, assignment[spec.agent_id], order, transport,
-                      rest_position=rest_position(spec, lay), negotiator=negotiator)
+                      rest_position=rest_position(spec, lay), negotiator=negotiator,
+                      neighbourhood=build_neighbourhood(scenario, robot_id))
 
 
 _NO_FORCES = np.zeros((len(GROUPS), 3))
@@ -448,7 +494,7 @@ class World:
         half = self.layout.block_size / 2
         pos = np.array([tool[0], tool[1], self.layout.grid.center[2] + half])
         self.block_pos[b] = pos
-        cell = int(self.layout.grid.cell_of(pos))
+        cell = self.layout.cell_of(pos)
         info = {"block": int(b), "cell": cell}
         if cell >= 0:
             if self.cell_filled_by[cell] >= 0:
@@ -749,6 +795,7 @@ class _Recorder:
                 out[key] = np.asarray(self.bodies[key], dtype=float).reshape(
                     -1, len(self.w.humans), N_HAND_KEYPOINTS, 3)
         out["table_z"] = np.asarray(float(self.w.layout.grid.center[2]))
+        out["cell_centers"] = self.w.layout.cell_centers()
         out["robot_ids"] = np.array(list(self.w.drivers))
         if self.w.humans:
             out["human_ids"] = np.array(list(self.w.humans))
