@@ -46,6 +46,7 @@ import numpy as np
 
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
 from dvmc.errors import ConfigError, MessageError, check_positive
+from dvmc.interest import SLOW_TOPIC, InterestParams, NeighbourFeed
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
     Claim,
@@ -158,6 +159,8 @@ class RobotAgent:
         rest_position: np.ndarray | None = None,
         negotiator: Any | None = None,
         claim_settle_s: float = 0.05,
+        candidates: tuple[int, ...] | list[int] | None = None,
+        interest: InterestParams | None = None,
     ) -> None:
         self.config = config
         self.id = config.robot_id
@@ -168,9 +171,12 @@ class RobotAgent:
         self.book = ClaimBook(settle_s=claim_settle_s)
         self.selector = TaskSelector(self.agent_id, assignment, order)
         self.transport = transport
-        self._sub_state = transport.subscribe(RobotState.TOPIC)
+        # the other robots' states and negotiation: by neighbour list (dvmc.interest), or every
+        # robot with candidates=None
+        self.interest = interest if interest is not None else InterestParams(
+            enabled=candidates is not None)
+        self.feed = NeighbourFeed(transport, self.id, candidates, self.interest, config.dt)
         self._sub_claim = transport.subscribe(Claim.TOPIC)
-        self._sub_negotiation = transport.subscribe("negotiation")
         self._sub_hand = transport.subscribe(HandObservation.TOPIC)
         self._sub_gripper = transport.subscribe(f"{GripperState.TOPIC}/{self.id}")
         self.gripper: GripperState | None = None
@@ -201,11 +207,24 @@ class RobotAgent:
         self._state_period = config.state_period
         self._n_logged = 0
         self._state_topic = f"{RobotState.TOPIC}/{self.id}"
+        self._slow_topic = f"{SLOW_TOPIC}/{self.id}"
+        self._slow_period = self.interest.slow_period if self.interest.enabled else 0
+        self._eval_period = self.interest.eval_period
+        #: messages this agent drained, by topic category (dvmc.interest.topic_category)
+        self.received: dict[str, int] = dict.fromkeys(
+            ("state/robot", "state/slow", "claim", "negotiation", "perception/hand",
+             "gripper/state"), 0)
+        self.t_first: float | None = None
+        self.t_last: float | None = None
 
     # ---------------------------------------------------------------- messages
     def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
         changed = False
-        for msg in self._sub_state.drain():
+        rx = self.received
+        states, n_slow = self.feed.drain_states()
+        rx["state/robot"] += len(states) - n_slow
+        rx["state/slow"] += n_slow
+        for msg in states:
             if not isinstance(msg, RobotState):
                 self.dropped_messages += 1
                 continue
@@ -220,7 +239,9 @@ class RobotAgent:
             nb.t_heard = t
             self.heard[nb.agent_id] = t
             changed = True
-        for msg in self._sub_claim.drain():
+        claims = self._sub_claim.drain()
+        rx["claim"] += len(claims)
+        for msg in claims:
             try:
                 self.book.ingest(msg)
             except (MessageError, ConfigError) as exc:
@@ -228,7 +249,9 @@ class RobotAgent:
                 log.warning("robot %d dropped a bad claim: %s", self.id, exc)
                 continue
             self.heard[msg.agent_id] = max(self.heard.get(msg.agent_id, t), t)
-        for msg in self._sub_hand.drain():
+        hands = self._sub_hand.drain()
+        rx["perception/hand"] += len(hands)
+        for msg in hands:
             if not isinstance(msg, HandObservation):
                 self.dropped_messages += 1
                 log.warning("robot %d dropped a malformed hand observation: %r", self.id,
@@ -246,12 +269,15 @@ class RobotAgent:
             if old is not None:
                 vel = (msg.keypoints - old.obs.keypoints) / (msg.t_capture - old.obs.t_capture)
             self.hands[msg.human_id] = _Hand(msg, vel, t)
-        for msg in self._sub_gripper.drain():
+        grip = self._sub_gripper.drain()
+        rx["gripper/state"] += len(grip)
+        for msg in grip:
             if isinstance(msg, GripperState) and msg.robot_id == self.id and (
                     self.gripper is None or msg.t >= self.gripper.t):
                 self.gripper = msg
-        neg = self._sub_negotiation.drain()
+        neg = self.feed.drain_negotiation()
         if neg:
+            rx["negotiation"] += len(neg)
             neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
         return neg, changed
 
@@ -343,6 +369,17 @@ class RobotAgent:
         self.finished = True
         self.ctrl.set_target(self.rest_position, t)
         self.events.append((t, "finished", {}))
+
+    def traffic(self) -> dict[str, Any]:
+        """Messages this agent received from the other agents (what its controller, task,
+        negotiation and gripper handling drained), in total and per simulated second, by topic
+        category, and its neighbour feed (:meth:`dvmc.interest.NeighbourFeed.summary`)."""
+        span = (self.t_last - self.t_first + self._dt) if self.t_first is not None else 0.0
+        total = sum(self.received.values())
+        return {"messages_received": total,
+                "messages_per_s": round(total / span, 3) if span > 0 else None,
+                "received_by_topic": dict(self.received), "span_s": round(span, 6),
+                **self.feed.summary()}
 
     @property
     def holding(self) -> int:
@@ -474,8 +511,14 @@ class RobotAgent:
         if changed:
             self._foreign_dirty = True
         cycle = self.cycle
+        if self.t_first is None:
+            self.t_first = t
+        self.t_last = t
         if cycle % 50 == 0:
             self._expire(t)
+        if cycle % self._eval_period == 0 and self.last is not None and self.neighbours:
+            self.feed.update(self.last.points, {j: nb.state.points
+                                                for j, nb in self.neighbours.items()})
         if cycle % self._supervisor_period == 0 or neg_msgs:
             self._supervise(t, neg_msgs)
         goal_active, avoid_active = self._mode
@@ -487,10 +530,10 @@ class RobotAgent:
         out = self.ctrl.step(obs, t, self._dt)
         self.last = out
         if cycle % self._state_period == 0:
-            self.transport.publish(
-                self._state_topic,
-                RobotState.unchecked(self.id, float(t), cycle, out.points, out.tool,
-                                     self.status, self._holding, self._prioritised),
-            )
+            state = RobotState.unchecked(self.id, float(t), cycle, out.points, out.tool,
+                                         self.status, self._holding, self._prioritised)
+            self.transport.publish(self._state_topic, state)
+            if self._slow_period and cycle % self._slow_period == 0:
+                self.transport.publish(self._slow_topic, state)
         self.cycle += 1
         return out.q_d

@@ -431,7 +431,8 @@ class AgentProcess:
         info: dict[str, Any] = {}
         events: list = []
         if a is not None:
-            info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
+            info = {"dropped_messages": a.dropped_messages, "finished": a.finished,
+                    "traffic": a.traffic()}
             if a.negotiator is not None:
                 info.update(a.negotiator.summary())
             events = [list(e) for e in a.events]
@@ -440,7 +441,8 @@ class AgentProcess:
         if tr is not None:
             s = tr.stats
             stats.update(published=s.published, received=s.received,
-                         dropped_malformed=s.dropped_malformed)
+                         dropped_malformed=s.dropped_malformed,
+                         received_by_topic=tr.received_by_topic)
         if isinstance(self.ft, FaultyTransport):
             stats.update(self.ft.stats())
         stats.update(mode=self.opts.mode, exit_reason=reason, joined_mid_task=self.joined,

@@ -112,6 +112,9 @@ def add_runtime_commands(sub: Any) -> None:
                     help="the world's listen endpoint (default: a free loopback port)")
     ln.add_argument("--router", default=None, help="a zenohd router endpoint")
     ln.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
+    ln.add_argument("--routers", type=int, default=0, metavar="K",
+                    help="start K Zenoh routers (standing for K hosts) on free loopback ports, "
+                         "each with its group of agents in client mode (dvmc.runtime.router)")
     ln.add_argument("--run-id", default=None, help="default: a fresh unique id")
     ln.add_argument("--view", action="store_true",
                     help="show the world live in the browser (viser; its own process)")
@@ -122,6 +125,14 @@ def add_runtime_commands(sub: Any) -> None:
                     help="run the agents on real UR arms ([[arm]] robot, host): one bridge "
                          "per arm replaces the world (docs/hardware.md)")
     ln.set_defaults(func=cmd_launch)
+
+    r = sub.add_parser("router", help="a Zenoh router (router mode) standing for one host")
+    r.add_argument("--listen", action="append", required=True, metavar="EP",
+                   help="endpoint to listen on, e.g. tcp/10.0.0.5:7447 (repeatable)")
+    r.add_argument("--connect", action="append", default=[], metavar="EP",
+                   help="another host's router to connect to (repeatable)")
+    r.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
+    r.set_defaults(func=cmd_router)
 
     from dvmc.runtime.hardware_cli import add_hardware_commands
 
@@ -263,6 +274,12 @@ def cmd_world(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    from dvmc.runtime.router import run_router
+
+    return run_router(args.listen, args.connect, exit_with_parent=args.exit_with_parent)
+
+
 def _pairs(ids: list[int], times: list[float], what: str) -> list[tuple[int, float]]:
     if len(ids) != len(times):
         raise ConfigError(f"--{what}-at", times, f"needs one value per --{what}-agent ({ids})")
@@ -284,7 +301,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
         join=_pairs(args.join_agent, args.join_at, "join"), timeout_s=args.timeout,
         listen=args.listen, router=args.router, zenoh_mode=args.zenoh_mode, run_id=args.run_id,
         cycle_timeout_ms=args.cycle_timeout_ms, tls=args.tls,
-        view_port=args.view_port if args.view else None,
+        view_port=args.view_port if args.view else None, routers=args.routers,
     )
     out = writable_dir("--out", args.out)
     print(f"dvmc launch: world + {sc.n_robots - len(opts.join)} agent process(es), scenario "

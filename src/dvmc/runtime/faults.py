@@ -34,8 +34,8 @@ from dvmc.transport.base import topic_matches
 
 log = logging.getLogger(__name__)
 
-LOSSY_PREFIXES = ("state/robot", "perception")
-DELAYED_PREFIXES = ("state/robot", "perception", "claim", "negotiation")
+LOSSY_PREFIXES = ("state/robot", "state/slow", "perception")
+DELAYED_PREFIXES = ("state/robot", "state/slow", "perception", "claim", "negotiation")
 #: below this delay the protocol's settle windows still hold (negotiation settle_s)
 SAFE_DELAY_S = 0.02
 

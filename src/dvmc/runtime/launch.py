@@ -44,6 +44,7 @@ from dvmc.runtime.common import (
     zenoh_config,
 )
 from dvmc.runtime.faults import SAFE_DELAY_S, FaultConfig
+from dvmc.runtime.router import robot_groups
 from dvmc.sim import Scenario
 from dvmc.transport.zenoh_transport import ZenohTransport
 
@@ -72,6 +73,7 @@ class LaunchOptions:
     echo: bool = True          # print progress lines
     view_port: int | None = None  # the world shows itself live in the browser on this port
     tls: str | None = None     # a `dvmc certs` folder: TLS + access control (transport.tls)
+    routers: int = 0           # K > 0: K Zenoh routers (hosts), agents in client mode
 
 
 @dataclass
@@ -136,6 +138,19 @@ def _check(scenario: Scenario, opts: LaunchOptions) -> None:
                                   f"({sorted(ids)})")
             if not t >= 0:
                 raise ConfigError(f"--{what}-at", t, "must be >= 0")
+    if isinstance(opts.routers, bool) or not isinstance(opts.routers, int) or not (
+            0 <= opts.routers <= 64):
+        raise ConfigError("--routers", opts.routers, "must be an integer in [0, 64]")
+    if opts.routers:
+        robot_groups([s.id for s in scenario.robots], opts.routers)  # validates K vs robots
+        for flag, bad in (("--router", opts.router is not None),
+                          ("--zenoh-mode", opts.zenoh_mode != "peer"),
+                          ("--tls", opts.tls is not None),
+                          ("--listen", opts.listen != "tcp/127.0.0.1:0")):
+            if bad:
+                raise ConfigError(flag, getattr(opts, flag[2:].replace("-", "_")),
+                                  "cannot be combined with --routers (launch starts the "
+                                  "routers and puts every process in client mode)")
     if opts.zenoh_mode == "client" and not opts.router:
         raise ConfigError("--router", opts.router, "is required with --zenoh-mode client")
     if opts.timeout_s <= 0:
@@ -209,9 +224,15 @@ def launch(
     listen = resolve_listen_endpoint(opts.listen)
     lockstep = opts.mode == "lockstep"
     py = [sys.executable, "-m", "dvmc.cli"] + (["-v"] if opts.verbose_children else [])
+    # --routers K: K routers on free loopback ports (standing for K hosts); router g connects
+    # to the routers before it (a full mesh); each process is a client of its group's router
+    router_eps = [resolve_listen_endpoint("tcp/127.0.0.1:0") for _ in range(opts.routers)]
+    groups = robot_groups([s.id for s in scenario.robots], opts.routers) if opts.routers else []
+    home = {rid: router_eps[g] for g, ids in enumerate(groups) for rid in ids}
+    zenoh_mode = "client" if opts.routers else opts.zenoh_mode
     common = ["--run-id", run_id, "--out", str(out), "--mode", opts.mode,
               "--delay-ms", repr(float(opts.delay_ms)), "--loss", repr(float(opts.loss)),
-              "--zenoh-mode", opts.zenoh_mode, "--exit-with-parent"]
+              "--zenoh-mode", zenoh_mode, "--exit-with-parent"]
     if opts.router:
         common += ["--router", opts.router]
     security = None
@@ -230,17 +251,19 @@ def launch(
     for rid in late:
         common += ["--late", str(rid)]
     world_argv = [*py, "world", *scen_argv, *common, "--await-launcher"]
-    if opts.zenoh_mode == "peer":
+    if zenoh_mode == "peer":
         world_argv += ["--listen", listen]
+    elif router_eps:
+        world_argv += ["--connect", router_eps[0]]
     if opts.cycle_timeout_ms is not None:
         world_argv += ["--cycle-timeout-ms", repr(float(opts.cycle_timeout_ms))]
     if opts.view_port is not None:
         world_argv += ["--view-port", str(int(opts.view_port))]
-    connect = [listen] if opts.zenoh_mode == "peer" else []
+    connect = [listen] if zenoh_mode == "peer" else router_eps[:1]
 
     def agent_argv(rid: int) -> list[str]:
         a = [*py, "agent", "--robot", str(rid), *scen_argv, *common]
-        for ep in connect:
+        for ep in ([home[rid]] if router_eps else connect):
             a += ["--connect", ep]
         return a
 
@@ -254,8 +277,22 @@ def launch(
     timed_out = False
     t_sim = 0.0
     write_json_atomic(out / "runtime" / "launch.json", {
-        "run_id": run_id, "world_listen": listen, "mode": opts.mode, "pid": os.getpid()})
+        "run_id": run_id, "world_listen": listen, "mode": opts.mode, "pid": os.getpid(),
+        "routers": router_eps})
+    routers: list[_Proc] = []
     try:
+        for g, ep in enumerate(router_eps):
+            r_argv = [*py, "router", "--listen", ep, "--exit-with-parent"]
+            for other in router_eps[:g]:
+                r_argv += ["--connect", other]
+            routers.append(_spawn(f"router/{g}", r_argv, logs))
+            procs.append(routers[-1])
+        r_deadline = time.monotonic() + 60.0
+        for r, ep in zip(routers, router_eps, strict=True):
+            while not wait_until_listening([ep], 0.5):
+                if r.popen.poll() is not None or time.monotonic() >= r_deadline:
+                    raise DvmcError(f"router {r.role} did not start listening on {ep}; its "
+                                    f"log {r.log_path} ends with:\n{_tail(r.log_path)}")
         world = _spawn("world", world_argv, logs)
         procs.append(world)
         agents: dict[int, _Proc] = {}
@@ -264,7 +301,7 @@ def launch(
                 agents[s.id] = _spawn(s.agent_id, agent_argv(s.id), logs, s.id)
                 procs.append(agents[s.id])
         ocfg = zenoh_config(run_id=run_id, connect=connect, router=opts.router,
-                            mode=opts.zenoh_mode, lockstep=lockstep, security=security)
+                            mode=zenoh_mode, lockstep=lockstep, security=security)
         # the observer: the simulated time (for the faults) from the clock; the world waits for
         # its hello before the first cycle, so it sees every tick
         listen_deadline = time.monotonic() + 120.0
@@ -338,9 +375,10 @@ def launch(
             with contextlib.suppress(Exception):
                 obs.close()
         world_procs = [p for p in procs if p.role == "world"]
-        others = [p for p in procs if p.role != "world"]
+        others = [p for p in procs if p.role != "world" and p not in routers]
         _stop_all(world_procs, 0.0 if timed_out else 30.0)
         _stop_all(others, AGENT_EXIT_GRACE_S)
+        _stop_all(routers, 0.0)  # last: the others' final messages went through them
     wall = time.monotonic() - wall0
     summary_path = out / "summary.json"
     rc = world.popen.returncode
@@ -356,6 +394,10 @@ def launch(
     rt["killed"] = killed
     rt["joined"] = joined
     rt["launch_wall_s"] = round(wall, 3)
+    if router_eps:
+        rt["routers"] = [{"router": g, "endpoint": ep,
+                          "robots": [f"robot/{i}" for i in groups[g]],
+                          "world": g == 0} for g, ep in enumerate(router_eps)]
     rt["timed_out"] = timed_out
     for k in killed:
         a = rt.get("agents", {}).get(k["robot"])

@@ -107,6 +107,34 @@ def run_safety(res: RunResult) -> BodySafety:
     return safety_of_series(res.series, res.s_p_m, res.t_end)
 
 
+def traffic_summary(agents_info: dict[str, dict]) -> dict[str, Any]:
+    """``messages_per_agent_per_s``: messages each robot agent received from the other agents
+    (states, claims, negotiation, hands, gripper; per simulated second, see
+    :meth:`dvmc.agent.RobotAgent.traffic`), the mean over the robots; ``traffic``: its max,
+    the mean per topic category and the mean number of robots each agent listened to at full
+    rate at the end / could listen to (``near``, ``candidates``; :mod:`dvmc.interest`)."""
+    tr = [i["traffic"] for i in agents_info.values()
+          if isinstance(i.get("traffic"), dict) and i["traffic"].get("messages_per_s") is not None]
+    if not tr:
+        return {}
+    rates = [t["messages_per_s"] for t in tr]
+    by_topic: dict[str, float] = {}
+    for t in tr:
+        span = t["span_s"]
+        for k, n in t["received_by_topic"].items():
+            by_topic[k] = by_topic.get(k, 0.0) + n / span / len(tr)
+    return {
+        "messages_per_agent_per_s": round(float(np.mean(rates)), 3),
+        "traffic": {
+            "messages_per_agent_per_s_max": round(float(np.max(rates)), 3),
+            "per_topic_per_agent_per_s": {k: round(v, 3) for k, v in by_topic.items()},
+            "near_mean": round(float(np.mean([len(t["near_at_end"]) for t in tr])), 3),
+            "candidates_mean": round(float(np.mean([len(t["candidates"]) for t in tr])), 3),
+            "selective": all(t.get("selective", False) for t in tr),
+        },
+    }
+
+
 def summary_dict(res: RunResult) -> dict[str, Any]:
     sc = res.scenario
     safety = run_safety(res)
@@ -148,6 +176,7 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "realtime_factor": _r(res.realtime_factor),
         "placements": {str(b): c for b, c in sorted(res.placements.items())},
         "agents": res.agents_info,
+        **traffic_summary(res.agents_info),
         "source": sc.source,
         "world": res.world,
     }

@@ -43,6 +43,7 @@ from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
 )
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
+from dvmc.interest import InterestParams, candidate_sets, reach_bound
 from dvmc.kernels import GROUPS
 from dvmc.messages import HandObservation, JointState, JointTarget, RobotState
 from dvmc.metrics import BodySafety, body_safety, protective_separation_distance
@@ -139,8 +140,15 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
                       dt=scenario.run.dt)
     negotiator = (Negotiator(robot_id, scenario.negotiation_params, seed=scenario.seed)
                   if scenario.negotiation else None)
+    interest = InterestParams()
+    # every robot is a UR5 with the same tool: one reach bound for all (dvmc.interest, eq. 1)
+    reach = reach_bound(model)
+    candidates = candidate_sets({s.id: s.base for s in scenario.robots},
+                                {s.id: reach for s in scenario.robots},
+                                interest.margin_m)[robot_id]
     return RobotAgent(cfg, model, q0, lay, assignment[spec.agent_id], order, transport,
-                      rest_position=rest_position(spec, lay), negotiator=negotiator)
+                      rest_position=rest_position(spec, lay), negotiator=negotiator,
+                      candidates=candidates, interest=interest)
 
 
 _NO_FORCES = np.zeros((len(GROUPS), 3))
@@ -178,7 +186,8 @@ class InProcessDriver:
 
     def info(self) -> dict:
         a = self.agent
-        info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
+        info = {"dropped_messages": a.dropped_messages, "finished": a.finished,
+                "traffic": a.traffic()}
         if a.negotiator is not None:
             info.update(a.negotiator.summary())
         return info

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dvmc.errors import ConfigError, check_positive
+from dvmc.interest import topic_category
 from dvmc.messages import Message
 from dvmc.transport.base import (
     TransportError,
@@ -73,13 +74,14 @@ class BusStats:
 class InProcessSubscription:
     """Queue of the messages received under one prefix. Created by an endpoint's ``subscribe``."""
 
-    __slots__ = ("_endpoint", "_prefix", "_queue", "_closed")
+    __slots__ = ("_endpoint", "_prefix", "_queue", "_closed", "_category")
 
     def __init__(self, endpoint: InProcessEndpoint, prefix: str) -> None:
         self._endpoint = endpoint
         self._prefix = prefix
         self._queue: list[Message] = []
         self._closed = False
+        self._category = topic_category(prefix)
 
     @property
     def prefix(self) -> str:
@@ -102,6 +104,8 @@ class InProcessSubscription:
         out = self._queue
         if out:
             self._queue = []
+            rx = self._endpoint._received
+            rx[self._category] = rx.get(self._category, 0) + len(out)
         else:
             out = []
         return out
@@ -122,7 +126,7 @@ class InProcessSubscription:
 class InProcessEndpoint:
     """One agent's :class:`~dvmc.transport.base.Transport` on an :class:`InProcessBus`."""
 
-    __slots__ = ("_bus", "_name", "_echo", "_closed", "_subscriptions")
+    __slots__ = ("_bus", "_name", "_echo", "_closed", "_subscriptions", "_received")
 
     def __init__(self, bus: InProcessBus, name: str, echo: bool) -> None:
         self._bus = bus
@@ -130,6 +134,7 @@ class InProcessEndpoint:
         self._echo = echo
         self._closed = False
         self._subscriptions: list[InProcessSubscription] = []
+        self._received: dict[str, int] = {}
 
     @property
     def name(self) -> str:
@@ -143,6 +148,12 @@ class InProcessEndpoint:
     @property
     def closed(self) -> bool:
         return self._closed
+
+    @property
+    def received_by_topic(self) -> dict[str, int]:
+        """Messages drained from this endpoint's subscriptions, by topic category (the
+        subscription prefix without a trailing id: ``state/robot``, ``claim``, ...)."""
+        return dict(self._received)
 
     def publish(self, topic: str, msg: Message) -> None:
         if self._closed:
@@ -381,7 +392,12 @@ class InProcessBus:
     def _add_subscription(self, endpoint: InProcessEndpoint, prefix: str) -> InProcessSubscription:
         sub = InProcessSubscription(endpoint, prefix)
         self._subscriptions.append(sub)
-        self._routes.clear()
+        # only the cached routes of topics under the new prefix change (agents re-subscribe
+        # while they move, dvmc.interest): the newest subscription goes last, as in a rebuild
+        routes = self._routes
+        for topic, subs in routes.items():
+            if topic_matches(prefix, topic):
+                routes[topic] = (*subs, sub)
         return sub
 
     def _remove_subscription(self, sub: InProcessSubscription) -> None:
@@ -389,7 +405,10 @@ class InProcessBus:
             self._subscriptions.remove(sub)
         except ValueError:  # pragma: no cover - close() is idempotent before reaching here
             return
-        self._routes.clear()
+        routes = self._routes
+        for topic, subs in routes.items():
+            if topic_matches(sub._prefix, topic):
+                routes[topic] = tuple(s for s in subs if s is not sub)
 
     def _remove_endpoint(self, endpoint: InProcessEndpoint) -> None:
         if self._endpoints.get(endpoint.name) is endpoint:

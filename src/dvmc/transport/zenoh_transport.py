@@ -56,6 +56,7 @@ from typing import Any
 import zenoh
 
 from dvmc.errors import ConfigError, MessageError, check_int, check_keys, check_positive
+from dvmc.interest import topic_category
 from dvmc.messages import Message
 from dvmc.transport.base import (
     TransportError,
@@ -407,7 +408,7 @@ class ZenohSubscription:
     """
 
     __slots__ = ("_transport", "_prefix", "_key_expr", "_lock", "_closed", "_subscriber",
-                 "_try_recv")
+                 "_try_recv", "_category")
 
     def __init__(self, transport: ZenohTransport, prefix: str, key_expr: str) -> None:
         self._transport = transport
@@ -417,6 +418,7 @@ class ZenohSubscription:
         self._closed = False
         self._subscriber: Any = None
         self._try_recv: Any = None
+        self._category = topic_category(prefix)
 
     @property
     def prefix(self) -> str:
@@ -468,7 +470,7 @@ class ZenohSubscription:
                     malformed.append(
                         (str(sample.key_expr), f"internal error {type(exc).__name__}: {exc}"[:120])
                     )
-        t._count_received(len(out), malformed)
+        t._count_received(len(out), malformed, self._category)
         return out
 
     def close(self) -> None:
@@ -523,6 +525,7 @@ class ZenohTransport:
         self._published = 0
         self._received = 0
         self._malformed = 0
+        self._by_topic: dict[str, int] = {}
         self._publishers: dict[str, Any] = {}
         self._subscriptions: list[ZenohSubscription] = []
         self._warn = _WarnLimiter(config.warn_interval_s)
@@ -581,6 +584,13 @@ class ZenohTransport:
     def stats(self) -> ZenohStats:
         with self._stats_lock:
             return ZenohStats(self._published, self._received, self._malformed)
+
+    @property
+    def received_by_topic(self) -> dict[str, int]:
+        """Valid messages drained, by topic category (the subscription prefix without a
+        trailing id: ``state/robot``, ``claim``, ``clock``, ...), as the in-process bus."""
+        with self._stats_lock:
+            return dict(self._by_topic)
 
     def peers(self) -> list[str]:
         """Zenoh ids of the peers and routers this session is connected to now."""
@@ -737,11 +747,14 @@ class ZenohTransport:
         with self._stats_lock:
             self._published += 1
 
-    def _count_received(self, n_valid: int, malformed: list[tuple[str, str]]) -> None:
+    def _count_received(self, n_valid: int, malformed: list[tuple[str, str]],
+                        category: str = "*") -> None:
         if not n_valid and not malformed:
             return
         with self._stats_lock:
             self._received += n_valid
+            if n_valid:
+                self._by_topic[category] = self._by_topic.get(category, 0) + n_valid
             self._malformed += len(malformed)
         for key, reason in malformed:
             try:

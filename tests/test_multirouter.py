@@ -1,0 +1,208 @@
+"""``dvmc launch --routers K``: the agents split over K Zenoh routers (Zenoh's router mode,
+standing for K hosts), every process a client of its own router; and the neighbour-list
+subscriptions over Zenoh (dvmc.interest).
+
+Every launched run is bounded (``communicate`` with a deadline, ``--timeout``) and its process
+group is killed in a ``finally``; ports are free loopback ports picked at run time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dvmc.cli import main
+from dvmc.runtime.router import robot_groups
+from dvmc.sim import World, load_scenario, summary_dict
+
+LAUNCH_TIMEOUT_S = 300.0
+
+#: four robots around the paper's table, two blocks each into their own side of the grid (a
+#: short task: every block placed within ~10 s of simulated time); the world ends the run once
+#: every robot has finished (no progress for 6 s after the last placement)
+SCENARIO = """\
+seed = 5
+[run]
+max_time_s = 30.0
+no_progress_timeout_s = 6.0
+[[robot]]
+id = 1
+blocks = [12, 13]
+cells = [4, 8]
+[[robot]]
+id = 2
+blocks = [4, 5]
+cells = [7, 11]
+[[robot]]
+id = 3
+blocks = [0, 1]
+cells = [1, 2]
+[[robot]]
+id = 4
+blocks = [8, 9]
+cells = [13, 14]
+"""
+
+
+def _dvmc(*args: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "dvmc.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, start_new_session=True, env=env)
+
+
+def _kill_group(p: subprocess.Popen) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(p.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        p.wait(timeout=10)
+
+
+def _group_gone(pgid: int, timeout_s: float) -> bool:
+    """Poll (bounded) until no process of group ``pgid`` is left."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _pid_gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+@pytest.fixture(scope="module")
+def routed(tmp_path_factory):
+    """The short task launched over 2 routers, and the same scenario in-process."""
+    base = tmp_path_factory.mktemp("routers")
+    scen = base / "four.toml"
+    scen.write_text(SCENARIO)
+    out = base / "launch"
+    p = _dvmc("launch", str(scen), "--routers", "2", "--out", str(out),
+              "--cycle-timeout-ms", "5000", "--timeout", str(LAUNCH_TIMEOUT_S - 30))
+    try:
+        log, _ = p.communicate(timeout=LAUNCH_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"dvmc launch --routers 2 did not finish within {LAUNCH_TIMEOUT_S} s")
+    finally:
+        _kill_group(p)
+    assert p.returncode == 0, log.decode(errors="replace")
+    launched = json.loads((out / "summary.json").read_text())
+    ran = summary_dict(World(load_scenario(scen)).run())
+    return launched, ran, out
+
+
+def test_routers_split_the_agents_and_the_task_completes_as_in_process(routed):
+    launched, ran, _ = routed
+    rt = launched["runtime"]
+    assert rt["zenoh_mode"] == "client"
+    assert [(r["router"], r["robots"], r["world"]) for r in rt["routers"]] == [
+        (0, ["robot/1", "robot/2"], True), (1, ["robot/3", "robot/4"], False)]
+    assert len({r["endpoint"] for r in rt["routers"]}) == 2
+    for s in (launched, ran):
+        assert s["blocks_placed"] == 8, s["deadlock_reason"]
+        assert s["collisions"] == 0 and s["double_takes"] == 0
+    # the same blocks in the same cells as in-process
+    assert launched["placements"] == ran["placements"]
+    for name in ("robot/1", "robot/2", "robot/3", "robot/4"):
+        a = rt["agents"][name]
+        assert a["report"] == "received" and a["exit_reason"] == "stop"
+        # robots on the other router were heard (their states crossed router to router)
+        assert a["received_by_topic"]["state/robot"] > 0
+        assert launched["agents"][name]["finished"] is True
+        # the same neighbour rule in both transports
+        assert (launched["agents"][name]["traffic"]["candidates"]
+                == ran["agents"][name]["traffic"]["candidates"])
+
+
+def test_routers_are_started_and_stopped_by_launch(routed):
+    launched, _, out = routed
+    procs = launched["runtime"]["processes"]
+    assert [p["role"] for p in procs[:2]] == ["router/0", "router/1"]
+    for p in procs:
+        if p["role"].startswith("router/"):
+            assert p["end"] == "stopped by launch (SIGTERM)" and p["returncode"] == 0, p
+        else:
+            assert p["end"] == "exited" and p["returncode"] == 0, p
+        assert _pid_gone(p["pid"]), p  # no orphan
+    assert (out / "logs" / "router_0.log").read_text().count("listening on") >= 1
+
+
+def test_ctrl_c_stops_routers_and_agents(tmp_path):
+    """SIGINT to launch while the run goes on: every process it started is gone (bounded)."""
+    scen = tmp_path / "four.toml"
+    scen.write_text(SCENARIO)
+    out = tmp_path / "out"
+    p = _dvmc("launch", str(scen), "--routers", "2", "--out", str(out), "--timeout", "200")
+    try:
+        deadline = time.monotonic() + 120.0
+        # wait (bounded) until the routers and the world are up
+        while time.monotonic() < deadline and not (out / "logs" / "world.log").exists():
+            assert p.poll() is None, p.communicate()[0].decode(errors="replace")
+            time.sleep(0.1)
+        assert (out / "logs" / "world.log").exists()
+        os.kill(p.pid, signal.SIGINT)
+        try:
+            p.communicate(timeout=60.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail("launch did not stop within 60 s of SIGINT")
+        assert _group_gone(p.pid, 30.0), "a process started by launch outlived it"
+    finally:
+        _kill_group(p)
+
+
+def test_robot_groups_are_contiguous_and_balanced():
+    assert robot_groups([1, 2, 3, 4, 5, 6, 7, 8], 2) == [[1, 2, 3, 4], [5, 6, 7, 8]]
+    assert robot_groups([1, 2, 3, 4, 5], 3) == [[1, 2], [3, 4], [5]]
+
+
+@pytest.mark.parametrize("argv", [
+    ["launch", "--robots", "2", "--routers", "3"],             # more routers than robots
+    ["launch", "--robots", "2", "--routers", "-1"],
+    ["launch", "--robots", "2", "--routers", "2", "--zenoh-mode", "client",
+     "--router", "tcp/127.0.0.1:7447"],
+    ["launch", "--robots", "2", "--routers", "2", "--listen", "tcp/127.0.0.1:7447"],
+    ["router", "--listen", "tcp/nowhere"],
+    ["router", "--listen", "tcp/127.0.0.1:7447", "--connect", "bogus"],
+])
+def test_bad_router_arguments_exit_2(argv, tmp_path, capsys):
+    assert main([*argv, "--out", str(tmp_path / "o")] if argv[0] == "launch" else argv) == 2
+    err = capsys.readouterr().err
+    assert "error" in err
+    assert any(flag in err for flag in ("--routers", "--listen", "--connect", "--zenoh-mode"))
+    assert not (tmp_path / "o" / "logs").exists()
+
+
+def test_router_process_exits_cleanly_on_sigterm(tmp_path):
+    from dvmc.runtime.common import resolve_listen_endpoint, wait_until_listening
+
+    ep = resolve_listen_endpoint("tcp/127.0.0.1:0")
+    p = _dvmc("router", "--listen", ep)
+    try:
+        assert wait_until_listening([ep], 60.0)
+        p.send_signal(signal.SIGTERM)
+        out, _ = p.communicate(timeout=30.0)
+        assert p.returncode == 0, out
+        assert b"listening on" in out
+    finally:
+        _kill_group(p)
+
+
+def test_summary_paths_exist(routed):
+    _, _, out = routed
+    assert Path(out / "runtime" / "launch.json").exists()
+    assert json.loads((out / "runtime" / "launch.json").read_text())["routers"]
