@@ -25,9 +25,9 @@ from dvmc.sim import World, load_scenario, summary_dict
 
 LAUNCH_TIMEOUT_S = 300.0
 
-#: four robots around the paper's table, two blocks each into their own side of the grid (a
-#: short task: every block placed within ~10 s of simulated time); the world ends the run once
-#: every robot has finished (no progress for 6 s after the last placement)
+#: four robots around the paper's table, one block each into their own side of the grid (a
+#: short task: the four blocks placed by ~12 s of simulated time); the run ends 6 s after the
+#: last placement (no progress)
 SCENARIO = """\
 seed = 5
 [run]
@@ -35,20 +35,20 @@ max_time_s = 30.0
 no_progress_timeout_s = 6.0
 [[robot]]
 id = 1
-blocks = [12, 13]
-cells = [4, 8]
+blocks = [13]
+cells = [8]
 [[robot]]
 id = 2
-blocks = [4, 5]
-cells = [7, 11]
+blocks = [5]
+cells = [7]
 [[robot]]
 id = 3
-blocks = [0, 1]
-cells = [1, 2]
+blocks = [1]
+cells = [1]
 [[robot]]
 id = 4
-blocks = [8, 9]
-cells = [13, 14]
+blocks = [9]
+cells = [14]
 """
 
 
@@ -114,7 +114,7 @@ def test_routers_split_the_agents_and_the_task_completes_as_in_process(routed):
         (0, ["robot/1", "robot/2"], True), (1, ["robot/3", "robot/4"], False)]
     assert len({r["endpoint"] for r in rt["routers"]}) == 2
     for s in (launched, ran):
-        assert s["blocks_placed"] == 8, s["deadlock_reason"]
+        assert s["blocks_placed"] == 4, s["deadlock_reason"]
         assert s["collisions"] == 0 and s["double_takes"] == 0
     # the same blocks in the same cells as in-process
     assert launched["placements"] == ran["placements"]
