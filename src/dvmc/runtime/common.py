@@ -64,9 +64,9 @@ STOP = "runtime/stop"
 LOSSLESS_PREFIXES = ("claim", "negotiation", "runtime")
 LOCKSTEP_LOSSLESS = (CLOCK, "arm")
 #: every topic root the project uses (what the garbage test publishes on)
-PROJECT_TOPIC_ROOTS = ("state/robot", "claim", "negotiation/bid", "negotiation/release",
-                       "perception/hand", "arm/state", "arm/target", CLOCK, HELLO, READY,
-                       ROSTER, JOIN, REPLAY, STOP)
+PROJECT_TOPIC_ROOTS = ("state/robot", "state/slow", "claim", "negotiation/bid",
+                       "negotiation/release", "perception/hand", "arm/state", "arm/target",
+                       CLOCK, HELLO, READY, ROSTER, JOIN, REPLAY, STOP)
 HUMAN_CODE_BASE = 10_000
 LAUNCH_CODE = 20_000   # the launching process's observer session ("launch")
 MODES = ("lockstep", "realtime")

@@ -12,8 +12,8 @@ deny; every identity may declare subscriptions and liveliness; what it may **put
 ==================  ==================================================================
 CN                  keys (under ``<key_prefix>/<run_id>/``)
 ==================  ==================================================================
-``robot-<id>``      ``state/robot/<id>``, ``claim``, ``negotiation/bid/<id>``,
-                    ``negotiation/release/<id>``, ``arm/target/<id>``,
+``robot-<id>``      ``state/robot/<id>``, ``state/slow/<id>``, ``claim``,
+                    ``negotiation/bid/<id>``, ``negotiation/release/<id>``, ``arm/target/<id>``,
                     ``runtime/hello/robot/<id>``, ``runtime/ready/<id>``, ``runtime/join/<id>``
 ``arm-<id>``        ``arm/state/<id>``, ``arm/fault/<id>``
 ``perception-<n>``  ``perception/**``
@@ -127,7 +127,7 @@ def access_control(robots: Iterable[int], namespace: str = "dvmc/*") -> dict[str
         {"id": "perception", "rules": ["perception"], "subjects": ["perception"]},
     ]
     for r in robots:
-        keys = [f"state/robot/{r}", "claim", f"negotiation/bid/{r}",
+        keys = [f"state/robot/{r}", f"state/slow/{r}", "claim", f"negotiation/bid/{r}",
                 f"negotiation/release/{r}", f"arm/target/{r}", f"runtime/hello/robot/{r}",
                 f"runtime/ready/{r}", f"runtime/join/{r}"]
         rules.append({"id": f"robot{r}", "messages": ["put"], "flows": ["ingress"],
