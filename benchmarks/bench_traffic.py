@@ -10,7 +10,8 @@ arm reaches over its own grid and into its neighbours'), publishes its
 ``slow_period`` cycles on ``state/slow/<id>``, exactly as :class:`dvmc.agent.RobotAgent`
 does; each robot drains a :class:`dvmc.interest.NeighbourFeed` (the agent's own class, same
 candidate rule as ``build_agent``) and re-evaluates it every ``eval_period`` cycles. The
-lockstep loop stands for the control cycles, so the figures are per *simulated* second.
+lockstep loop stands for the control cycles, so the figures are per *simulated* second,
+counted after ``--warmup`` (at the start every candidate is near until its position is known).
 
 For N ≤ 4 the robots stand at the paper's table (``--small-layout table``, dvmc's default
 layout for up to four robots) or on a short line (``--small-layout line``). Prints, per N:
@@ -85,7 +86,7 @@ class Mover:
 
 
 def run(n: int, seconds: float, transport: str, seed: int, params: InterestParams,
-        settle_s: float, layout: str = "line") -> dict:
+        settle_s: float, layout: str = "line", warmup_s: float = 0.5) -> dict:
     places = table_places(n) if layout == "table" else line_places(n)
     rng = np.random.default_rng(seed)
     movers = {i: Mover(b, y, rng) for i, (b, y) in places.items()}
@@ -115,7 +116,8 @@ def run(n: int, seconds: float, transport: str, seed: int, params: InterestParam
                 eps[j].wait_for_subscribers(f"{FULL_TOPIC}/{j}", 10.0)
     known: dict[int, dict[int, np.ndarray]] = {i: {} for i in places}
     received = dict.fromkeys(places, 0)
-    cycles = int(round(seconds / DT))
+    warm = int(round(warmup_s / DT))
+    cycles = warm + int(round(seconds / DT))
     cost: list[float] = []
     try:
         for k in range(cycles):
@@ -131,13 +133,18 @@ def run(n: int, seconds: float, transport: str, seed: int, params: InterestParam
             for i, feed in feeds.items():
                 t0 = time.perf_counter()
                 got, _ = feed.drain_states()
-                received[i] += len(got)
+                if k >= warm:
+                    received[i] += len(got)
                 kn = known[i]
                 for m in got:
                     kn[m.robot_id] = m.points
                 if k % params.eval_period == 0:
                     feed.update(pts[i], kn)
                 cost.append(time.perf_counter() - t0)
+        if transport == "zenoh":  # what is still on its way belongs to the measured cycles
+            time.sleep(0.2)
+            for i, feed in feeds.items():
+                received[i] += len(feed.drain_states()[0])
     finally:
         for s in sessions:
             s.close()
@@ -156,14 +163,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--robots", default="4,64", help="comma-separated team sizes")
     ap.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per size")
+    ap.add_argument("--warmup", type=float, default=0.5,
+                    help="simulated seconds before counting (at the start everyone is near)")
     ap.add_argument("--transport", default="inprocess", choices=("inprocess", "zenoh"))
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--slow-period", type=int, default=InterestParams().slow_period,
+                    help="cycles between two slow-tier states")
     ap.add_argument("--small-layout", default="table", choices=("table", "line"),
                     help="layout for N <= 4 (dvmc's default: the paper's table)")
     ap.add_argument("--settle-ms", type=float, default=None,
                     help="wait after each cycle's publications (zenoh default 1 ms)")
     args = ap.parse_args()
-    params = InterestParams()
+    params = InterestParams(slow_period=args.slow_period)
     settle = (args.settle_ms if args.settle_ms is not None
               else (1.0 if args.transport == "zenoh" else 0.0)) / 1e3
     ns = [int(x) for x in args.robots.split(",")]
@@ -175,7 +186,8 @@ def main() -> None:
     first = None
     for n in ns:
         layout = args.small_layout if n <= 4 else "line"
-        r = run(n, args.seconds, args.transport, args.seed, params, settle, layout)
+        r = run(n, args.seconds, args.transport, args.seed, params, settle, layout,
+                args.warmup)
         first = first or r["mean"]
         print(f"{n:>4} {layout:>6} {r['mean']:>18.1f} {r['median']:>8.1f} {r['p99']:>8.1f} "
               f"{r['candidates']:>6.1f} {r['near']:>6.2f} {r['mean'] / first:>6.2f} "
