@@ -154,3 +154,4 @@ def test_feed_without_candidates_hears_everyone():
     b.publish(f"{FULL_TOPIC}/7", _state(7, 1, 5.0))
     got, n_slow = feed.drain_states()
     assert len(got) == 1 and n_slow == 0 and not feed.selective
+
