@@ -28,7 +28,7 @@ def test_eight_robots_on_the_line_place_every_block_without_contact():
         st = next(st for st in wc.stations if b in st.blocks)
         assert c in st.cells
     # the broad phase kept each agent to a few neighbours
-    near = [len(d.agent.near_robots) for d in w.drivers.values()]
+    near = [len(d.agent.feed.near) for d in w.drivers.values()]
     assert max(near) < 7
 
 

@@ -28,14 +28,16 @@ negotiation message. Everything the supervisor decides on is slower than 10 ms (
 rate changes no decision; it saves the per-cycle Python work the workcell benchmark measures.
 ``supervisor_period = 1`` runs everything every cycle.
 
-Neighbourhood (issue 12, :mod:`dvmc.neighbourhood`): with a :class:`Neighbourhood` the agent
-listens only to the robots that could ever reach it (``candidates``, from the fixed bases: one
-subscription ``state/robot/<id>`` each) and gives its controller only the robots and hands that
-can matter before the next recomputation: every ``period`` cycles it takes the newest state of
-every candidate and keeps those whose bounding sphere comes within ``robot_radius_m`` of its own
-(hands: ``hand_radius_m``). Between recomputations the states of the kept robots are read every
-cycle; the others' queues are left alone and read at the next recomputation (newest message
-only). Without one (``neighbourhood=None``) it listens to every robot and applies all pairs.
+Neighbourhood (issue 12): with ``candidates`` (the robots whose reach spheres meet this one's,
+:func:`dvmc.interest.candidate_sets`) the agent listens by neighbour list through a
+:class:`dvmc.interest.NeighbourFeed`: full-rate states of the robots within ``D_on`` of its body
+points, 20 Hz states of the other candidates, nothing from the rest; its controller applies the
+springs of the full-rate robots only (the others are beyond every spring's cut-off) and of the
+hands within ``hand_radius_m`` (:mod:`dvmc.neighbourhood`), both re-evaluated every
+``interest.eval_period`` cycles; it keeps only claims on its own blocks and cells. Negotiation
+messages come from ``negotiation_candidates`` (default: the candidates; local rounds need every
+robot within twice their radius). Without candidates it listens to every robot and applies all
+pairs.
 
 Stale neighbours: a robot whose state has not been heard for ``neighbour_timeout_s`` is not
 forgotten: its last published body points stay in the avoidance springs (it may still be there);
@@ -92,6 +94,7 @@ import numpy as np
 from dvmc import neighbourhood as nbh
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
 from dvmc.errors import ConfigError, MessageError, check_positive
+from dvmc.interest import SLOW_TOPIC, InterestParams, NeighbourFeed
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
     Claim,
@@ -183,28 +186,6 @@ class AgentConfig:
         return f"robot/{self.robot_id}"
 
 
-@dataclass(frozen=True)
-class Neighbourhood:
-    """The broad phase of one agent (module docstring; the margins: :mod:`dvmc.neighbourhood`).
-
-    ``candidates``: ids of the robots to listen to at all; ``robot_radius_m`` / ``hand_radius_m``:
-    the interaction radii (bounding-sphere gap) of robots and hands; ``period``: cycles between
-    recomputations of the neighbour set (``horizon_s / dt``).
-    """
-
-    candidates: tuple[int, ...]
-    robot_radius_m: float
-    hand_radius_m: float
-    period: int = 10
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "candidates", tuple(sorted(int(c) for c in self.candidates)))
-        check_positive("robot_radius_m", self.robot_radius_m)
-        check_positive("hand_radius_m", self.hand_radius_m)
-        if isinstance(self.period, bool) or not isinstance(self.period, int) or self.period < 1:
-            raise ConfigError("period", self.period, "must be an integer >= 1")
-
-
 @dataclass
 class _Neighbour:
     state: RobotState
@@ -245,7 +226,10 @@ class RobotAgent:
         rest_position: np.ndarray | None = None,
         negotiator: Any | None = None,
         claim_settle_s: float = 0.05,
-        neighbourhood: Neighbourhood | None = None,
+        candidates: tuple[int, ...] | list[int] | None = None,
+        interest: InterestParams | None = None,
+        hand_radius_m: float | None = None,
+        negotiation_candidates: tuple[int, ...] | list[int] | None = None,
     ) -> None:
         self.config = config
         self.id = config.robot_id
@@ -259,25 +243,22 @@ class RobotAgent:
         self.selector = TaskSelector(self.agent_id, assignment, order)
         #: with a neighbourhood, only claims on this agent's own blocks and cells are kept (the
         #: claim book decides each item from that item's claims alone)
-        self._my_items: set[tuple[ClaimKind, int]] | None = None if neighbourhood is None else (
+        self._my_items: set[tuple[ClaimKind, int]] | None = None if candidates is None else (
             {(ClaimKind.BLOCK, b) for b in assignment.blocks}
             | {(ClaimKind.CELL, c) for c in assignment.cells})
         self.transport = transport
-        self.neighbourhood = neighbourhood
-        if neighbourhood is None:
-            self._sub_state = transport.subscribe(RobotState.TOPIC)
-            self._sub_states: dict[int, Any] = {}
-        else:
-            self._sub_state = None
-            self._sub_states = {rid: transport.subscribe(f"{RobotState.TOPIC}/{rid}")
-                                for rid in neighbourhood.candidates if rid != config.robot_id}
-        #: robots (ids) and hands (human ids) in the controller's mechanism this period
-        self.near_robots: set[int] = set()
-        self._near_list: list[int] = []
-        self._near_subs: list[Any] = []
+        # the other robots' states and negotiation: by neighbour list (dvmc.interest), or every
+        # robot with candidates=None
+        self.interest = interest if interest is not None else InterestParams(
+            enabled=candidates is not None)
+        self.feed = NeighbourFeed(transport, self.id, candidates, self.interest, config.dt,
+                                  negotiation_candidates=negotiation_candidates)
+        #: hands farther than this from every body point are left out of the mechanism until the
+        #: next evaluation (None: every hand; dvmc.neighbourhood gives the radius)
+        self.hand_radius_m = None if hand_radius_m is None else check_positive(
+            "hand_radius_m", hand_radius_m)
         self.far_hands: set[int] = set()   # hands classified far (a new hand counts as near)
         self._sub_claim = transport.subscribe(Claim.TOPIC)
-        self._sub_negotiation = transport.subscribe("negotiation")
         self._sub_hand = transport.subscribe(HandObservation.TOPIC)
         self._sub_gripper = transport.subscribe(f"{GripperState.TOPIC}/{self.id}")
         self.gripper: GripperState | None = None
@@ -298,7 +279,6 @@ class RobotAgent:
         self.dropped_messages = 0
         #: every message delivered into this agent's subscriptions (states, claims, negotiation,
         #: hands), counted when drained
-        self.received_messages = 0
         self.last: ControlOutput | None = None
         self._foreign = np.zeros((0, 3))
         self._foreign_dirty = True
@@ -312,6 +292,15 @@ class RobotAgent:
         self._state_period = config.state_period
         self._n_logged = 0
         self._state_topic = f"{RobotState.TOPIC}/{self.id}"
+        self._slow_topic = f"{SLOW_TOPIC}/{self.id}"
+        self._slow_period = self.interest.slow_period if self.interest.enabled else 0
+        self._eval_period = self.interest.eval_period
+        #: messages this agent drained, by topic category (dvmc.interest.topic_category)
+        self.received: dict[str, int] = dict.fromkeys(
+            ("state/robot", "state/slow", "claim", "negotiation", "perception/hand",
+             "gripper/state"), 0)
+        self.t_first: float | None = None
+        self.t_last: float | None = None
         self._prog_step = -1           # progress toward the current waypoint (give-up rule)
         self._prog_best = math.inf
         self._prog_t = 0.0
@@ -349,59 +338,16 @@ class RobotAgent:
             self._unmark_under(t, msg.robot_id)
         return True
 
-    def _drain_states(self, t: float) -> bool:
-        if self._sub_state is not None:
-            changed = False
-            msgs = self._sub_state.drain()
-            self.received_messages += len(msgs)
-            for msg in msgs:
-                changed |= self._take_state(msg, t)
-            return changed
-        recompute = self.cycle % self.neighbourhood.period == 0
-        changed = False
-        for sub in (self._sub_states.values() if recompute else self._near_subs):
-            msgs = sub.drain()
-            if msgs:
-                self.received_messages += len(msgs)
-                # the newest well-formed message suffices (one robot's queue is in seq order)
-                for msg in reversed(msgs):
-                    if type(msg) is RobotState:
-                        changed |= self._take_state(msg, t)
-                        break
-                    self.dropped_messages += 1
-        if recompute:
-            self._recompute_neighbourhood()
-            changed = True
-        return changed
-
-    def _recompute_neighbourhood(self) -> None:
-        """The robots (and hands) within the interaction radii of this robot's own points
-        (:func:`dvmc.neighbourhood.neighbours` on bounding spheres)."""
-        nh = self.neighbourhood
-        own = (self.last.points if self.last is not None
-               else self.ctrl.virtual.kinematics().points)
-        ids = list(self.neighbours)
-        if ids:
-            pts = np.stack([self.neighbours[i].state.points for i in ids])
-            mask = nbh.neighbours(own, pts, nh.robot_radius_m)
-            self.near_robots = {i for i, m in zip(ids, mask.tolist(), strict=True) if m}
-        else:
-            self.near_robots = set()
-        self._near_list = sorted(self.near_robots)
-        self._near_subs = [self._sub_states[i] for i in self._near_list if i in self._sub_states]
-        if self.hands:
-            hids = list(self.hands)
-            kps = np.stack([self.hands[h].obs.keypoints for h in hids])
-            mask = nbh.neighbours(own, kps, nh.hand_radius_m)
-            self.far_hands = {h for h, m in zip(hids, mask.tolist(), strict=True) if not m}
-        else:
-            self.far_hands = set()
-
     def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
-        changed = self._drain_states(t)
+        changed = False
+        rx = self.received
+        states, n_slow = self.feed.drain_states()
+        rx["state/robot"] += len(states) - n_slow
+        rx["state/slow"] += n_slow
+        for msg in states:
+            changed |= self._take_state(msg, t)
         claims = self._sub_claim.drain()
-        hands = self._sub_hand.drain()
-        self.received_messages += len(claims) + len(hands)
+        rx["claim"] += len(claims)
         mine = self._my_items
         for msg in claims:
             if mine is not None and type(msg) is Claim and (msg.kind, msg.item) not in mine:
@@ -413,6 +359,8 @@ class RobotAgent:
                 log.warning("robot %d dropped a bad claim: %s", self.id, exc)
                 continue
             self.heard[msg.agent_id] = max(self.heard.get(msg.agent_id, t), t)
+        hands = self._sub_hand.drain()
+        rx["perception/hand"] += len(hands)
         for msg in hands:
             if not isinstance(msg, HandObservation):
                 self.dropped_messages += 1
@@ -432,13 +380,15 @@ class RobotAgent:
                 vel = (msg.keypoints - old.obs.keypoints) / (msg.t_capture - old.obs.t_capture)
             self.hands[msg.human_id] = _Hand(msg, vel, t)
             self.hand_observations[msg.human_id] = self.hand_observations.get(msg.human_id, 0) + 1
-        for msg in self._sub_gripper.drain():
+        grip = self._sub_gripper.drain()
+        rx["gripper/state"] += len(grip)
+        for msg in grip:
             if isinstance(msg, GripperState) and msg.robot_id == self.id and (
                     self.gripper is None or msg.t >= self.gripper.t):
                 self.gripper = msg
-        neg = self._sub_negotiation.drain()
+        neg = self.feed.drain_negotiation()
         if neg:
-            self.received_messages += len(neg)
+            rx["negotiation"] += len(neg)
             neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
         return neg, changed
 
@@ -745,6 +695,17 @@ class RobotAgent:
         self.ctrl.set_target(self.rest_position, t)
         self.events.append((t, "finished", {}))
 
+    def traffic(self) -> dict[str, Any]:
+        """Messages this agent received from the other agents (what its controller, task,
+        negotiation and gripper handling drained), in total and per simulated second, by topic
+        category, and its neighbour feed (:meth:`dvmc.interest.NeighbourFeed.summary`)."""
+        span = (self.t_last - self.t_first + self._dt) if self.t_first is not None else 0.0
+        total = sum(self.received.values())
+        return {"messages_received": total,
+                "messages_per_s": round(total / span, 3) if span > 0 else None,
+                "received_by_topic": dict(self.received), "span_s": round(span, 6),
+                **self.feed.summary()}
+
     @property
     def holding(self) -> int:
         if self._carried is not None:
@@ -811,19 +772,32 @@ class RobotAgent:
 
     # ---------------------------------------------------------------- control
     def foreign_points(self) -> np.ndarray:
-        """The body points of the other robots in the mechanism: every robot heard (no
-        neighbourhood) or the robots of the current neighbour set."""
+        """The body points of the other robots in the mechanism: every robot heard (no neighbour
+        list), or the robots the feed listens to at full rate (``feed.near``: a robot farther
+        than ``D_on`` applies no spring above the threshold, :mod:`dvmc.interest`)."""
         if self._foreign_dirty:
-            if self.neighbourhood is None:
+            if not self.feed.selective:
                 pts = [nb.state.points for nb in self.neighbours.values()]
             else:
-                pts = [self.neighbours[i].state.points for i in self._near_list]
+                near = self.feed.near_set
+                pts = [nb.state.points for j, nb in self.neighbours.items() if j in near]
             if len(pts) == 1:
                 self._foreign = pts[0]  # read-only already: no copy needed
             else:
                 self._foreign = np.concatenate(pts) if pts else np.zeros((0, 3))
             self._foreign_dirty = False
         return self._foreign
+
+    def _classify_hands(self, own: np.ndarray) -> None:
+        """Hands whose keypoints all stay farther than ``hand_radius_m`` from this robot's body
+        points are left out of the mechanism until the next evaluation (a new hand is near)."""
+        if not self.hands:
+            self.far_hands = set()
+            return
+        hids = list(self.hands)
+        kps = np.stack([self.hands[h].obs.keypoints for h in hids])
+        mask = nbh.neighbours(own, kps, self.hand_radius_m)
+        self.far_hands = {h for h, m in zip(hids, mask.tolist(), strict=True) if not m}
 
     def hand_arrays(self, t: float) -> tuple[np.ndarray, np.ndarray | None]:
         """Perceived hands (H, 21, 3) and velocities (H, 21, 3) for the controller.
@@ -905,8 +879,17 @@ class RobotAgent:
         if changed:
             self._foreign_dirty = True
         cycle = self.cycle
+        if self.t_first is None:
+            self.t_first = t
+        self.t_last = t
         if cycle % 50 == 0:
             self._expire(t)
+        if cycle % self._eval_period == 0 and self.last is not None:
+            if self.neighbours and self.feed.update(
+                    self.last.points, {j: nb.state.points for j, nb in self.neighbours.items()}):
+                self._foreign_dirty = True
+            if self.hand_radius_m is not None:
+                self._classify_hands(self.last.points)
         if cycle % self._supervisor_period == 0 or neg_msgs:
             self._supervise(t, neg_msgs)
         goal_active, avoid_active = self._mode
@@ -918,10 +901,10 @@ class RobotAgent:
         out = self.ctrl.step(obs, t, self._dt)
         self.last = out
         if cycle % self._state_period == 0:
-            self.transport.publish(
-                self._state_topic,
-                RobotState.unchecked(self.id, float(t), cycle, out.points, out.tool,
-                                     self.status, self._holding, self._prioritised),
-            )
+            state = RobotState.unchecked(self.id, float(t), cycle, out.points, out.tool,
+                                         self.status, self._holding, self._prioritised)
+            self.transport.publish(self._state_topic, state)
+            if self._slow_period and cycle % self._slow_period == 0:
+                self.transport.publish(self._slow_topic, state)
         self.cycle += 1
         return out.q_d

@@ -87,7 +87,7 @@ def run_scale_trial(task: dict[str, Any]) -> dict[str, Any]:
         "mean_group_size": float(np.mean(sizes)) if sizes else None,
         "max_group_size": max(sizes) if sizes else None,
         "cycle_cost_us_per_robot": spent[0] / max(cycles[0], 1) * 1e6,
-        "messages_per_agent_per_s": float(np.mean([a.received_messages for a in agents]))
+        "messages_per_agent_per_s": float(np.mean([sum(a.received.values()) for a in agents]))
         / t_sim,
         "sim_time_s": t_sim,
         "wall_time_s": s.get("wall_time_s"),

@@ -428,7 +428,8 @@ class AgentProcess:
         if a is not None:
             info = {"dropped_messages": a.dropped_messages, "finished": a.finished,
                     "hand_observations": {str(h): n for h, n in
-                                          sorted(a.hand_observations.items())}}
+                                          sorted(a.hand_observations.items())},
+                    "traffic": a.traffic()}
             if a.negotiator is not None:
                 info.update(a.negotiator.summary())
             events = [list(e) for e in a.events]
@@ -437,7 +438,8 @@ class AgentProcess:
         if tr is not None:
             s = tr.stats
             stats.update(published=s.published, received=s.received,
-                         dropped_malformed=s.dropped_malformed)
+                         dropped_malformed=s.dropped_malformed,
+                         received_by_topic=tr.received_by_topic)
         if isinstance(self.ft, FaultyTransport):
             stats.update(self.ft.stats())
         stats.update(mode=self.opts.mode, exit_reason=reason, joined_mid_task=self.joined,

@@ -52,7 +52,7 @@ import numpy as np
 
 from dvmc import neighbourhood as nbh
 from dvmc import seeds
-from dvmc.agent import MAX_STALE_SHIFT_M, AgentConfig, Neighbourhood, RobotAgent
+from dvmc.agent import MAX_STALE_SHIFT_M, AgentConfig, RobotAgent
 from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
     N_BODY_POINTS,
     N_HAND_KEYPOINTS,
@@ -62,6 +62,7 @@ from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
 from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError
 from dvmc.human import HandPerception
+from dvmc.interest import InterestParams, candidate_sets, reach_bound
 from dvmc.kernels import GROUPS
 from dvmc.messages import (
     Claim,
@@ -164,40 +165,52 @@ def initial_configuration(scenario: Scenario, robot_id: int) -> tuple[UR5Model, 
     return model, q0
 
 
-def build_neighbourhood(scenario: Scenario, robot_id: int) -> Neighbourhood | None:
-    """The broad phase of robot ``robot_id`` (:mod:`dvmc.neighbourhood`), or None when the
-    scenario turns it off (``run.broad_phase = false``: all pairs).
+def build_interest(scenario: Scenario, robot_id: int) -> dict:
+    """Whom robot ``robot_id`` listens to (:mod:`dvmc.interest`) and which hands its controller
+    applies (:mod:`dvmc.neighbourhood`): the keyword arguments of :class:`RobotAgent` (empty
+    when the scenario turns the broad phase off: ``run.broad_phase = false``, all pairs).
 
-    Margins: the robot springs' cut-off (the wider of robot avoidance and the priority safety
-    spring) plus ``2·v_max·(T_h + L)``, at least ``negotiation.proximity_m``; the hands' cut-off
-    plus ``(v_max + v_hand)·(T_h + L)`` plus the stale-hand shift, at least the damper's radius.
-    ``v_max`` is :func:`~dvmc.neighbourhood.point_speed_bound` of the fastest robot's goal speed,
-    ``T_h`` the recomputation period (``DEFAULT_HORIZON_S`` rounded up to whole cycles), ``L``
-    the claim-settle window (0.05 s), which every message latency must stay below.
+    Margin ``m`` (:class:`~dvmc.interest.InterestParams`): the robot springs' cut-off
+    (:func:`~dvmc.neighbourhood.spring_cutoff` of the wider of robot avoidance and the priority
+    safety spring), at least ``negotiation.proximity_m``. ``v_max``:
+    :func:`~dvmc.neighbourhood.point_speed_bound` of the fastest robot's goal speed. ``T_lat``:
+    the claim-settle window (0.05 s), which every message latency must stay below. Hands: their
+    spring's cut-off plus ``(v_max + v_hand)·(T_eval + T_lat)`` plus the stale-hand shift, at
+    least the damper's radius. Candidates: reach spheres of :func:`~dvmc.interest.reach_bound`
+    within ``m`` (eq. 1); negotiation candidates: within ``2·local_radius_m`` with local rounds
+    (a round's messages must reach every robot within twice its radius), every robot with
+    global rounds.
     """
     if not scenario.run.broad_phase:
-        return None
+        return {}
     spec = next(s for s in scenario.robots if s.id == robot_id)
     p = spec.params
     dt = scenario.run.dt
-    period = max(1, math.ceil(nbh.DEFAULT_HORIZON_S / dt - 1e-9))
-    horizon = period * dt
     v = max(nbh.point_speed_bound(s.params.goal_speed) for s in scenario.robots)
     lat = CLAIM_SETTLE_S
     springs = [sp for sp in (p.robot_avoidance, p.priority_safety) if sp is not None]
     springs = springs or [ControllerParams().robot_avoidance]
-    r_robot = max(nbh.Margin(sp.sigma, sp.f_max, 2 * v, lat, horizon,
-                             floor_m=scenario.negotiation_params.proximity_m).radius_m
-                  for sp in springs)
+    neg = scenario.negotiation_params
+    margin = max([nbh.spring_cutoff(sp.sigma, sp.f_max) for sp in springs]
+                 + [neg.proximity_m])
+    interest = InterestParams(margin_m=margin, max_point_speed_m_s=v, latency_s=lat)
+    horizon = interest.eval_period * dt
     h = p.human_avoidance
     floor = p.human_damper.radius if p.human_damper is not None else 0.0
     r_hand = nbh.Margin(h.sigma, h.f_max, v + nbh.HAND_SPEED_MPS, lat, horizon,
                         floor_m=floor).radius_m + MAX_STALE_SHIFT_M
-    bases = np.array([s.base for s in scenario.robots])
-    mask = nbh.candidates(np.asarray(spec.base), bases, r_robot)
-    ids = tuple(s.id for s, m in zip(scenario.robots, mask.tolist(), strict=True)
-                if m and s.id != robot_id)
-    return Neighbourhood(ids, r_robot, r_hand, period)
+    model, _ = initial_configuration(scenario, robot_id)
+    reach = reach_bound(model)   # every robot is a UR5 with the same tool: one bound for all
+    bases = {s.id: s.base for s in scenario.robots}
+    radii = {s.id: reach for s in scenario.robots}
+    candidates = candidate_sets(bases, radii, margin)[robot_id]
+    if neg.rounds == "local" and neg.local_radius_m is not None:
+        negotiation = candidate_sets(bases, radii, max(margin, 2.0 * neg.local_radius_m))[
+            robot_id]
+    else:
+        negotiation = tuple(s.id for s in scenario.robots if s.id != robot_id)
+    return {"candidates": candidates, "interest": interest, "hand_radius_m": r_hand,
+            "negotiation_candidates": negotiation}
 
 
 def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
@@ -220,7 +233,7 @@ def build_agent(scenario: Scenario, robot_id: int, transport) -> RobotAgent:
                   if scenario.negotiation else None)
     return RobotAgent(cfg, model, q0, lay, assignment[spec.agent_id], order, transport,
                       rest_position=rest_position(spec, lay), negotiator=negotiator,
-                      neighbourhood=build_neighbourhood(scenario, robot_id))
+                      **build_interest(scenario, robot_id))
 
 
 _NO_FORCES = np.zeros((len(GROUPS), 3))
@@ -273,7 +286,8 @@ class InProcessDriver:
 
     def info(self) -> dict:
         a = self.agent
-        info = {"dropped_messages": a.dropped_messages, "finished": a.finished}
+        info = {"dropped_messages": a.dropped_messages, "finished": a.finished,
+                "traffic": a.traffic()}
         if self.frozen_at is not None:
             info["frozen_at_s"] = round(self.frozen_at, 6)
         if a.negotiator is not None:
