@@ -174,7 +174,14 @@ def main() -> None:
     ap.add_argument("--settle-ms", type=float, default=None,
                     help="wait after each cycle's publications (zenoh default 1 ms)")
     args = ap.parse_args()
-    params = InterestParams(slow_period=args.slow_period)
+    # the agents' own parameters (the margins build_interest derives from the paper's springs)
+    from dataclasses import replace
+
+    from dvmc.sim.scenario import scenario_from_dict
+    from dvmc.sim.world import build_interest
+
+    params = replace(build_interest(scenario_from_dict({"robots": 2}), 1)["interest"],
+                     slow_period=args.slow_period)
     settle = (args.settle_ms if args.settle_ms is not None
               else (1.0 if args.transport == "zenoh" else 0.0)) / 1e3
     ns = [int(x) for x in args.robots.split(",")]

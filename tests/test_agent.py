@@ -16,7 +16,8 @@ def test_silent_neighbour_claims_released_but_held_block_stays_used():
     agent = build_agent(sc, 1, bus.endpoint("robot/1"))
     other = bus.endpoint("robot/2")
     q = agent.ctrl.virtual.q.copy()
-    pts = np.tile([0.4, 0.0, 0.3], (12, 1))
+    # robot 2's arm 0.3 m above robot 1's (within the near distance: in its mechanism)
+    pts = agent.ctrl.virtual.kinematics().points + np.array([0.0, 0.0, 0.3])
     # robot 2 claims block 5 and cell 9, and reports holding block 3
     other.publish("claim", Claim("robot/2", 0.0, ClaimKind.BLOCK, 5))
     other.publish("claim", Claim("robot/2", 0.0, ClaimKind.CELL, 9))
@@ -37,7 +38,7 @@ def test_silent_neighbour_claims_released_but_held_block_stays_used():
     kinds = [e[1] for e in agent.events]
     assert "lease_expired" in kinds and "block_stranded" in kinds
     # and its last known body points are still avoided (not forgotten)
-    assert len(agent.foreign_points()) == 12
+    assert np.array_equal(agent.foreign_points(), pts)
 
 
 # ------------------------------------------------------------------ the two rates

@@ -24,7 +24,10 @@ EXPECTED = {
     "spring-profiles": ["spring_profiles.md", "trials.csv", "spring_profiles.png",
                         "spring_profiles_bars.png"],
     "mixed": ["mixed.md", "trials.csv", "mixed.png"],
+    "scale": ["scale.md", "trials.csv", "scale.png"],
 }
+#: team sizes of the scale experiment's smoke run (its default goes to 64 robots)
+SMOKE_ROBOTS = {"scale": "2,8"}
 PAPER_FIGURES = {
     "speed": "144.5", "agent-agnostic": "16.6", "spring-profiles": "21.8",
     "intersections": "28.4", "deadlocks": "61.2", "conflict": "150 s",
@@ -37,7 +40,8 @@ def test_every_experiment_has_a_smoke_test():
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_experiment_smoke(name, tmp_path):
-    opts = Options(out=tmp_path, trials=1, seed=0, jobs=1, horizon_s=4.0, progress=False)
+    opts = Options(out=tmp_path, trials=1, seed=0, jobs=1, horizon_s=4.0, progress=False,
+                   robots=SMOKE_ROBOTS.get(name))
     summary = run_one(name, opts)
     assert isinstance(summary, dict) and summary
     for rel in EXPECTED[name]:

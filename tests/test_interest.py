@@ -155,3 +155,35 @@ def test_feed_without_candidates_hears_everyone():
     got, n_slow = feed.drain_states()
     assert len(got) == 1 and n_slow == 0 and not feed.selective
 
+
+
+def test_point_set_gap_matches_the_difference_form_on_random_sets():
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        a = rng.uniform(-2, 2, (12, 3))
+        b = rng.uniform(-2, 2, (int(rng.integers(1, 20)), 12, 3))
+        want = np.array([np.linalg.norm(a[:, None] - s[None], axis=2).min() for s in b])
+        assert np.allclose(point_set_gap(a, b), want, atol=1e-9)
+    # a touching pair (distance 0) stays 0, not NaN from rounding
+    a = rng.uniform(-1, 1, (12, 3))
+    assert point_set_gap(a, a[None])[0] == pytest.approx(0.0, abs=1e-7)
+
+
+def test_subscribe_many_is_one_queue_for_several_prefixes():
+    bus = InProcessBus()
+    rx, tx = bus.endpoint("robot/1"), bus.endpoint("robot/2")
+    sub = rx.subscribe_many(["negotiation/bid/2", "negotiation/release/2", "negotiation/bid/3"])
+    pts = np.zeros((12, 3))
+    m = [RobotState(k, 0.0, k, pts, pts[-1], Status.IDLE) for k in range(4)]
+    tx.publish("negotiation/bid/2", m[0])
+    tx.publish("negotiation/release/2", m[1])
+    tx.publish("negotiation/bid/4", m[2])   # not subscribed
+    tx.publish("negotiation/bid/3", m[3])
+    bus.advance_to(1.0)
+    assert [x.robot_id for x in sub.drain()] == [0, 1, 3] and sub.drain() == []
+    sub.close()
+    tx.publish("negotiation/bid/2", m[0])
+    bus.advance_to(2.0)
+    assert sub.drain() == []
+    with pytest.raises(ConfigError, match="topic_prefixes"):
+        rx.subscribe_many([])

@@ -101,7 +101,7 @@ class InterestParams:
     max_point_speed_m_s: float = 1.3
     slow_period: int = 25
     latency_s: float = 0.01
-    eval_period: int = 2
+    eval_period: int = 5
     hysteresis_m: float = 0.1
 
     def __post_init__(self) -> None:
@@ -191,9 +191,15 @@ def candidate_sets(
 
 
 def point_set_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Smallest distance between the points ``a`` (P, 3) and each set of ``b`` (C, Q, 3): (C,)."""
-    d = a[None, :, None, :] - b[:, None, :, :]
-    return np.sqrt(np.einsum("cpqk,cpqk->cpq", d, d).reshape(len(b), -1).min(axis=1))
+    """Smallest distance between the points ``a`` (P, 3) and each set of ``b`` (C, Q, 3): (C,).
+
+    ``|p − q|² = |p|² + |q|² − 2 p·q`` with one matrix product (P × C·Q), clipped at 0 against
+    rounding (the difference form agrees to 1e-9 m: ``tests/test_interest.py``)."""
+    c, q = b.shape[0], b.shape[1]
+    flat = b.reshape(c * q, 3)
+    d2 = (np.einsum("pk,pk->p", a, a)[:, None] + np.einsum("qk,qk->q", flat, flat)[None, :]
+          - 2.0 * (a @ flat.T))
+    return np.sqrt(np.maximum(d2.reshape(a.shape[0], c, q).min(axis=(0, 2)), 0.0))
 
 
 def topic_category(prefix: str) -> str:
@@ -238,6 +244,10 @@ class NeighbourFeed:
         self._near: set[int] = set()
         # candidate -> {"full": sub, "slow": sub}: the tier(s) subscribed now
         self._subs: dict[int, dict[str, Any]] = {}
+        #: (subscription, slow tier?) of the candidates on one tier, and the candidates in a
+        #: hand-over (both tiers); rebuilt (None) whenever a tier is opened or closed
+        self._flat: list[tuple[Any, bool]] | None = None
+        self._handover: list[int] = []
         self._all: Any = None
         self._neg: list[Any] = []
         if not self.selective:
@@ -250,8 +260,12 @@ class NeighbourFeed:
         neg = (self.candidates if negotiation_candidates is None
                else tuple(sorted(set(negotiation_candidates) - {own_id})))
         self.negotiation_candidates = neg
-        self._neg = [transport.subscribe(f"{root}/{j}") for j in neg
-                     for root in NEGOTIATION_TOPICS]
+        topics = [f"{root}/{j}" for j in neg for root in NEGOTIATION_TOPICS]
+        many = getattr(transport, "subscribe_many", None)
+        if many is not None and topics:   # one queue for every sparse negotiation topic
+            self._neg = [many(topics)]
+        else:
+            self._neg = [transport.subscribe(t) for t in topics]
 
     @property
     def near(self) -> tuple[int, ...]:
@@ -268,16 +282,20 @@ class NeighbourFeed:
         on the slow tier. Completes hand-overs whose new tier has delivered."""
         if not self.selective:
             return self._all.drain(), 0
+        if self._flat is None:
+            self._flat = [(sub, tier == "slow") for tiers in self._subs.values()
+                          if len(tiers) == 1 for tier, sub in tiers.items()]
+            self._handover = [j for j, tiers in self._subs.items() if len(tiers) > 1]
         out: list[Any] = []
         n_slow = 0
-        for j, tiers in self._subs.items():
-            if len(tiers) == 1:
-                slow = "slow" in tiers
-                got = tiers["slow" if slow else "full"].drain()
+        for sub, slow in self._flat:
+            got = sub.drain()
+            if got:
+                out += got
                 if slow:
                     n_slow += len(got)
-                out += got
-                continue
+        for j in self._handover:
+            tiers = self._subs[j]
             new = "full" if j in self._near else "slow"
             old = "slow" if new == "full" else "full"
             got_old = tiers[old].drain()
@@ -287,6 +305,7 @@ class NeighbourFeed:
             out += got_new
             if got_new:  # the new tier is established: break the old one
                 tiers.pop(old).close()
+                self._flat = None
         return out, n_slow
 
     def drain_negotiation(self) -> list[Any]:
@@ -316,12 +335,14 @@ class NeighbourFeed:
                     changed = True
                     if "slow" not in tiers:
                         tiers["slow"] = self.transport.subscribe(f"{SLOW_TOPIC}/{j}")
+                        self._flat = None
             elif g <= self.d_on:
                 self._near.add(j)
                 self.promotions += 1
                 changed = True
                 if "full" not in tiers:
                     tiers["full"] = self.transport.subscribe(f"{FULL_TOPIC}/{j}")
+                    self._flat = None
         return changed
 
     def summary(self) -> dict[str, Any]:

@@ -174,9 +174,11 @@ def build_interest(scenario: Scenario, robot_id: int) -> dict:
     (:func:`~dvmc.neighbourhood.spring_cutoff` of the wider of robot avoidance and the priority
     safety spring), at least ``negotiation.proximity_m``. ``v_max``:
     :func:`~dvmc.neighbourhood.point_speed_bound` of the fastest robot's goal speed. ``T_lat``:
-    the claim-settle window (0.05 s), which every message latency must stay below. Hands: their
-    spring's cut-off plus ``(v_max + v_hand)·(T_eval + T_lat)`` plus the stale-hand shift, at
-    least the damper's radius. Candidates: reach spheres of :func:`~dvmc.interest.reach_bound`
+    the scenario's message latency plus 10 ms (delivery and the declaration of a new
+    subscription; a LAN's latency is below 1 ms). Hands: their spring's cut-off plus
+    ``(v_max + v_hand)·(T_eval + L)`` with ``L`` the claim-settle window (0.05 s, above the
+    perception latency a fresh hand may have), plus the stale-hand shift, at least the damper's
+    radius. Candidates: reach spheres of :func:`~dvmc.interest.reach_bound`
     within ``m`` (eq. 1); negotiation candidates: within ``2·local_radius_m`` with local rounds
     (a round's messages must reach every robot within twice its radius), every robot with
     global rounds.
@@ -193,7 +195,8 @@ def build_interest(scenario: Scenario, robot_id: int) -> dict:
     neg = scenario.negotiation_params
     margin = max([nbh.spring_cutoff(sp.sigma, sp.f_max) for sp in springs]
                  + [neg.proximity_m])
-    interest = InterestParams(margin_m=margin, max_point_speed_m_s=v, latency_s=lat)
+    interest = InterestParams(margin_m=margin, max_point_speed_m_s=v,
+                              latency_s=0.01 + scenario.run.bus_latency_s)
     horizon = interest.eval_period * dt
     h = p.human_avoidance
     floor = p.human_damper.radius if p.human_damper is not None else 0.0

@@ -39,6 +39,7 @@ import heapq
 import logging
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,14 +75,22 @@ class BusStats:
 class InProcessSubscription:
     """Queue of the messages received under one prefix. Created by an endpoint's ``subscribe``."""
 
-    __slots__ = ("_endpoint", "_prefix", "_queue", "_closed", "_category")
+    __slots__ = ("_endpoint", "_prefix", "_prefixes", "_queue", "_closed", "_category")
 
-    def __init__(self, endpoint: InProcessEndpoint, prefix: str) -> None:
+    def __init__(self, endpoint: InProcessEndpoint, prefix: str,
+                 more: tuple[str, ...] = ()) -> None:
         self._endpoint = endpoint
         self._prefix = prefix
+        #: every prefix this queue receives (one, or several for ``subscribe_many``)
+        self._prefixes = (prefix, *more)
         self._queue: list[Message] = []
         self._closed = False
         self._category = topic_category(prefix)
+
+    def _matches(self, topic: str) -> bool:
+        if len(self._prefixes) == 1:
+            return topic_matches(self._prefix, topic)
+        return any(topic_matches(p, topic) for p in self._prefixes)
 
     @property
     def prefix(self) -> str:
@@ -168,6 +177,20 @@ class InProcessEndpoint:
         self._subscriptions.append(sub)
         return sub
 
+    def subscribe_many(self, topic_prefixes: Sequence[str]) -> InProcessSubscription:
+        """One queue for the messages under any of ``topic_prefixes`` (in arrival order; a
+        message matching several prefixes is queued once): one drain per cycle however many
+        sparse topics an agent listens to (:class:`dvmc.interest.NeighbourFeed`). Counted under
+        the first prefix's category."""
+        if self._closed:
+            raise TransportError(f"endpoint {self._name!r} is closed")
+        prefixes = [validate_prefix(p) for p in topic_prefixes]
+        if not prefixes:
+            raise ConfigError("topic_prefixes", topic_prefixes, "must name at least one prefix")
+        sub = self._bus._add_subscription(self, prefixes[0], tuple(prefixes[1:]))
+        self._subscriptions.append(sub)
+        return sub
+
     def close(self) -> None:
         if self._closed:
             return
@@ -241,8 +264,11 @@ class InProcessBus:
         self._fifo: deque[tuple[float, InProcessSubscription, Message]] = deque()
 
         self._endpoints: dict[str, InProcessEndpoint] = {}
-        self._subscriptions: list[InProcessSubscription] = []
+        self._subscriptions: dict[InProcessSubscription, None] = {}  # ordered set
         self._routes: dict[str, tuple[InProcessSubscription, ...]] = {}
+        #: every prefix that receives a cached topic ("" and each "/"-ancestor) -> those topics,
+        #: so a new or closed subscription updates only the routes it matches
+        self._under: dict[str, list[str]] = {}
         self._valid_topics: set[str] = set()
         self._pending: list[tuple[float, int, InProcessSubscription, Message]] = []
         self._seq = 0
@@ -343,8 +369,13 @@ class InProcessBus:
             msg = decode(encode(msg))
         routes = self._routes.get(topic)
         if routes is None:
-            routes = tuple(s for s in self._subscriptions if topic_matches(s._prefix, topic))
+            routes = tuple(s for s in self._subscriptions if s._matches(topic))
             self._routes[topic] = routes
+            under = self._under
+            under.setdefault("", []).append(topic)
+            parts = topic.split("/")
+            for k in range(1, len(parts) + 1):
+                under.setdefault("/".join(parts[:k]), []).append(topic)
         self._published += 1
         if self._immediate:
             n = 0
@@ -389,26 +420,34 @@ class InProcessBus:
                 self._seq += 1
                 heapq.heappush(self._pending, (due, self._seq, sub, msg))
 
-    def _add_subscription(self, endpoint: InProcessEndpoint, prefix: str) -> InProcessSubscription:
-        sub = InProcessSubscription(endpoint, prefix)
-        self._subscriptions.append(sub)
+    def _add_subscription(self, endpoint: InProcessEndpoint, prefix: str,
+                          more: tuple[str, ...] = ()) -> InProcessSubscription:
+        sub = InProcessSubscription(endpoint, prefix, more)
+        self._subscriptions[sub] = None
         # only the cached routes of topics under the new prefix change (agents re-subscribe
         # while they move, dvmc.interest): the newest subscription goes last, as in a rebuild
         routes = self._routes
-        for topic, subs in routes.items():
-            if topic_matches(prefix, topic):
-                routes[topic] = (*subs, sub)
+        for topic in self._topics_under(sub):
+            routes[topic] = (*routes[topic], sub)
         return sub
 
+    def _topics_under(self, sub: InProcessSubscription) -> list[str]:
+        """The cached topics ``sub`` receives (each once, in first-cached order)."""
+        under = self._under
+        if len(sub._prefixes) == 1:
+            return under.get(sub._prefix, [])
+        seen: dict[str, None] = {}
+        for p in sub._prefixes:
+            for topic in under.get(p, ()):
+                seen[topic] = None
+        return list(seen)
+
     def _remove_subscription(self, sub: InProcessSubscription) -> None:
-        try:
-            self._subscriptions.remove(sub)
-        except ValueError:  # pragma: no cover - close() is idempotent before reaching here
+        if self._subscriptions.pop(sub, 0) is not None:  # pragma: no cover - idempotent close
             return
         routes = self._routes
-        for topic, subs in routes.items():
-            if topic_matches(sub._prefix, topic):
-                routes[topic] = tuple(s for s in subs if s is not sub)
+        for topic in self._topics_under(sub):
+            routes[topic] = tuple(s for s in routes[topic] if s is not sub)
 
     def _remove_endpoint(self, endpoint: InProcessEndpoint) -> None:
         if self._endpoints.get(endpoint.name) is endpoint:
