@@ -139,6 +139,33 @@ def test_two_robots_place_all_blocks_in_mujoco(runs, scen):
     assert "grasp_missed" not in kinds and "slipped" not in kinds
 
 
+#: seeds beyond seed 0 whose grasps failed before the agents waited for their tool to come to
+#: rest (README, "The MuJoCo world": A 3 and 4 ended with a block 11 and 22 mm off its cell,
+#: B 1 with a block dragged out of its cell and the run stuck at 15/16)
+MORE_SEEDS = [("A", 3), ("A", 4), ("B", 1)]
+
+
+@pytest.mark.parametrize(("scen", "seed"), MORE_SEEDS)
+def test_every_block_ends_in_its_cell_on_more_seeds(scen, seed):
+    """Every block within 1 cm of the centre of the cell it was placed in, from MuJoCo's body
+    poses, on seeds that failed before; no robot-robot contact, nothing lost or off the table."""
+    sc = _mujoco(default_scenario(robots=2, scenario=scen, seed=seed))
+    w = make_world(sc)
+    res = w.run()
+    s = summary_dict(res)
+    assert not s["deadlocked"], s["deadlock_reason"]
+    pos = w.data.xpos[w.wc.block_bodies]
+    cells = w.layout.grid.cell_of(pos)
+    assert sorted(cells.tolist()) == list(range(16)), cells
+    err = np.hypot(*(pos[:, :2] - w.layout.cell_centers()[cells, :2]).T)
+    assert err.max() < 0.01, np.round(err * 1000, 1)
+    assert all(cells[b] == c for b, c in res.placements.items())
+    assert s["contacts"]["robot_robot"] == 0 and s["collisions"] == 0
+    assert s["mujoco"]["blocks_off_table"] == 0 and s["mujoco"]["blocks_lost"] == 0
+    kinds = [e[2] for e in res.events]
+    assert kinds.count("placed") == 16 and "dropped" not in kinds
+
+
 @pytest.mark.parametrize("scen", ["A", "B"])
 def test_kinematic_and_mujoco_worlds_agree(runs, scen):
     """Same seed: same outcome (complete, no contact) and completion times within

@@ -809,6 +809,37 @@ def test_sequence_zero_dwell_one_move_per_update() -> None:
     assert up.events == (TaskEvent.DONE,) and seq.done
 
 
+def test_sequence_commands_the_gripper_only_with_the_tool_at_rest() -> None:
+    """Settling: a tool ringing about the grasp position (within the 1 cm tolerance, slow only at
+    its turning points) gets no GRASPING until it has been slower than settle_speed_mps for
+    settle_time_s; the dwell then lasts max(arrival + dwell, rest + grip_time_s)."""
+    seq = PickPlaceSequence(BLOCK_POS, CELL_POS, grasp_time_s=0.5, settle_speed_mps=0.02,
+                            settle_time_s=0.05, grip_time_s=0.3)
+    w = seq.waypoints
+    seq.update(0.0, w[0], True)
+    t, dt = 0.0, 0.01
+    statuses = []
+    # 0.01..0.60: ringing, amplitude 8 mm, period 0.4 s (up to 0.13 m/s)
+    while t < 0.6 - 1e-9:
+        t += dt
+        tool = w[1] + [0.008 * math.cos(2 * math.pi * t / 0.4), 0.0, 0.0]
+        statuses.append(seq.update(t, tool, True).status)
+    assert seq.step == 2 and set(statuses) == {Status.MOVING}  # in the dwell, no command yet
+    rest = w[1] + [0.001, 0.0, 0.0]
+    events = []
+    while not seq.holding:
+        t += dt
+        up = seq.update(t, rest, True)
+        events.append((round(t, 2), up.status, up.events))
+    # slow from 0.61 (first sample at rest), at rest at 0.66, GRASPING from then, 0.3 s to grip
+    assert [e for e in events if e[1] is Status.GRASPING][0][0] == 0.66
+    assert events[-1] == (0.96, Status.HOLDING, (TaskEvent.GRASPED,))
+    # without settle_speed_mps: GRASPING on arrival (the dwell as before)
+    seq = PickPlaceSequence(BLOCK_POS, CELL_POS)
+    seq.update(0.0, w[0], True)
+    assert seq.update(0.01, w[1] + [0.008, 0.0, 0.0], True).status is Status.GRASPING
+
+
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [
@@ -820,6 +851,9 @@ def test_sequence_zero_dwell_one_move_per_update() -> None:
         ({"grasp_time_s": -0.1}, "grasp_time_s"),
         ({"release_time_s": math.nan}, "release_time_s"),
         ({"reach_tolerance_m": 0.0}, "reach_tolerance_m"),
+        ({"settle_speed_mps": 0.0}, "settle_speed_mps"),
+        ({"settle_time_s": -1.0}, "settle_time_s"),
+        ({"grip_time_s": math.nan}, "grip_time_s"),
     ],
 )
 def test_sequence_config_errors(kwargs: dict, field: str) -> None:

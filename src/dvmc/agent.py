@@ -110,7 +110,7 @@ from dvmc.messages import (
 from dvmc.negotiation import OwnInfo
 from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
-from dvmc.task.sequence import STEP_PLACE_DESCENT, STEP_RELEASE
+from dvmc.task.sequence import STEP_PLACE_DESCENT, STEP_RELEASE, STEP_RETREAT, WP_CELL
 
 log = logging.getLogger(__name__)
 
@@ -134,11 +134,22 @@ class TaskParams:
     release_time_s: float = 0.5
     reach_tolerance_m: float = 0.01
     holding_table_lift: float = 0.02
+    #: the gripper is commanded once the tool is at rest in the grasp/release dwell (speed ≤
+    #: settle_speed_mps [m/s] for settle_time_s), and gets grip_time_s before the dwell ends
+    #: (:class:`dvmc.task.PickPlaceSequence`)
+    settle_speed_mps: float = 0.02
+    settle_time_s: float = 0.05
+    grip_time_s: float = 0.3
+    #: a yield does not suspend the goal while the open jaws are still this close above a
+    #: block just set down (block top 1.5 cm, jaws 0.6 cm below the tool, margin)
+    lift_clear_m: float = 0.04
 
     def __post_init__(self) -> None:
-        for name in ("approach_height", "reach_tolerance_m"):
+        for name in ("approach_height", "reach_tolerance_m", "settle_speed_mps",
+                     "lift_clear_m"):
             check_positive(name, getattr(self, name))
-        for name in ("grasp_time_s", "release_time_s", "holding_table_lift"):
+        for name in ("grasp_time_s", "release_time_s", "holding_table_lift", "settle_time_s",
+                     "grip_time_s"):
             check_positive(name, getattr(self, name), allow_zero=True)
 
 
@@ -562,6 +573,8 @@ class RobotAgent:
         self.sequence = PickPlaceSequence(
             self.layout.blocks[b], self.layout.cell_centers()[c], p.approach_height,
             p.grasp_time_s, p.release_time_s, p.reach_tolerance_m, start_holding=carried,
+            settle_speed_mps=p.settle_speed_mps, settle_time_s=p.settle_time_s,
+            grip_time_s=p.grip_time_s,
         )
         self._carried = None
         self.ctrl.set_target(self.sequence.target, t)
@@ -580,7 +593,10 @@ class RobotAgent:
             spot[:2] = self.rest_position[:2]
         self.sequence = PickPlaceSequence(spot, spot, p.approach_height, p.grasp_time_s,
                                           p.release_time_s, p.reach_tolerance_m,
-                                          start_holding=True)
+                                          start_holding=True,
+                                          settle_speed_mps=p.settle_speed_mps,
+                                          settle_time_s=p.settle_time_s,
+                                          grip_time_s=p.grip_time_s)
         self._carried = None
         self._putting_back = 2 if park else 1
         self.ctrl.set_target(self.sequence.target, t)
@@ -713,6 +729,20 @@ class RobotAgent:
         if self.sequence is not None and self.sequence.holding and self.selector.current:
             return self.selector.current.block
         return -1
+
+    def _leaving_block(self, tool: np.ndarray) -> bool:
+        """True while the open gripper is still around a block just set down: the release
+        dwell once the gripper is commanded open, and the retreat until the tool is
+        ``lift_clear_m`` above the place position. A yield then does not suspend the goal
+        spring (the avoidance springs stay): a robot pushed sideways there drags the block out
+        of its cell (seen in MuJoCo), so it first finishes the short vertical lift."""
+        seq = self.sequence
+        if seq is None or seq.step not in (STEP_RELEASE, STEP_RETREAT):
+            return False
+        if seq.step == STEP_RELEASE and not seq.commanded:
+            return False
+        place = seq.waypoints[WP_CELL]
+        return float(tool[2]) < float(place[2]) + self.config.task.lift_clear_m
 
     def current_status(self) -> Status:
         if self.finished:
@@ -854,8 +884,17 @@ class RobotAgent:
         goal_active, avoid_active = True, True
         if self.negotiator is not None:
             goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
+            if not goal_active and self._leaving_block(tool):
+                goal_active = True  # lift the open jaws clear of the block before yielding
             if goal_active and not self._goal_was_active:
-                self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
+                seq = self.sequence
+                if (seq is not None and math.dist(tool[:2].tolist(), seq.target[:2].tolist())
+                        > 2 * self.config.task.reach_tolerance_m and seq.back_off()):
+                    # pushed sideways off a descent: back up above the block (the cell) first
+                    self.ctrl.set_target(seq.target, t)
+                    self.events.append((t, "backed_off", {"step": seq.step}))
+                else:
+                    self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
         self._goal_was_active = goal_active
         self._mode = (goal_active, avoid_active)
         self._holding = holding = self.holding

@@ -13,9 +13,10 @@ Each control cycle (``dt``, 500 Hz by default):
    actuators drive toward it (``τ = k_p (q_ref - q) + k_d (q̇_ref - q̇)``, clipped to the UR5's
    torques, gravity compensated);
 2. every gripper moves toward its command (closed while the agent's published status is
-   ``grasping`` or ``holding``, open otherwise) at ``FINGER_SPEED_MPS``; it starts closing
-   ``GRIP_DELAY_FRACTION`` into the grasp dwell (0.2 s of 0.5 s: the tool has settled on the
-   block, which the jaws then centre) and opening as far into the release dwell, to
+   ``grasping`` or ``holding``, open otherwise) at ``FINGER_SPEED_MPS``, as soon as the status
+   says so: the agent commands the grasp (and the release) only once its tool is at rest on the
+   block (the cell) — :class:`dvmc.task.PickPlaceSequence`, "Settling" — and the jaws then centre
+   the block. On a release they open to
    ``release_open_m`` (clear of the blocks in the next cells), then wide (``gripper_open_m``,
    for the next pick) once the tool is ``WIDE_ABOVE_M`` above the table; blocks held by a
    simulated *human* are moved with the hand (people are not simulated physically); the hands'
@@ -79,7 +80,6 @@ from dvmc.sim.world import World
 log = logging.getLogger(__name__)
 
 FINGER_SPEED_MPS = 0.1         # each jaw's closing/opening speed (a Robotiq 2F-85: 0.02-0.15)
-GRIP_DELAY_FRACTION = 0.4      # the jaws move this far into the grasp / release dwell
 WIDE_ABOVE_M = 0.05            # an open gripper opens wide once its tool is this high
 REST_TOLERANCE_M = 0.005       # a block rests on the table: centre within this of size/2
 VIDEO_FPS = 25
@@ -158,9 +158,6 @@ class MujocoWorld(World):
         self._closed = {rid: False for rid in self.arms}
         self._status: dict[int, str] = {rid: "idle" for rid in self.arms}
         self._status_since = {rid: 0.0 for rid in self.arms}
-        task = self.scenario.task
-        self._grip_delay = {Status.GRASPING.value: GRIP_DELAY_FRACTION * task.grasp_time_s,
-                            Status.RELEASING.value: GRIP_DELAY_FRACTION * task.release_time_s}
         self._agent_holding: dict[int, int] = {rid: -1 for rid in self.arms}
         self._gripped = np.full(self.layout.n_blocks, -1)  # robot whose pads hold the block
         self._human_held = np.full(self.layout.n_blocks, -1)
@@ -353,11 +350,13 @@ class MujocoWorld(World):
         for rid in self.arms:
             st = self._status[rid]
             closed = st in _CLOSED
-            if closed != self._closed[rid] and (
-                    self.t - self._status_since[rid] >= self._grip_delay.get(st, 0.0) - 1e-9):
+            if closed != self._closed[rid]:
                 self._closed[rid] = closed
                 # closing: squeeze (aim 1 cm past the centre); opening: to the release width
                 self._finger_cmd[rid] = self._open_half + 0.01 if closed else self._release_q
+                # the jaws move from where they are (an opening gripper does not first unwind
+                # the 1 cm squeeze of its reference: that took 0.1 s of the release dwell)
+                self._finger_ref[rid] = float(self.data.qpos[self.wc.robots[rid].finger_qpos[0]])
                 self._fingers_moving = True
             elif not closed and self._finger_cmd[rid] != 0.0 and (
                     self._phys_points[rid][11][2] > self._table_z + WIDE_ABOVE_M):

@@ -44,6 +44,7 @@ class _Step:
     status: Status
     event: TaskEvent | None = None
     grasp: bool | None = None  # holding after the step ends (None: unchanged)
+    idle_status: Status | None = None  # a dwell's status until the tool is at rest (settle_*)
 
 
 class PickPlaceSequence:
@@ -68,6 +69,21 @@ class PickPlaceSequence:
     7    move to waypoint 5                MOVING       ends: event ``done``
     —    finished                          IDLE
     ===  ================================  ===========  ============================
+
+    **Settling** (``settle_speed_mps`` set; the agents' default): in the grasp and release
+    dwells the gripper is commanded — status ``GRASPING`` / ``RELEASING``, which a physical
+    gripper follows — only once the tool is *at rest*: its speed between consecutive updates,
+    ``‖tool_k - tool_{k-1}‖ / (t_k - t_{k-1})``, has stayed ≤ ``settle_speed_mps`` for
+    ``settle_time_s``. Until then the dwell reports the status of the move before it
+    (``MOVING`` / ``HOLDING``). The dwell then ends at
+    ``max(t_arrive + dwell, t_rest + grip_time_s)``: the gripper gets ``grip_time_s`` to act.
+    Reaching the 1 cm tolerance is not arriving: the virtual mechanism (goal spring and damper)
+    enters it at up to 0.25 m/s at the end of a 10 cm descent, overshoots by ~1 cm and rings for
+    ~0.4 s; a gripper closed (or opened) early in the dwell acts on a tool still 5-10 mm off the
+    block (or the cell). A low speed *held* for ``settle_time_s``, not one slow sample, because
+    an oscillating tool is momentarily at rest at each turning point. The kinematic world, which
+    attaches and sets down blocks at the dwell's end, sees only the dwell end move (later when
+    the tool rests later than ``dwell - grip_time_s`` after arriving).
 
     A move step ends on the :meth:`update` where ``‖tool - target‖ ≤ reach_tolerance_m`` and the
     caller says its goal filter has settled; at most one move step ends per update. A dwell
@@ -96,6 +112,9 @@ class PickPlaceSequence:
         reach_tolerance_m: float = 0.01,
         *,
         start_holding: bool = False,
+        settle_speed_mps: float | None = None,
+        settle_time_s: float = 0.05,
+        grip_time_s: float = 0.25,
     ) -> None:
         b = as_vector("block_pos", block_pos, 3)
         p = as_vector("cell_pos", cell_pos, 3)
@@ -108,6 +127,11 @@ class PickPlaceSequence:
         self.reach_tolerance_m = tol
         self.grasp_time_s = check_positive("grasp_time_s", grasp_time_s, allow_zero=True)
         self.release_time_s = check_positive("release_time_s", release_time_s, allow_zero=True)
+        self.settle_speed_mps = (None if settle_speed_mps is None else
+                                 check_positive("settle_speed_mps", settle_speed_mps))
+        self.settle_time_s = check_positive("settle_time_s", settle_time_s, allow_zero=True)
+        self.grip_time_s = check_positive("grip_time_s", grip_time_s, allow_zero=True)
+        settle = self.settle_speed_mps is not None
         up = np.array([0.0, 0.0, h])
         wp = np.array([b + up, b, b + up, p + up, p, p + up])
         wp.setflags(write=False)
@@ -116,18 +140,22 @@ class PickPlaceSequence:
         self._steps: tuple[_Step, ...] = (  # indexed by the STEP_* constants
             _Step(WP_ABOVE_BLOCK, None, Status.MOVING),
             _Step(WP_BLOCK, None, Status.MOVING),
-            _Step(WP_BLOCK, self.grasp_time_s, Status.GRASPING, TaskEvent.GRASPED, grasp=True),
+            _Step(WP_BLOCK, self.grasp_time_s, Status.GRASPING, TaskEvent.GRASPED, grasp=True,
+                  idle_status=Status.MOVING if settle else None),
             _Step(WP_LIFT, None, Status.HOLDING),
             _Step(WP_ABOVE_CELL, None, Status.HOLDING),
             _Step(WP_CELL, None, Status.HOLDING),
             _Step(WP_CELL, self.release_time_s, Status.RELEASING, TaskEvent.RELEASED,
-                  grasp=False),
+                  grasp=False, idle_status=Status.HOLDING if settle else None),
             _Step(WP_RETREAT, None, Status.MOVING, TaskEvent.DONE),
         )
         self._step = 4 if start_holding else 0
         self._holding = bool(start_holding)
         self._dwell_start: float | None = None
         self._t_last = -math.inf
+        self._tool_prev: list[float] | None = None
+        self._slow_since: float | None = None  # the tool has been slow since then
+        self._rest_at: float | None = None     # this dwell's gripper command (tool at rest)
 
     # -- read-only views ---------------------------------------------------------------------
 
@@ -159,7 +187,18 @@ class PickPlaceSequence:
 
     @property
     def status(self) -> Status:
-        return Status.IDLE if self.done else self._steps[self._step].status
+        if self.done:
+            return Status.IDLE
+        st = self._steps[self._step]
+        if st.idle_status is not None and self._rest_at is None:
+            return st.idle_status  # in the dwell, the tool not yet at rest: no command yet
+        return st.status
+
+    @property
+    def commanded(self) -> bool:
+        """True in a dwell once its gripper command is given (at once without settling)."""
+        st = self._steps[min(self._step, len(self._steps) - 1)]
+        return st.dwell_s is not None and (st.idle_status is None or self._rest_at is not None)
 
     @property
     def target(self) -> np.ndarray:
@@ -173,6 +212,38 @@ class PickPlaceSequence:
 
     # -- stepping ----------------------------------------------------------------------------
 
+    def back_off(self) -> bool:
+        """Go back to the move above the block (or the cell) from the descent to it, or from
+        its dwell before the gripper is commanded; True if the step changed. For a tool pushed
+        away sideways during the descent (a yield): coming back in a straight line to the low
+        target would sweep the jaws, or the held block, through the blocks on the table."""
+        back = {STEP_DESCEND: STEP_APPROACH, STEP_PLACE_DESCENT: STEP_TRANSFER}
+        if self._step in (STEP_GRASP, STEP_RELEASE) and not self.commanded:
+            back = {STEP_GRASP: STEP_APPROACH, STEP_RELEASE: STEP_TRANSFER}
+        if self._step not in back:
+            return False
+        self._step = back[self._step]
+        self._dwell_start = None
+        self._rest_at = None
+        return True
+
+    def _track_speed(self, t: float, tool: list[float]) -> None:
+        prev = self._tool_prev
+        if prev is not None and t > self._t_last:
+            if math.dist(tool, prev) <= self.settle_speed_mps * (t - self._t_last):
+                if self._slow_since is None:
+                    self._slow_since = self._t_last
+            else:
+                self._slow_since = None
+        self._tool_prev = tool
+
+    def at_rest(self, t: float) -> bool:
+        """True when the tool has been slower than ``settle_speed_mps`` for ``settle_time_s``
+        up to ``t`` (always True without ``settle_speed_mps``)."""
+        if self.settle_speed_mps is None:
+            return True
+        return self._slow_since is not None and t - self._slow_since >= self.settle_time_s - _EPS
+
     def update(self, t: float, tool_pos: Any, goal_settled: bool) -> SequenceUpdate:
         """Advance with the tool at ``tool_pos`` at time ``t``; returns target, status, events."""
         t = check_finite("t", t)
@@ -184,6 +255,8 @@ class PickPlaceSequence:
                 raise ConfigError("tool_pos", tool, "must be finite")
         else:
             tool = as_vector("tool_pos", tool_pos, 3).tolist()
+        if self.settle_speed_mps is not None:
+            self._track_speed(t, tool)
         self._t_last = t
         goal_settled = bool(goal_settled)
         events: list[TaskEvent] = []
@@ -202,9 +275,17 @@ class PickPlaceSequence:
                     break
                 if self._dwell_start is None:
                     self._dwell_start = t
+                if st.idle_status is not None:
+                    if self._rest_at is None:
+                        if not self.at_rest(t):
+                            break
+                        self._rest_at = t  # the gripper command (kept if pushed away later)
+                    if t - self._rest_at < self.grip_time_s - _EPS:
+                        break
                 if t - self._dwell_start < st.dwell_s - _EPS:
                     break
                 self._dwell_start = None
+                self._rest_at = None
             if st.grasp is not None:
                 self._holding = st.grasp
             if st.event is not None:
