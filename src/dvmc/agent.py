@@ -110,7 +110,14 @@ from dvmc.messages import (
 from dvmc.negotiation import OwnInfo
 from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
-from dvmc.task.sequence import STEP_PLACE_DESCENT, STEP_RELEASE, STEP_RETREAT, WP_CELL
+from dvmc.task.sequence import (
+    STEP_DESCEND,
+    STEP_LIFT,
+    STEP_PLACE_DESCENT,
+    STEP_RELEASE,
+    WP_BLOCK,
+    WP_CELL,
+)
 
 log = logging.getLogger(__name__)
 
@@ -140,9 +147,14 @@ class TaskParams:
     settle_speed_mps: float = 0.02
     settle_time_s: float = 0.05
     grip_time_s: float = 0.3
-    #: a yield does not suspend the goal while the open jaws are still this close above a
-    #: block just set down (block top 1.5 cm, jaws 0.6 cm below the tool, margin)
+    #: a yield does not suspend the goal while the tool is this close above the grasp or place
+    #: height (block top 1.5 cm above it, the jaws reach 0.6 cm below the tool, margin)
     lift_clear_m: float = 0.04
+    #: goal speed [m/s] of the descents to the grasp and place positions (None: the
+    #: controller's goal_speed, 0.4): slower, so the tool does not overshoot and ring with the
+    #: open jaws around the block (they push it) or the held block on the table (it slides in
+    #: the grip)
+    descent_speed_mps: float | None = 0.15
 
     def __post_init__(self) -> None:
         for name in ("approach_height", "reach_tolerance_m", "settle_speed_mps",
@@ -151,6 +163,8 @@ class TaskParams:
         for name in ("grasp_time_s", "release_time_s", "holding_table_lift", "settle_time_s",
                      "grip_time_s"):
             check_positive(name, getattr(self, name), allow_zero=True)
+        if self.descent_speed_mps is not None:
+            check_positive("descent_speed_mps", self.descent_speed_mps)
 
 
 @dataclass(frozen=True)
@@ -559,7 +573,8 @@ class RobotAgent:
             self.sequence = None
         else:
             if seq.step != before and not np.array_equal(upd.target, self.ctrl.target):
-                self.ctrl.set_target(upd.target, t)
+                self.ctrl.set_target(upd.target, t, self.config.task.descent_speed_mps
+                                     if seq.step in (STEP_DESCEND, STEP_PLACE_DESCENT) else None)
             self._progress(t, tool)
 
     @property
@@ -730,19 +745,19 @@ class RobotAgent:
             return self.selector.current.block
         return -1
 
-    def _leaving_block(self, tool: np.ndarray) -> bool:
-        """True while the open gripper is still around a block just set down: the release
-        dwell once the gripper is commanded open, and the retreat until the tool is
-        ``lift_clear_m`` above the place position. A yield then does not suspend the goal
-        spring (the avoidance springs stay): a robot pushed sideways there drags the block out
-        of its cell (seen in MuJoCo), so it first finishes the short vertical lift."""
+    def _among_blocks(self, tool: np.ndarray) -> bool:
+        """True while the tool is less than ``lift_clear_m`` above the block's grasp (or place)
+        height during a pick-and-place: the jaws, or the held block, are among the blocks on
+        the table. A yield then does not suspend the goal spring (the avoidance springs stay):
+        a descent backs off to the move above (:meth:`dvmc.task.PickPlaceSequence.back_off`),
+        a grasp, lift, release or retreat goes on, so the tool leaves vertically. Pushed
+        sideways there instead, a robot drags blocks out of their cells (seen in MuJoCo; the
+        kinematic world has no block-block contact to show it)."""
         seq = self.sequence
-        if seq is None or seq.step not in (STEP_RELEASE, STEP_RETREAT):
+        if seq is None or seq.done:
             return False
-        if seq.step == STEP_RELEASE and not seq.commanded:
-            return False
-        place = seq.waypoints[WP_CELL]
-        return float(tool[2]) < float(place[2]) + self.config.task.lift_clear_m
+        low = seq.waypoints[WP_BLOCK if seq.step <= STEP_LIFT else WP_CELL]
+        return float(tool[2]) < float(low[2]) + self.config.task.lift_clear_m
 
     def current_status(self) -> Status:
         if self.finished:
@@ -884,8 +899,12 @@ class RobotAgent:
         goal_active, avoid_active = True, True
         if self.negotiator is not None:
             goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
-            if not goal_active and self._leaving_block(tool):
-                goal_active = True  # lift the open jaws clear of the block before yielding
+            if not goal_active and self._among_blocks(tool):
+                # a yield with the jaws among the blocks: first lift clear, vertically
+                goal_active = True
+                if self.sequence.back_off():
+                    self.ctrl.set_target(self.sequence.target, t)
+                    self.events.append((t, "backed_off", {"step": self.sequence.step}))
             if goal_active and not self._goal_was_active:
                 seq = self.sequence
                 if (seq is not None and math.dist(tool[:2].tolist(), seq.target[:2].tolist())
