@@ -24,10 +24,10 @@ import time
 
 import numpy as np
 
-from dvmc.messages import ClockTick, RobotState, Status
+from dvmc.messages import RobotState, Status, Stop
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
-PING, PONG, STOP = "state/robot/1", "state/robot/2", "clock"
+PING, PONG, STOP = "state/robot/1", "state/robot/2", Stop.TOPIC
 PING_TIMEOUT_S = 1.0
 
 
@@ -118,7 +118,7 @@ def main() -> None:
                     lost += 1
                 elif i >= args.warmup:
                     rtt_ns[i - args.warmup] = t1 - t0
-            t.publish(STOP, ClockTick(0.0, 0))
+            t.publish(STOP, Stop(0.0, "done"))
         finally:
             child.join(timeout=5.0)
             if child.is_alive():

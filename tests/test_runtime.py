@@ -26,25 +26,31 @@ import pytest
 
 from dvmc.cli import build_parser, main
 from dvmc.messages import (
+    ArmFault,
+    ArmFaultKind,
     Claim,
     ClaimAction,
     ClaimKind,
     ClockTick,
+    Hello,
+    Join,
     JointState,
     JointTarget,
+    Ready,
+    ReplayEnd,
     RobotState,
+    Roster,
     Status,
+    Stop,
 )
 from dvmc.runtime.cli import scenario_from_args
 from dvmc.runtime.common import (
     HELLO,
     PROJECT_TOPIC_ROOTS,
     CycleStats,
-    mask_robots,
-    participant_code,
-    participant_name,
+    Greeter,
+    check_participant,
     resolve_listen_endpoint,
-    robot_mask,
     zenoh_config,
 )
 from dvmc.runtime.faults import FaultConfig, FaultyTransport
@@ -338,8 +344,8 @@ def test_garbage_on_every_key_keeps_every_process_running(tmp_path):
                 assert p.poll() is None, "launch ended before the garbage was sent"
                 assert time.monotonic() < deadline, f"no hellos from everyone (heard {heard})"
                 for m in hellos.drain():
-                    if isinstance(m, ClockTick):
-                        heard.add(participant_name(m.step))
+                    if isinstance(m, Hello):
+                        heard.add(m.name)
                 time.sleep(0.005)
             # every route to every process exists now (see dvmc.runtime.common)
             topics = []
@@ -398,12 +404,13 @@ def test_realtime_mode_reports_cycle_statistics(tmp_path):
 # ------------------------------------------------------------------------------------------
 
 
-def test_participant_codes_and_masks():
-    for name in ("world", "robot/1", "robot/4", "human/1", "human/2", "launch"):
-        assert participant_name(participant_code(name)) == name
-    assert mask_robots(robot_mask([1, 3, 4])) == [1, 3, 4]
-    with pytest.raises(ValueError):
-        participant_code("robots/1")
+def test_participant_names():
+    for name in ("world", "robot/1", "robot/4", "robot/70", "human/1", "human/2", "launch"):
+        assert check_participant(name) == name
+        assert Hello(0.0, name).name == name
+    for bad in ("robots/1", "robot/", "human/x", "world/1", ""):
+        with pytest.raises(ValueError):
+            check_participant(bad)
 
 
 def test_zenoh_config_defaults_stay_on_loopback():
@@ -465,6 +472,107 @@ def test_fault_config_validation():
     with pytest.raises(ValueError):
         FaultConfig(delay_s=-0.001)
     assert not FaultConfig().active and FaultConfig(loss=0.1).active
+
+
+# every control topic carries one message type; the old overloaded ClockTick forms (and any other
+# type) are dropped, and counted where the receiver counts rejections
+
+
+def _control_bus():
+    bus = InProcessBus(encode_roundtrip=True)
+    return bus, bus.endpoint("world"), bus.endpoint("robot/1")
+
+
+def _agent_with_subs(ep):
+    from dvmc.runtime.agent_process import AgentProcess
+    from dvmc.runtime.common import ARM_FAULT, CLOCK, REPLAY, ROSTER, STOP
+    from dvmc.sim.world import build_agent
+
+    ap = AgentProcess(load_scenario(CONFLICT), 1, zenoh_config(run_id="rt"))
+    ap.agent = build_agent(ap.scenario, 1, ep)
+    ap._stop, ap._clock = ep.subscribe(STOP), ep.subscribe(CLOCK)
+    ap._roster, ap._replay = ep.subscribe(ROSTER), ep.subscribe(f"{REPLAY}/1")
+    ap._arm_fault = ep.subscribe(f"{ARM_FAULT}/1")
+    return ap
+
+
+def test_greeter_hears_hellos_only():
+    bus, world, robot = _control_bus()
+    g = Greeter(robot, "robot/1").open()
+    world.publish(f"{HELLO}/world", ClockTick(0.0, 0))           # the old hello form
+    world.publish(f"{HELLO}/world", Stop(0.0))
+    bus.advance_to(0.001)
+    assert g.poll() == {} and g.rejected == 2
+    Greeter(world, "world").hello(0.5)
+    g.hello()                                                     # its own: not "heard"
+    bus.advance_to(0.002)
+    assert set(g.poll()) == {"world"} and g.rejected == 2
+    with pytest.raises(ValueError, match="participant"):
+        Greeter(robot, "robot 1")
+
+
+def test_agent_control_receivers_drop_wrong_types():
+    from dvmc.runtime.agent_process import _Exit
+
+    bus, world, robot = _control_bus()
+    ap = _agent_with_subs(robot)
+    wrong = {"runtime/stop": ClockTick(1.0, 5), "clock": Stop(1.0),
+             "runtime/roster": ClockTick(0.0, 0b110), "runtime/replay/1": ClockTick(0.0, 1),
+             "arm/fault/1": ClockTick(0.5, 101)}
+    for topic, msg in wrong.items():
+        world.publish(topic, msg)
+    world.publish("arm/fault/1", ArmFault(2, 0.5, ArmFaultKind.PROTECTIVE_STOP))  # not ours
+    bus.advance_to(0.001)
+    ap._check_exit()                                  # no Stop: no exit
+    assert ap._drain_ticks() is None
+    assert ap._drain_roster(None) is None
+    assert ap._drain_replay() is False
+    ap._check_arm_fault(None)
+    assert ap.held is None
+    assert ap.rejected == len(wrong) + 1
+    # the right types do what they are for
+    claim = Claim("robot/2", 0.1, ClaimKind.BLOCK, 3)
+    world.publish("runtime/replay/1", claim)
+    world.publish("runtime/replay/1", ReplayEnd(0.2, 1))
+    world.publish("runtime/roster", Roster(0.2, (1, 2, 70)))
+    world.publish("clock", ClockTick(0.2, 100))
+    world.publish("arm/fault/1", ArmFault(1, 0.3, ArmFaultKind.LINK_LOST))
+    bus.advance_to(0.002)
+    assert ap._drain_replay() is True and ap.replayed == 1
+    assert ap._drain_roster(None) == {"robot/2", "robot/70"}
+    assert ap._drain_ticks() == ClockTick(0.2, 100)
+    ap._check_arm_fault(None)
+    assert ap.held.startswith("arm fault (code 3)")
+    assert ap.agent.events[-1][1:] == ("arm_fault", {"code": 3})
+    world.publish("runtime/stop", Stop(1.0, "end of run"))
+    bus.advance_to(0.003)
+    with pytest.raises(_Exit, match="stop"):
+        ap._check_exit()
+    assert ap.rejected == len(wrong) + 1
+
+
+def test_world_control_receivers_drop_wrong_types():
+    from dvmc.runtime.common import JOIN, READY
+    from dvmc.runtime.world_process import WorldProcess
+
+    bus, world, robot = _control_bus()
+    wp = WorldProcess(load_scenario(CONFLICT), zenoh_config(run_id="rt"))
+    wp._join_sub, wp._ready_sub = world.subscribe(JOIN), world.subscribe(READY)
+    robot.publish(f"{JOIN}/1", ClockTick(0.0, 1))     # the old join form
+    robot.publish(f"{READY}/1", ClockTick(0.0, 1))    # the old ready form
+    robot.publish(f"{READY}/1", Join(1))
+    bus.advance_to(0.001)
+    assert wp._drain_joins() == []
+    wp._drain_ready({1, 2})
+    assert wp._ready == set() and wp.rejected_control == 3
+    robot.publish(f"{JOIN}/1", Join(1))
+    robot.publish(f"{JOIN}/9", Join(9))               # not a robot of the scenario
+    robot.publish(f"{READY}/1", Ready(1))
+    robot.publish(f"{READY}/7", Ready(7))             # not expected
+    bus.advance_to(0.002)
+    assert wp._drain_joins() == [1]
+    wp._drain_ready({1, 2})
+    assert wp._ready == {1} and wp.rejected_control == 3
 
 
 def test_lockstep_driver_liveness_and_rejections():

@@ -66,6 +66,21 @@ def _bool(rng: np.random.Generator) -> bool:
     return bool(rng.integers(0, 2))
 
 
+def _participant(rng: np.random.Generator) -> str:
+    k = int(rng.integers(0, 4))
+    return ("world", "launch", f"robot/{_i(rng) % 10**9}", f"human/{_i(rng) % 10**9}")[k]
+
+
+def _robots(rng: np.random.Generator) -> tuple[int, ...]:
+    """0 to 40 distinct ids (any i64 >= 0), increasing: a roster."""
+    n = int(rng.integers(0, 41))
+    return tuple(sorted({_i(rng) for _ in range(n)}))
+
+
+def _reason(rng: np.random.Generator) -> str:
+    return "" if rng.integers(0, 4) == 0 else _agent_id(rng)
+
+
 FACTORIES: dict[type, Callable[[np.random.Generator], m.Message]] = {
     m.RobotState: lambda r: m.RobotState(
         robot_id=_i(r), t=_f(r), seq=_i(r), points=_floats(r, (12, 3)), tool=_floats(r, (3,)),
@@ -92,6 +107,13 @@ FACTORIES: dict[type, Callable[[np.random.Generator], m.Message]] = {
     m.GripperState: lambda r: m.GripperState(
         robot_id=_i(r), t=_f(r), width_m=_dist(r), force_n=_f(r), closed=_bool(r),
     ),
+    m.Hello: lambda r: m.Hello(t=_f(r), name=_participant(r)),
+    m.Ready: lambda r: m.Ready(robot_id=_i(r)),
+    m.Join: lambda r: m.Join(robot_id=_i(r)),
+    m.Roster: lambda r: m.Roster(t=_f(r), robots=_robots(r)),
+    m.ReplayEnd: lambda r: m.ReplayEnd(t=_f(r), count=_i(r)),
+    m.Stop: lambda r: m.Stop(t=_f(r), reason=_reason(r)),
+    m.ArmFault: lambda r: m.ArmFault(robot_id=_i(r), t=_f(r), fault=_choice(r, m.ArmFaultKind)),
 }
 
 
@@ -133,11 +155,12 @@ def test_type_code_table_is_explicit_complete_and_unique() -> None:
     assert dict(codec.TYPE_CODES) == {
         m.RobotState: 1, m.Claim: 2, m.NegotiationBid: 3, m.PriorityRelease: 4,
         m.HandObservation: 5, m.JointState: 6, m.JointTarget: 7, m.ClockTick: 8,
-        m.GripperState: 9,
+        m.GripperState: 9, m.Hello: 10, m.Ready: 11, m.Join: 12, m.Roster: 13, m.ReplayEnd: 14,
+        m.Stop: 15, m.ArmFault: 16,
     }
 
 
-@pytest.mark.parametrize("enum", [m.Status, m.ClaimKind, m.ClaimAction])
+@pytest.mark.parametrize("enum", [m.Status, m.ClaimKind, m.ClaimAction, m.ArmFaultKind])
 def test_enum_code_tables_cover_every_member_uniquely(enum: type[StrEnum]) -> None:
     table = codec.ENUM_CODES[enum]
     assert set(table) == set(enum)
@@ -154,7 +177,8 @@ def test_field_layout_lists_every_dataclass_field_in_order(cls: type) -> None:
     [
         (m.RobotState, 350), (m.NegotiationBid, 79), (m.PriorityRelease, 28),
         (m.HandObservation, 524), (m.JointState, 116), (m.JointTarget, 68), (m.ClockTick, 20),
-        (m.GripperState, 37),
+        (m.GripperState, 37), (m.Ready, 12), (m.Join, 12), (m.ReplayEnd, 20),
+        (m.ArmFault, 21),
     ],
     ids=lambda x: getattr(x, "__name__", str(x)),
 )
@@ -281,7 +305,7 @@ def test_wrong_version_raises_message_error(version: int) -> None:
         decode(bytes(frame))
 
 
-@pytest.mark.parametrize("code", [0, 10, 100, 255])
+@pytest.mark.parametrize("code", [0, max(codec.TYPE_CODES.values()) + 1, 100, 255])
 def test_unknown_type_code_raises_message_error(code: int) -> None:
     frame = bytearray(encode(_robot_state()))
     frame[3] = code
@@ -392,7 +416,8 @@ def test_garbage_after_a_valid_header_only_ever_raises_message_error() -> None:
     rng = np.random.default_rng(99)
     sizes = {m.RobotState: 346, m.NegotiationBid: 75, m.PriorityRelease: 24,
              m.HandObservation: 520, m.JointState: 112, m.JointTarget: 64, m.ClockTick: 16,
-             m.Claim: 30, m.GripperState: 33}
+             m.Claim: 30, m.GripperState: 33, m.Hello: 17, m.Ready: 8, m.Join: 8,
+             m.Roster: 26, m.ReplayEnd: 16, m.Stop: 14, m.ArmFault: 17}
     accepted = 0
     for cls, size in sizes.items():
         header = b"DV" + bytes([m.SCHEMA_VERSION, codec.TYPE_CODES[cls]])
@@ -413,6 +438,126 @@ def test_mutated_valid_frames_decode_canonically_or_raise_message_error() -> Non
             for pos in rng.integers(0, len(buf), size=int(rng.integers(1, 4))):
                 buf[int(pos)] = int(rng.integers(0, 256))
             _decode_or_message_error(bytes(buf))
+
+
+# ------------------------------------------------------------------------------------------
+# the runtime's control messages (one type per purpose)
+# ------------------------------------------------------------------------------------------
+
+
+def test_control_message_layouts_match_the_documented_offsets() -> None:
+    hello = encode(m.Hello(2.5, "human/3"))
+    assert hello[3] == 10 and struct.unpack_from("<dH", hello, 4) == (2.5, 7)
+    assert hello[14:] == b"human/3"
+    assert encode(m.Ready(4))[3:] == bytes([11]) + struct.pack("<q", 4)
+    assert encode(m.Join(4))[3:] == bytes([12]) + struct.pack("<q", 4)
+    roster = encode(m.Roster(1.0, (1, 3, 64, 2**40)))
+    assert roster[3] == 13 and len(roster) == 4 + 10 + 8 * 4
+    assert struct.unpack_from("<dH4q", roster, 4) == (1.0, 4, 1, 3, 64, 2**40)
+    assert struct.unpack_from("<dq", encode(m.ReplayEnd(3.0, 17)), 4) == (3.0, 17)
+    stop = encode(m.Stop(9.5, "end"))
+    assert stop[3] == 15 and struct.unpack_from("<dH", stop, 4) == (9.5, 3) and stop[14:] == b"end"
+    fault = encode(m.ArmFault(2, 1.5, m.ArmFaultKind.LINK_LOST))
+    assert fault[3] == 16 and struct.unpack_from("<qdB", fault, 4) == (2, 1.5, 2)
+
+
+def test_arm_fault_kinds_keep_their_numeric_codes() -> None:
+    """The codes reports show (``arm fault (code 1)``) are those of the old fault notices."""
+    assert {k.value: c for k, c in m.ARM_FAULT_CODES.items()} == {
+        "protective stop": 1, "emergency stop": 2, "link lost": 3,
+        "the control script stopped": 4, "targets refused": 5,
+        "the controller refused servoJ": 6, "fault": 9}
+    assert m.ArmFault(1, 0.0, "emergency stop").code == 2
+    assert set(m.ARM_FAULT_CODES) == set(m.ArmFaultKind)
+
+
+@pytest.mark.parametrize(
+    ("make", "field"),
+    [
+        (lambda: m.Hello(0.0, "robots/1"), "name"),
+        (lambda: m.Hello(0.0, "robot/-1"), "name"),
+        (lambda: m.Hello(0.0, "robot/01"), "name"),
+        (lambda: m.Hello(0.0, ""), "name"),
+        (lambda: m.Hello(0.0, 3), "name"),
+        (lambda: m.Hello(float("nan"), "world"), "t"),
+        (lambda: m.Ready(-1), "robot_id"),
+        (lambda: m.Ready(True), "robot_id"),
+        (lambda: m.Join(1.0), "robot_id"),
+        (lambda: m.Roster(0.0, (2, 1)), "robots"),
+        (lambda: m.Roster(0.0, (1, 1)), "robots"),
+        (lambda: m.Roster(0.0, (1, -2)), "robots"),
+        (lambda: m.Roster(0.0, (1, 2.0)), "robots"),
+        (lambda: m.Roster(0.0, 6), "robots"),
+        (lambda: m.Roster(0.0, tuple(range(m.MAX_ROSTER + 1))), "robots"),
+        (lambda: m.Roster(float("inf"), ()), "t"),
+        (lambda: m.ReplayEnd(0.0, -1), "count"),
+        (lambda: m.ReplayEnd("0", 1), "t"),
+        (lambda: m.Stop(0.0, None), "reason"),
+        (lambda: m.Stop(0.0, "x" * (m.MAX_REASON + 1)), "reason"),
+        (lambda: m.Stop(float("nan")), "t"),
+        (lambda: m.ArmFault(1, 0.0, "on fire"), "fault"),
+        (lambda: m.ArmFault(-1, 0.0, m.ArmFaultKind.OTHER), "robot_id"),
+    ],
+)
+def test_control_messages_refuse_bad_fields_naming_them(make: Callable[[], object],
+                                                        field: str) -> None:
+    with pytest.raises(MessageError, match=f"^{field}:"):
+        make()
+
+
+def test_control_messages_are_frozen_and_slotted() -> None:
+    for cls in (m.Hello, m.Ready, m.Join, m.Roster, m.ReplayEnd, m.Stop, m.ArmFault):
+        msg = FACTORIES[cls](np.random.default_rng(1))
+        assert not hasattr(msg, "__dict__")
+        first = dataclasses.fields(msg)[0].name
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(msg, first, getattr(msg, first))
+
+
+def test_roster_takes_a_list_and_keeps_a_tuple_of_ints() -> None:
+    r = m.Roster(0.0, [1, np.int64(5)])
+    assert r.robots == (1, 5) and all(type(i) is int for i in r.robots)
+    assert decode(encode(r)).robots == (1, 5)
+
+
+def test_malformed_control_payloads_raise_message_error_naming_the_field() -> None:
+    roster = bytearray(encode(m.Roster(0.0, (1, 2))))
+    struct.pack_into("<q", roster, 14, 3)  # robots (3, 2): not increasing
+    with pytest.raises(MessageError, match="robots"):
+        decode(bytes(roster))
+    struct.pack_into("<q", roster, 14, -1)  # a negative id
+    with pytest.raises(MessageError, match="robots"):
+        decode(bytes(roster))
+    struct.pack_into("<H", roster, 12, 3)  # count 3 with two ids in the frame
+    with pytest.raises(MessageError, match="truncated frame at robots"):
+        decode(bytes(roster))
+    hello = encode(m.Hello(0.0, "robot/1"))
+    with pytest.raises(MessageError, match="name"):
+        decode(hello.replace(b"robot/1", b"robot/x"))
+    with pytest.raises(MessageError, match="UTF-8"):
+        decode(hello.replace(b"robot/1", b"robot\xff1"))
+    fault = bytearray(encode(m.ArmFault(1, 0.0, m.ArmFaultKind.OTHER)))
+    fault[20] = len(m.ArmFaultKind)  # one past the last kind
+    with pytest.raises(MessageError, match="fault"):
+        decode(bytes(fault))
+    for msg, at, name in ((m.Ready(1), 4, "robot_id"), (m.Join(1), 4, "robot_id"),
+                          (m.ReplayEnd(0.0, 1), 12, "count"), (m.ArmFault(1, 0.0, "link lost"),
+                                                              4, "robot_id")):
+        bad = bytearray(encode(msg))
+        struct.pack_into("<q", bad, at, -5)
+        with pytest.raises(MessageError, match=name):
+            decode(bytes(bad))
+    stop = encode(m.Stop(0.0, "x" * m.MAX_REASON))
+    too_long = stop[:12] + struct.pack("<H", m.MAX_REASON + 1) + b"x" * (m.MAX_REASON + 1)
+    with pytest.raises(MessageError, match="reason"):
+        decode(too_long)
+
+
+def test_encode_refuses_a_roster_beyond_its_count_field() -> None:
+    r = m.Roster(0.0, ())
+    object.__setattr__(r, "robots", tuple(range(70_000)))  # past validation, as a bug would
+    with pytest.raises(MessageError, match="robots"):
+        encode(r)
 
 
 # ------------------------------------------------------------------------------------------

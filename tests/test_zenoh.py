@@ -130,6 +130,13 @@ def _one_of_each(seed: int = 3) -> list[tuple[str, m.Message]]:
         ("arm/state/2", m.JointState(2, f(), _floats(r, (6,)), _floats(r, (6,)))),
         ("arm/target/2", m.JointTarget(2, f(), _floats(r, (6,)))),
         ("clock", m.ClockTick(-0.0, big)),
+        ("runtime/hello/robot/2", m.Hello(f(), "robot/2")),
+        ("runtime/ready/2", m.Ready(2)),
+        ("runtime/roster", m.Roster(f(), (1, 2, 64, big))),
+        ("runtime/join/2", m.Join(2)),
+        ("runtime/replay/2", m.ReplayEnd(f(), big)),
+        ("runtime/stop", m.Stop(f(), "every block placed ✓")),
+        ("arm/fault/2", m.ArmFault(2, f(), m.ArmFaultKind.SERVOJ_REFUSED)),
     ]
 
 

@@ -17,16 +17,28 @@ PriorityRelease the prioritised robot reached its goal: everyone resumes
 HandObservation one perceived hand: 21 keypoints at a capture time (from the perception model)
 JointState      measured joint position/velocity of a physical arm (world -> agent)
 JointTarget     the joint target q_d (agent -> world)
-ClockTick       simulated time for lockstep runs (world -> agents)
+ClockTick       the lockstep clock: cycle ``step`` starts at simulated time ``t`` (world -> agents)
 GripperState    a gripper's reading: jaw opening, grip force, commanded closed (world -> agent;
                 only a world with a physical gripper sends it)
+
+Control messages of the distributed runtime (:mod:`dvmc.runtime`), one type per purpose:
+
+Hello           a participant (``world``, ``launch``, ``robot/<id>``, ``human/<id>``) is up
+Ready           robot ``robot_id`` has heard every participant (start-up handshake)
+Roster          the world's live robots, for an agent joining mid-task
+Join            robot ``robot_id`` joins mid-task: replay the claim history to it
+ReplayEnd       end marker of such a replay: ``count`` claims were replayed before it
+Stop            the run is over (``reason``): write your report and exit
+ArmFault        a real arm's bridge latched a fault (:class:`ArmFaultKind`): the arm holds
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from enum import StrEnum
+from types import MappingProxyType
 from typing import ClassVar
 
 import numpy as np
@@ -105,6 +117,13 @@ def _checked(msg: object, ints: tuple[str, ...] = (), nums: tuple[str, ...] = ()
         object.__setattr__(msg, n, _num(n, getattr(msg, n)))
     for n, shape in arrays:
         object.__setattr__(msg, n, _arr(n, getattr(msg, n), shape))
+
+
+def _str(name: str, value: object, max_len: int, *, empty: bool = False) -> str:
+    if not isinstance(value, str) or len(value) > max_len or (not empty and not value):
+        raise MessageError(f"{name}: not a {'' if empty else 'non-empty '}string of at most "
+                           f"{max_len} characters ({value!r:.60})")
+    return value
 
 
 def _enum(name: str, value: object, enum: type[StrEnum]) -> StrEnum:
@@ -255,6 +274,10 @@ class JointTarget:
 
 @dataclass(frozen=True, slots=True)
 class ClockTick:
+    """The lockstep clock (``clock``, world -> agents): cycle ``step`` starts at simulated time
+    ``t`` [s] (``t = step·dt``); the joint states of that cycle were published before it.
+    Only the clock: the runtime's control messages have their own types (below)."""
+
     TOPIC: ClassVar[str] = "clock"
     t: float
     step: int
@@ -283,11 +306,161 @@ class GripperState:
         object.__setattr__(self, "closed", bool(self.closed))
 
 
+# ---------------------------------------------------------------------------------------------
+# Control messages of the distributed runtime (topics in dvmc.runtime.common)
+# ---------------------------------------------------------------------------------------------
+
+#: what a participant of a run may be called: the world, the launcher's observer session,
+#: a robot's agent ``robot/<id>``, the world-side session of a task human ``human/<id>``
+PARTICIPANT_NAME = re.compile(r"(world|launch|(robot|human)/(0|[1-9][0-9]{0,8}))")
+
+
+@dataclass(frozen=True, slots=True)
+class Hello:
+    """Participant ``name`` is up, at its time ``t`` [s] (0 before the run starts).
+
+    Sent on ``runtime/hello/<name>`` during the start-up handshake and every few cycles during
+    the run (for agents that join). ``name`` must match :data:`PARTICIPANT_NAME`.
+    """
+
+    TOPIC: ClassVar[str] = "runtime/hello"
+    t: float
+    name: str
+
+    def __post_init__(self) -> None:
+        _checked(self, (), ("t",))
+        if not isinstance(self.name, str) or PARTICIPANT_NAME.fullmatch(self.name) is None:
+            raise MessageError(f"name: not a participant name (world, launch, robot/<id>, "
+                               f"human/<id>): {self.name!r:.60}")
+
+
+@dataclass(frozen=True, slots=True)
+class Ready:
+    """Robot ``robot_id`` has heard a hello from every participant it expects
+    (``runtime/ready/<robot_id>``)."""
+
+    TOPIC: ClassVar[str] = "runtime/ready"
+    robot_id: int
+
+    def __post_init__(self) -> None:
+        _checked(self, ("robot_id",))
+
+
+@dataclass(frozen=True, slots=True)
+class Join:
+    """Robot ``robot_id`` starts while the run is going on: the world replays the claim
+    history to it (``runtime/join/<robot_id>``)."""
+
+    TOPIC: ClassVar[str] = "runtime/join"
+    robot_id: int
+
+    def __post_init__(self) -> None:
+        _checked(self, ("robot_id",))
+
+
+#: the most robots a :class:`Roster` lists (its count is a u16 on the wire)
+MAX_ROSTER = 0xFFFF
+
+
+@dataclass(frozen=True, slots=True)
+class Roster:
+    """The robots the world considers live at its time ``t`` [s]: ids >= 0, strictly
+    increasing (so each roster has exactly one encoding), at most :data:`MAX_ROSTER`."""
+
+    TOPIC: ClassVar[str] = "runtime/roster"
+    t: float
+    robots: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        _checked(self, (), ("t",))
+        if not isinstance(self.robots, tuple | list):
+            raise MessageError(f"robots: not a sequence of robot ids ({self.robots!r:.60})")
+        if len(self.robots) > MAX_ROSTER:
+            raise MessageError(f"robots: {len(self.robots)} ids > {MAX_ROSTER}")
+        ids = tuple(_int("robots", r) for r in self.robots)
+        if any(b <= a for a, b in zip(ids, ids[1:], strict=False)):
+            raise MessageError(f"robots: ids not strictly increasing {ids!r:.60}")
+        object.__setattr__(self, "robots", ids)
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayEnd:
+    """End marker of a claim replay to a joining robot (``runtime/replay/<id>``): ``count``
+    claims were published before it on the same topic, at the world's time ``t`` [s]."""
+
+    TOPIC: ClassVar[str] = "runtime/replay"
+    t: float
+    count: int
+
+    def __post_init__(self) -> None:
+        _checked(self, ("count",), ("t",))
+
+
+#: the longest :class:`Stop` reason
+MAX_REASON = 256
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    """The run is over at time ``t`` [s] (the world's end time; 0 from a launcher without a
+    simulated clock): every process writes its report and exits. ``reason`` is for the logs
+    (at most :data:`MAX_REASON` characters, may be empty)."""
+
+    TOPIC: ClassVar[str] = "runtime/stop"
+    t: float
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        _checked(self, (), ("t",))
+        object.__setattr__(self, "reason", _str("reason", self.reason, MAX_REASON, empty=True))
+
+
+class ArmFaultKind(StrEnum):
+    """What latched on a real arm (the values are the prefixes of the driver's fault texts)."""
+
+    PROTECTIVE_STOP = "protective stop"
+    EMERGENCY_STOP = "emergency stop"
+    LINK_LOST = "link lost"
+    SCRIPT_STOPPED = "the control script stopped"
+    TARGETS_REFUSED = "targets refused"
+    SERVOJ_REFUSED = "the controller refused servoJ"
+    OTHER = "fault"
+
+
+#: the numeric fault code of each kind (what reports and logs show: ``arm fault (code 1)``)
+ARM_FAULT_CODES = MappingProxyType({
+    ArmFaultKind.PROTECTIVE_STOP: 1, ArmFaultKind.EMERGENCY_STOP: 2, ArmFaultKind.LINK_LOST: 3,
+    ArmFaultKind.SCRIPT_STOPPED: 4, ArmFaultKind.TARGETS_REFUSED: 5,
+    ArmFaultKind.SERVOJ_REFUSED: 6, ArmFaultKind.OTHER: 9,
+})
+
+
+@dataclass(frozen=True, slots=True)
+class ArmFault:
+    """Robot ``robot_id``'s arm latched ``fault`` at time ``t`` [s] (``arm/fault/<robot_id>``,
+    from its bridge, repeated while the fault lasts): the arm holds, and so does its agent."""
+
+    TOPIC: ClassVar[str] = "arm/fault"
+    robot_id: int
+    t: float
+    fault: ArmFaultKind
+
+    def __post_init__(self) -> None:
+        _checked(self, ("robot_id",), ("t",))
+        object.__setattr__(self, "fault", _enum("fault", self.fault, ArmFaultKind))
+
+    @property
+    def code(self) -> int:
+        """The fault's numeric code (:data:`ARM_FAULT_CODES`)."""
+        return ARM_FAULT_CODES[self.fault]
+
+
 Message = (
     RobotState | Claim | NegotiationBid | PriorityRelease | HandObservation | JointState
-    | JointTarget | ClockTick | GripperState
+    | JointTarget | ClockTick | GripperState | Hello | Ready | Join | Roster | ReplayEnd | Stop
+    | ArmFault
 )
 MESSAGE_TYPES: tuple[type, ...] = (
     RobotState, Claim, NegotiationBid, PriorityRelease, HandObservation, JointState,
-    JointTarget, ClockTick, GripperState,
+    JointTarget, ClockTick, GripperState, Hello, Ready, Join, Roster, ReplayEnd, Stop, ArmFault,
 )

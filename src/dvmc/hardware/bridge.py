@@ -8,16 +8,17 @@ Every cycle (1/dt, 500 Hz, on the wall clock):
 2. take the newest ``JointTarget`` of this robot from ``arm/target/<id>`` (others are refused
    and counted) and stream it through the driver's safety filter with one ``servoJ``;
 3. after a latched fault (protective stop, lost link, watchdog, ...) publish
-   ``ClockTick(t, 100·id + code)`` on ``arm/fault/<id>`` (codes :data:`FAULT_CODES`) every
-   :data:`FAULT_EVERY` cycles and stop commanding: the arm holds; its agent holds too
-   (:mod:`dvmc.runtime.agent_process`) and the other robots see a robot that no longer moves.
+   ``ArmFault(id, t, kind)`` on ``arm/fault/<id>`` (kind :class:`~dvmc.messages.ArmFaultKind`
+   from the driver's fault text, :func:`fault_kind`) every :data:`FAULT_EVERY` cycles and stop
+   commanding: the arm holds; its agent holds too (:mod:`dvmc.runtime.agent_process`) and the
+   other robots see a robot that no longer moves.
 
 The process (``dvmc bridge``, started by ``dvmc launch --hardware``) prints one JSON line
 ``{"event": "connected", "q": [...]}`` on stdout once the arm is connected (its parent
 supervises the connection with a deadline and kills a bridge that hangs in ``ur_rtde``), runs
-until ``runtime/stop``, SIGTERM/SIGINT or its parent's end, then closes the driver
-(``servoStop``, ``stopScript``) and writes ``<out>/runtime/arm_<id>.json``: the driver's
-report, the loop's period p50/p99 and compute time, refused targets and the fault.
+until :class:`~dvmc.messages.Stop` on ``runtime/stop``, SIGTERM/SIGINT or its parent's end,
+then closes the driver (``servoStop``, ``stopScript``) and writes ``<out>/runtime/arm_<id>.json``:
+the driver's report, the loop's period p50/p99 and compute time, refused targets and the fault.
 """
 
 from __future__ import annotations
@@ -36,30 +37,32 @@ import numpy as np
 
 from dvmc.hardware.driver import HardwareError, ServoConfig, URArmDriver, raise_priority
 from dvmc.hardware.gripper import READING_EVERY, GripperConfig, reading_width, should_close
-from dvmc.messages import ClockTick, GripperState, JointState, JointTarget, RobotState
+from dvmc.messages import (
+    ArmFault,
+    ArmFaultKind,
+    GripperState,
+    JointState,
+    JointTarget,
+    RobotState,
+    Stop,
+)
 from dvmc.proc import SignalLatch
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 log = logging.getLogger(__name__)
 
-FAULT_TOPIC = "arm/fault"
-STOP_TOPIC = "runtime/stop"
+FAULT_TOPIC = ArmFault.TOPIC
+STOP_TOPIC = Stop.TOPIC
 FAULT_EVERY = 25
-#: ``ClockTick.step`` of a fault notice
-FAULT_CODES = {"protective stop": 1, "emergency stop": 2, "link lost": 3,
-               "the control script stopped": 4, "targets refused": 5,
-               "the controller refused servoJ": 6}
 
 
-def fault_code(fault: str) -> int:
-    for prefix, code in FAULT_CODES.items():
-        if fault.startswith(prefix) or prefix in fault:
-            return code
-    return 9
-
-
-def fault_name(code: int) -> str:
-    return next((k for k, v in FAULT_CODES.items() if v == code), "fault")
+def fault_kind(fault: str) -> ArmFaultKind:
+    """The kind of the driver's fault text ``fault`` (the first kind whose text it contains;
+    :attr:`ArmFaultKind.OTHER` if none)."""
+    for kind in ArmFaultKind:
+        if kind is not ArmFaultKind.OTHER and (fault.startswith(kind) or kind in fault):
+            return kind
+    return ArmFaultKind.OTHER
 
 
 def percentiles_ms(values: list[float]) -> dict[str, float]:
@@ -181,15 +184,14 @@ class ArmBridge:
             if status is not None:
                 self._gripper(tr, status, grip_topic, t, k)
             if drv.fault is not None and k % FAULT_EVERY == 0:
-                tr.publish(fault_topic, ClockTick(max(t, 0.0),
-                                                  100 * self.id + fault_code(drv.fault)))
+                tr.publish(fault_topic, ArmFault(self.id, max(t, 0.0), fault_kind(drv.fault)))
             st.compute.append(time.monotonic() - now)
             k += 1
             if k % 50 == 0:
                 if self._latch.name is not None:
                     self.exit_reason = f"signal {self._latch.name}"
                     return
-                if any(isinstance(m, ClockTick) for m in stop.drain()):
+                if any(isinstance(m, Stop) for m in stop.drain()):
                     self.exit_reason = "stop"
                     return
                 if self.exit_with_parent and os.getppid() != self.ppid:

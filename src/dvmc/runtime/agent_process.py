@@ -17,16 +17,22 @@ Real time (``--mode realtime``)
     longer than ``dt`` are counted as overruns, deadlines missed by more than a cycle as
     ``missed_deadlines`` (the loop then resynchronises instead of bursting).
 
-The agent exits on ``runtime/stop`` (normal end), when it has heard nothing from the world for
-``world_timeout_s`` (wall clock), on SIGTERM/SIGINT, or (``--exit-with-parent``) when its parent
-is gone; in every case it writes its report ``<out>/runtime/robot_<id>-<pid>.json`` (cycle
-statistics, CPU time, dropped messages, its events) for the world to merge. It also flushes
-that report every 2500 cycles, so that the world still has most of the events of an agent that
-is killed (``"final": false`` in the file, ``report: "partial"`` in the summary).
+Every control topic carries one message type (:mod:`dvmc.runtime.common`); a message of another
+type is dropped and counted in ``rejected_messages``. A real arm's bridge reports a latched
+fault with :class:`ArmFault` on ``arm/fault/<id>``: the agent then holds.
+
+The agent exits on :class:`Stop` (``runtime/stop``, normal end), when it has heard nothing from
+the world for ``world_timeout_s`` (wall clock), on SIGTERM/SIGINT, or (``--exit-with-parent``)
+when its parent is gone; in every case it writes its report ``<out>/runtime/robot_<id>-<pid>.json``
+(cycle statistics, CPU time, dropped messages, its events) for the world to merge. It also flushes
+that report every 2500 cycles, so that the world still has most of the events of an agent that is
+killed (``"final": false`` in the file, ``report: "partial"`` in the summary).
 
 Joining mid-task: an agent that starts while the run is going on (it sees clock ticks before it
-was ready) greets the live participants (from the world's roster), asks the world to replay the
-claim history (``runtime/join/<id>``) and feeds it to its claim book before its first cycle, so
+was ready) greets the live participants (from the world's :class:`Roster`), asks the world to
+replay the claim history (:class:`Join` on ``runtime/join/<id>``; the claims then arrive on
+``runtime/replay/<id>``, closed by a :class:`ReplayEnd`) and feeds it to its claim book before
+its first cycle, so
 it never claims a block already placed. If it is a restart of a robot that held claims, it
 releases them first (it does not know what its previous life was doing). Its virtual robot
 starts at the arm's measured joints (not at the home pose), and its cycle counter at the world's
@@ -47,11 +53,24 @@ from typing import Any
 import numpy as np
 
 from dvmc import seeds
-from dvmc.messages import Claim, ClaimAction, ClockTick, JointState, JointTarget
+from dvmc.messages import (
+    ArmFault,
+    Claim,
+    ClaimAction,
+    ClockTick,
+    Join,
+    JointState,
+    JointTarget,
+    Ready,
+    ReplayEnd,
+    Roster,
+    Stop,
+)
 from dvmc.proc import SignalLatch
 from dvmc.runtime.common import (
     AGENT_SLEEP,
     AGENT_SPIN,
+    ARM_FAULT,
     CLOCK,
     JOIN,
     READY,
@@ -63,7 +82,6 @@ from dvmc.runtime.common import (
     ParentWatch,
     RuntimeOptions,
     agent_report_path,
-    mask_robots,
     poll_pause,
     wait_until_listening,
     write_json_atomic,
@@ -79,7 +97,6 @@ HELLO_EVERY = 25        # cycles between two hellos during the run (for joiners)
 FLUSH_EVERY = 2500      # cycles between two flushes of the report (5 s at 500 Hz)
 IDLE_CHECK_EVERY = 64   # empty polls between two checks of stop / silence / signals
 FAULT_CHECK_EVERY = 5   # real-time cycles between two checks of the arm's fault notices
-ARM_FAULT = "arm/fault"  # a real arm's bridge: a latched fault (dvmc.hardware.bridge)
 
 
 class _Exit(Exception):
@@ -137,8 +154,9 @@ class AgentProcess:
         if self.watch.parent_gone():
             raise _Exit("the launching process is gone", 1)
         for m in self._stop.drain():
-            if isinstance(m, ClockTick):
+            if isinstance(m, Stop):
                 raise _Exit("stop")
+            self.rejected += 1
 
     def _drain_ticks(self) -> ClockTick | None:
         newest = None
@@ -192,7 +210,7 @@ class AgentProcess:
                 ready = True
                 log.info("%s: heard every participant; ready", self.name)
             if ready:
-                self.transport.publish(f"{READY}/{self.id}", ClockTick(0.0, self.id))
+                self.transport.publish(f"{READY}/{self.id}", Ready(self.id))
             if time.monotonic() >= deadline:
                 raise _Exit(f"start-up handshake timed out after {self.opts.startup_timeout_s} s"
                             f" (heard {sorted(g.heard)} of {sorted(others)})", 1)
@@ -208,9 +226,7 @@ class AgentProcess:
         while True:
             self._check_exit()
             g.hello(period_s=self.opts.hello_period_s)
-            for m in self._roster.drain():
-                if isinstance(m, ClockTick):
-                    live = {f"robot/{i}" for i in mask_robots(m.step) if i != self.id}
+            live = self._drain_roster(live)
             self._drain_ticks()
             if live is not None:
                 need = live | {"world"} | {h.agent_id for h in self.scenario.humans
@@ -220,24 +236,18 @@ class AgentProcess:
             if time.monotonic() >= deadline:
                 raise _Exit("joining: the live participants never answered", 1)
             time.sleep(0.002)
-        tr.publish(f"{JOIN}/{self.id}", ClockTick(0.0, self.id))
-        book = self.agent.book
+        tr.publish(f"{JOIN}/{self.id}", Join(self.id))
         done = False
         while not done:
             self._check_exit()
-            for m in self._replay.drain():
-                if isinstance(m, Claim):
-                    book.ingest(m)  # the agent's own claim subscription never sees these
-                    self.replayed += 1
-                elif isinstance(m, ClockTick):
-                    done = True  # end marker: every replayed claim came before it
-                    break
+            done = self._drain_replay()
             self._drain_ticks()
             if time.monotonic() >= deadline:
                 raise _Exit("joining: the world never replayed the claims", 1)
             if not done:
                 time.sleep(0.002)
         self._replay.close()
+        book = self.agent.book
         # a restart: release whatever a previous life of this robot still holds
         t_rel = self._tick.t if self._tick is not None else tick.t
         self._t_release = t_rel  # the first cycle comes after it (new claims must be later)
@@ -248,6 +258,31 @@ class AgentProcess:
             self.released_on_join += 1
         log.info("%s: joined: %d claims replayed, %d of a previous life released", self.name,
                  self.replayed, self.released_on_join)
+
+    def _drain_roster(self, live: set[str] | None) -> set[str] | None:
+        """The other live robots by the newest :class:`Roster` (``live`` if none came)."""
+        for m in self._roster.drain():
+            if isinstance(m, Roster):
+                live = {f"robot/{i}" for i in m.robots if i != self.id}
+            else:
+                self.rejected += 1
+        return live
+
+    def _drain_replay(self) -> bool:
+        """Feed the replayed claims to the claim book; True at the :class:`ReplayEnd` (every
+        replayed claim came before it, on the same link). Other types are dropped."""
+        for m in self._replay.drain():
+            if isinstance(m, Claim):
+                self.agent.book.ingest(m)  # the agent's own claim subscription never sees these
+                self.replayed += 1
+            elif isinstance(m, ReplayEnd):
+                if m.count != self.replayed:
+                    log.warning("%s: %d replayed claims arrived, the world sent %d", self.name,
+                                self.replayed, m.count)
+                return True
+            else:
+                self.rejected += 1
+        return False
 
     # ------------------------------------------------------------------ loops
     def _step(self, t: float, q: np.ndarray) -> None:
@@ -276,14 +311,17 @@ class AgentProcess:
         at once (avoided, not negotiated with) and release its claims at their next check.
         """
         for m in self._arm_fault.drain():
-            if isinstance(m, ClockTick):
-                self.held = f"arm fault (code {m.step % 100}) at t={m.t:.3f} s"
-                log.warning("%s: %s: holding (no more control cycles)", self.name, self.held)
-                if self.agent is not None:
-                    self.agent.events.append((m.t, "arm_fault", {"code": m.step % 100}))
-                    # tell the others at once (a last state "frozen"), not only by silence
-                    self.agent.report_frozen(m.t)
-                return
+            if not isinstance(m, ArmFault) or m.robot_id != self.id:
+                self.rejected += 1
+                continue
+            self.held = f"arm fault (code {m.code}) at t={m.t:.3f} s"
+            log.warning("%s: %s (%s): holding (no more control cycles)", self.name,
+                        self.held, m.fault.value)
+            if self.agent is not None:
+                self.agent.events.append((m.t, "arm_fault", {"code": m.code}))
+                # tell the others at once (a last state "frozen"), not only by silence
+                self.agent.report_frozen(m.t)
+            return
 
     def _service(self, t: float) -> None:
         self._greeter.hello(t)

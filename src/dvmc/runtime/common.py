@@ -1,28 +1,33 @@
 """What the world and agent processes share: control topics, participant codes, options, the
 start-up handshake and per-cycle timing statistics.
 
-Control topics (all under the run's Zenoh namespace, payloads are ordinary
-:class:`~dvmc.messages.ClockTick` frames so that the codec, its versioning and its refusal of
-malformed payloads apply to them as to every other message):
+Control topics (all under the run's Zenoh namespace; each carries one message type of
+:mod:`dvmc.messages`, so that the codec, its versioning and its refusal of malformed payloads
+apply to them as to every other message; a receiver drops a message of another type):
 
-=========================  ===============  =============================================
-topic                      ClockTick        meaning
-=========================  ===============  =============================================
-``clock``                  ``(t_k, k)``     lockstep: cycle ``k`` starts; the joint states
-                                            of cycle ``k`` are already on ``arm/state``
-``runtime/hello/<who>``    ``(t, code)``    a participant is up (before and during the run)
-``runtime/ready/<id>``     ``(0, id)``      robot ``id`` has heard every participant
-``runtime/roster``         ``(t, mask)``    the world's live robots (bit ``id``), for joiners
-``runtime/join/<id>``      ``(0, id)``      robot ``id`` joins mid-task: replay the claims
-``runtime/replay/<id>``    ``(t, n)``       after the replayed :class:`Claim` s on the same
-                                            topic (only the joiner hears them): ``n`` sent
-``runtime/stop``           ``(t_end, k)``   the run is over: write your report and exit
-=========================  ===============  =============================================
+=========================  =========================  ===================================
+topic                      message                    meaning
+=========================  =========================  ===================================
+``clock``                  ``ClockTick(t_k, k)``      lockstep: cycle ``k`` starts; the
+                                                      joint states of cycle ``k`` are
+                                                      already on ``arm/state``
+``runtime/hello/<who>``    ``Hello(t, name)``         a participant is up (before and
+                                                      during the run)
+``runtime/ready/<id>``     ``Ready(id)``              robot ``id`` has heard everyone
+``runtime/roster``         ``Roster(t, robots)``      the world's live robots, for joiners
+``runtime/join/<id>``      ``Join(id)``               robot ``id`` joins mid-task: replay
+                                                      the claims
+``runtime/replay/<id>``    ``Claim`` …,               the claim log (only the joiner hears
+                           ``ReplayEnd(t, n)``        it), then the end marker: ``n`` sent
+``runtime/stop``           ``Stop(t_end, reason)``    the run is over: write your report
+                                                      and exit
+``arm/fault/<id>``         ``ArmFault(id, t, fault)`` a real arm latched a fault: hold
+=========================  =========================  ===================================
 
-Participant codes (the ``step`` of a hello): the world ``0``, robot ``r`` → ``r``, the world-side
-session of human ``h`` → ``HUMAN_CODE_BASE + h``, the observer session of ``dvmc launch``
-``LAUNCH_CODE`` (the world waits for it too when started by launch, so that launch sees every
-clock tick: it injects the process faults at simulated times).
+Participant names (the ``name`` of a hello, :data:`dvmc.messages.PARTICIPANT_NAME`): ``world``,
+``robot/<r>``, the world-side session of human ``h`` ``human/<h>``, the observer session of
+``dvmc launch`` ``launch`` (the world waits for it too when started by launch, so that launch
+sees every clock tick: it injects the process faults at simulated times).
 
 Handshake (why it is enough): in peer mode every session links directly to every other one
 (gossip), and a session sends its subscription declarations over a new link before any data.
@@ -50,62 +55,44 @@ from typing import Any
 import numpy as np
 
 from dvmc.errors import ConfigError, check_positive
-from dvmc.messages import ClockTick
+from dvmc.messages import (
+    PARTICIPANT_NAME,
+    ArmFault,
+    ClockTick,
+    Hello,
+    Join,
+    Ready,
+    ReplayEnd,
+    Roster,
+    Stop,
+)
 from dvmc.transport.zenoh_transport import ZenohConfig, ZenohTransport
 
 CLOCK = ClockTick.TOPIC
-HELLO = "runtime/hello"
-READY = "runtime/ready"
-ROSTER = "runtime/roster"
-JOIN = "runtime/join"
-REPLAY = "runtime/replay"
-STOP = "runtime/stop"
+HELLO = Hello.TOPIC
+READY = Ready.TOPIC
+ROSTER = Roster.TOPIC
+JOIN = Join.TOPIC
+REPLAY = ReplayEnd.TOPIC
+STOP = Stop.TOPIC
+ARM_FAULT = ArmFault.TOPIC  # a real arm's bridge: a latched fault (dvmc.hardware.bridge)
 #: topics the runtime publishes lossless (CongestionControl.BLOCK), besides the protocol's own
 LOSSLESS_PREFIXES = ("claim", "negotiation", "runtime")
 LOCKSTEP_LOSSLESS = (CLOCK, "arm")
 #: every topic root the project uses (what the garbage test publishes on)
 PROJECT_TOPIC_ROOTS = ("state/robot", "state/slow", "claim", "negotiation/bid",
                        "negotiation/release", "perception/hand", "arm/state", "arm/target",
-                       CLOCK, HELLO, READY, ROSTER, JOIN, REPLAY, STOP)
-HUMAN_CODE_BASE = 10_000
-LAUNCH_CODE = 20_000   # the launching process's observer session ("launch")
+                       CLOCK, HELLO, READY, ROSTER, JOIN, REPLAY, STOP, ARM_FAULT)
 MODES = ("lockstep", "realtime")
 
 
-def participant_code(name: str) -> int:
-    """``world`` → 0, ``robot/<r>`` → r, ``human/<h>`` → ``HUMAN_CODE_BASE + h``."""
-    if name == "world":
-        return 0
-    if name == "launch":
-        return LAUNCH_CODE
-    kind, _, num = name.partition("/")
-    if kind == "robot" and num.isdigit():
-        return int(num)
-    if kind == "human" and num.isdigit():
-        return HUMAN_CODE_BASE + int(num)
-    raise ConfigError("participant", name, "must be 'world', 'robot/<id>' or 'human/<id>'")
-
-
-def participant_name(code: int) -> str:
-    if code == 0:
-        return "world"
-    if code == LAUNCH_CODE:
-        return "launch"
-    if code >= HUMAN_CODE_BASE:
-        return f"human/{code - HUMAN_CODE_BASE}"
-    return f"robot/{code}"
-
-
-def robot_mask(ids: Iterable[int]) -> int:
-    m = 0
-    for i in ids:
-        if 0 < i < 63:
-            m |= 1 << i
-    return m
-
-
-def mask_robots(mask: int) -> list[int]:
-    return [i for i in range(1, 63) if mask >> i & 1]
+def check_participant(name: str) -> str:
+    """``name`` if it is a participant name (``world``, ``launch``, ``robot/<id>``,
+    ``human/<id>``), else :class:`ConfigError`."""
+    if not isinstance(name, str) or PARTICIPANT_NAME.fullmatch(name) is None:
+        raise ConfigError("participant", name,
+                          "must be 'world', 'launch', 'robot/<id>' or 'human/<id>'")
+    return name
 
 
 @dataclass(frozen=True)
@@ -231,9 +218,9 @@ class Greeter:
 
     def __init__(self, transport: ZenohTransport, name: str) -> None:
         self.transport = transport
-        self.name = name
-        self.code = participant_code(name)
+        self.name = check_participant(name)
         self.heard: dict[str, float] = {}   # participant -> wall time of its last hello
+        self.rejected = 0                    # messages of another type on the hello topic
         self._sub: Any = None
         self._last_hello = -math.inf
 
@@ -246,14 +233,18 @@ class Greeter:
         now = time.monotonic()
         if now - self._last_hello >= period_s:
             self._last_hello = now
-            self.transport.publish(f"{HELLO}/{self.name}", ClockTick(max(t, 0.0), self.code))
+            self.transport.publish(f"{HELLO}/{self.name}", Hello(max(t, 0.0), self.name))
 
     def poll(self) -> dict[str, float]:
+        """Drain the hellos (another type on the topic is dropped and counted in
+        ``rejected``); returns every participant heard, with the wall time of its last hello."""
         if self._sub is not None:
             now = time.monotonic()
             for m in self._sub.drain():
-                if isinstance(m, ClockTick) and m.step != self.code:
-                    self.heard[participant_name(m.step)] = now
+                if not isinstance(m, Hello):
+                    self.rejected += 1
+                elif m.name != self.name:
+                    self.heard[m.name] = now
         return self.heard
 
     def close(self) -> None:

@@ -54,10 +54,20 @@ from typing import Any
 import numpy as np
 
 from dvmc.errors import ConfigError, DvmcError
-from dvmc.hardware.bridge import FAULT_TOPIC, fault_name
+from dvmc.hardware.bridge import FAULT_TOPIC
 from dvmc.hardware.config import HardwareConfig
 from dvmc.hardware.driver import HardwareError
-from dvmc.messages import Claim, ClaimAction, ClaimKind, ClockTick, RobotState, Status
+from dvmc.messages import (
+    ArmFault,
+    Claim,
+    ClaimAction,
+    ClaimKind,
+    ClockTick,
+    Ready,
+    RobotState,
+    Status,
+    Stop,
+)
 from dvmc.runtime.common import (
     CLOCK,
     READY,
@@ -225,8 +235,8 @@ def launch_hardware(
         while not (ready >= need and greeter.has_heard(names)):
             greeter.hello(period_s=0.02)
             for m in ready_sub.drain():
-                if isinstance(m, ClockTick):
-                    ready.add(m.step)
+                if isinstance(m, Ready):
+                    ready.add(m.robot_id)
             for rid, p in agents.items():
                 if p.popen.poll() is not None:
                     raise DvmcError(f"robot {rid}: the agent exited during start-up:\n"
@@ -312,14 +322,14 @@ def launch_hardware(
                 if isinstance(m, RobotState):
                     status[m.robot_id] = m.status
             for m in fault_sub.drain():
-                if isinstance(m, ClockTick):
-                    rid, code = divmod(m.step, 100)
+                if isinstance(m, ArmFault):
+                    rid, name = m.robot_id, m.fault.value
                     if rid in bridges and rid not in faults:
-                        faults[rid] = {"robot": rid, "fault": fault_name(code),
+                        faults[rid] = {"robot": rid, "fault": name,
                                        "t": round(m.t - t_start, 4)}
                         events.append((m.t - t_start, f"robot/{rid}", "arm_fault",
-                                       {"fault": fault_name(code)}))
-                        say(f"t={m.t - t_start:6.2f} s  arm {rid}: {fault_name(code)} "
+                                       {"fault": name}))
+                        say(f"t={m.t - t_start:6.2f} s  arm {rid}: {name} "
                             "(latched: the arm and its agent hold)")
             for h, p in cameras.items():
                 if p.popen.poll() is not None and h not in camera_exits:
@@ -382,7 +392,7 @@ def _shutdown(tr: ZenohTransport | None, procs: Sequence[_Proc], *, stop: bool) 
                     p.popen.send_signal(signal.SIGINT)
         if tr is not None and stop:
             for _ in range(5):
-                tr.publish(STOP, ClockTick(0.0, 0))
+                tr.publish(STOP, Stop(0.0, "the launcher stops the run"))
                 time.sleep(0.02)
         _stop_all(list(procs), AGENT_EXIT_GRACE_S if stop else TERM_GRACE_S)
     finally:

@@ -23,11 +23,13 @@ Start-up: every world-side session (the world's and one per simulated task-human
 blocks like robots) greets; the world starts when every expected robot reported ready and its
 own sessions heard every robot (see :mod:`dvmc.runtime.common`), or after
 ``startup_timeout_s`` with those that did. During the run the world keeps a log of every claim
-it hears; an agent joining mid-task asks for it (``runtime/join/<id>``) and the world replays
-it to that agent alone (``runtime/replay/<id>``). At the end the world publishes
-``runtime/stop``, waits (bounded) for the reports of the agents still alive, merges their
-events and statistics and writes the outputs of ``dvmc run`` (``summary.json`` with a
-``runtime`` section, ``timeseries.npz``, ``events.csv``).
+it hears; an agent joining mid-task asks for it (:class:`Join` on ``runtime/join/<id>``) and
+the world replays it to that agent alone (the claims, then :class:`ReplayEnd`, on
+``runtime/replay/<id>``); every ``SERVICE_PERIOD`` cycles it publishes its live robots
+(:class:`Roster`). At the end the world publishes :class:`Stop` on ``runtime/stop``, waits
+(bounded) for the reports of the agents still alive, merges their events and statistics and writes
+the outputs of ``dvmc run`` (``summary.json`` with a ``runtime`` section, ``timeseries.npz``,
+``events.csv``).
 """
 
 from __future__ import annotations
@@ -44,7 +46,17 @@ from typing import Any
 import numpy as np
 
 from dvmc import seeds
-from dvmc.messages import Claim, ClockTick, JointState, JointTarget
+from dvmc.messages import (
+    Claim,
+    ClockTick,
+    Join,
+    JointState,
+    JointTarget,
+    Ready,
+    ReplayEnd,
+    Roster,
+    Stop,
+)
 from dvmc.runtime.common import (
     CLOCK,
     JOIN,
@@ -60,7 +72,6 @@ from dvmc.runtime.common import (
     RuntimeOptions,
     load_agent_reports,
     poll_pause,
-    robot_mask,
     write_json_atomic,
 )
 from dvmc.runtime.faults import FaultConfig, FaultyTransport
@@ -194,6 +205,7 @@ class WorldProcess:
         self._t0_wall: float | None = None
         self._late_cycles = 0
         self._ready: set[int] = set()
+        self.rejected_control = 0   # messages of the wrong type on runtime/join, runtime/ready
 
     # ------------------------------------------------------------------ sessions
     def _open_sessions(self) -> None:
@@ -297,16 +309,36 @@ class WorldProcess:
         for m in self._claim_sub.drain():
             if isinstance(m, Claim):
                 self._claims[(m.agent_id, m.t, m.kind, m.item, m.action)] = m
-        for m in self._join_sub.drain():
-            if isinstance(m, ClockTick) and m.step in {s.id for s in self.scenario.robots}:
-                self._replay(t, m.step)
-        self._ready_sub.drain()
+        for rid in self._drain_joins():
+            self._replay(t, rid)
+        self._drain_ready()
         for g in self._greeters:
             g.hello(t)
             g.poll()
-        main.publish(ROSTER, ClockTick(t, robot_mask(self._live_ids())))
+        main.publish(ROSTER, Roster(t, tuple(sorted(self._live_ids()))))
         if self.watch.parent_gone():
             self.request_stop("the launching process is gone")
+
+    def _drain_joins(self) -> list[int]:
+        """The robots of the scenario that asked to join (:class:`Join`); other types and
+        unknown robots are dropped (the wrong types counted in ``rejected_control``)."""
+        robots = {s.id for s in self.scenario.robots}
+        out = []
+        for m in self._join_sub.drain():
+            if not isinstance(m, Join):
+                self.rejected_control += 1
+            elif m.robot_id in robots:
+                out.append(m.robot_id)
+        return out
+
+    def _drain_ready(self, expected: set[int] = frozenset()) -> None:
+        """Add the robots of ``expected`` that reported :class:`Ready` to ``_ready``; other
+        types are dropped and counted in ``rejected_control``."""
+        for m in self._ready_sub.drain():
+            if not isinstance(m, Ready):
+                self.rejected_control += 1
+            elif m.robot_id in expected:
+                self._ready.add(m.robot_id)
 
     def _replay(self, t: float, rid: int) -> None:
         main = self.main
@@ -318,7 +350,7 @@ class WorldProcess:
         topic = f"{REPLAY}/{rid}"  # only the joiner hears the replay (not on "claim")
         for c in claims:
             main.publish(topic, c)
-        main.publish(topic, ClockTick(t, len(claims)))  # end marker (same link: in order)
+        main.publish(topic, ReplayEnd(t, len(claims)))  # end marker (same link: in order)
         self._joins.append({"robot": rid, "t": t, "claims_replayed": len(claims)})
         log.info("world: robot %d joins at t=%.3f s: replayed %d claims", rid, t, len(claims))
 
@@ -338,9 +370,7 @@ class WorldProcess:
         while True:
             for g in self._greeters:
                 g.hello(period_s=self.opts.hello_period_s)
-            for m in self._ready_sub.drain():
-                if isinstance(m, ClockTick) and m.step in expected:
-                    self._ready.add(m.step)
+            self._drain_ready(expected)
             side_ok = all(g.has_heard(robots | (set(world_side) - {g.name}))
                           for g in self._greeters)
             if self._ready >= expected and side_ok:
@@ -430,7 +460,7 @@ class WorldProcess:
         if self._stop and res.deadlock_reason == "stopped":
             res.deadlock_reason = f"stopped ({self._stop_reason})"
         for _ in range(3):
-            main.publish(STOP, ClockTick(res.t_end, self.k))
+            main.publish(STOP, Stop(res.t_end, self._stop_reason or "end of run"))
         reports = self._collect_reports()
         return self._write(res, reports, ready, handshake_s)
 

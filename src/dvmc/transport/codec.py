@@ -20,7 +20,8 @@ offset type meaning
 
 Field encodings: ``i64`` signed 64-bit integer; ``f64`` binary64; ``bool`` u8 0/1;
 ``enum`` u8 code (tables below); ``str`` u16 byte length + UTF-8 bytes;
-``f64[r,c]`` ``r*c`` binary64 values in C (row-major) order.
+``f64[r,c]`` ``r*c`` binary64 values in C (row-major) order; ``i64[]`` u16 count ``n`` + ``n``
+signed 64-bit integers (a tuple of ints).
 
 Message-type codes (fixed; never renumber, only append)
 --------------------------------------------------------
@@ -37,6 +38,13 @@ code message
 7    JointTarget
 8    ClockTick
 9    GripperState
+10   Hello
+11   Ready
+12   Join
+13   Roster
+14   ReplayEnd
+15   Stop
+16   ArmFault
 ==== =================
 
 Enum codes (fixed; never renumber, only append)
@@ -45,6 +53,9 @@ Enum codes (fixed; never renumber, only append)
 - ``Status``: idle 0, moving 1, grasping 2, releasing 3, holding 4, resting 5, frozen 6
 - ``ClaimKind``: block 0, cell 1
 - ``ClaimAction``: claim 0, release 1, done 2
+- ``ArmFaultKind``: protective stop 0, emergency stop 1, link lost 2, the control script
+  stopped 3, targets refused 4, the controller refused servoJ 5, fault (other) 6 (wire codes,
+  not the numeric fault codes of :data:`dvmc.messages.ARM_FAULT_CODES`)
 
 Payload layouts (offsets after the 4-byte header)
 -------------------------------------------------
@@ -119,14 +130,45 @@ GripperState (code 9, 33 bytes payload)::
     24   f64        force_n
     32   bool       closed
 
+Hello (code 10, 10 + n bytes payload, n = UTF-8 length of name)::
+
+    0    f64        t
+    8    str        name (u16 n, then n bytes)
+
+Ready (code 11) and Join (code 12), 8 bytes payload::
+
+    0    i64        robot_id
+
+Roster (code 13, 10 + 8·n bytes payload, n robots)::
+
+    0    f64        t
+    8    i64[]      robots (u16 n, then n i64, strictly increasing)
+
+ReplayEnd (code 14, 16 bytes payload)::
+
+    0    f64        t
+    8    i64        count
+
+Stop (code 15, 10 + n bytes payload, n = UTF-8 length of reason)::
+
+    0    f64        t
+    8    str        reason (u16 n, then n bytes)
+
+ArmFault (code 16, 17 bytes payload)::
+
+    0    i64        robot_id
+    8    f64        t
+    16   enum       fault (ArmFaultKind)
+
 Errors
 ------
 :func:`decode` raises :class:`~dvmc.errors.MessageError` and nothing else for any input it
 refuses: not bytes-like, wrong magic, wrong version, unknown type code, truncated frame,
-trailing bytes, bad UTF-8, unknown enum code, a bool byte other than 0/1, and any content the
-message's own validation refuses (NaN, infinity, negative id...). :func:`encode` raises
-:class:`~dvmc.errors.MessageError` for an object that is not a message or a value that does not
-fit its wire type (an integer outside i64, a string longer than 65535 UTF-8 bytes).
+trailing bytes, bad UTF-8, an ``i64[]`` count beyond the frame, unknown enum code, a bool byte
+other than 0/1, and any content the message's own validation refuses (NaN, infinity, negative
+id...). :func:`encode` raises :class:`~dvmc.errors.MessageError` for an object that is not a message
+or a value that does not fit its wire type (an integer outside i64, a string longer than 65535 UTF-8
+bytes).
 """
 
 from __future__ import annotations
@@ -145,19 +187,27 @@ from dvmc.messages import (
     N_BODY_POINTS,
     N_HAND_KEYPOINTS,
     SCHEMA_VERSION,
+    ArmFault,
+    ArmFaultKind,
     Claim,
     ClaimAction,
     ClaimKind,
     ClockTick,
     GripperState,
     HandObservation,
+    Hello,
+    Join,
     JointState,
     JointTarget,
     Message,
     NegotiationBid,
     PriorityRelease,
+    Ready,
+    ReplayEnd,
     RobotState,
+    Roster,
     Status,
+    Stop,
 )
 
 __all__ = [
@@ -190,6 +240,13 @@ TYPE_CODES: Mapping[type, int] = MappingProxyType({
     JointTarget: 7,
     ClockTick: 8,
     GripperState: 9,
+    Hello: 10,
+    Ready: 11,
+    Join: 12,
+    Roster: 13,
+    ReplayEnd: 14,
+    Stop: 15,
+    ArmFault: 16,
 })
 
 # The explicit, documented enum-code tables (value -> u8 code).
@@ -209,10 +266,19 @@ ENUM_CODES: Mapping[type[StrEnum], Mapping[StrEnum, int]] = MappingProxyType({
         ClaimAction.RELEASE: 1,
         ClaimAction.DONE: 2,
     }),
+    ArmFaultKind: MappingProxyType({
+        ArmFaultKind.PROTECTIVE_STOP: 0,
+        ArmFaultKind.EMERGENCY_STOP: 1,
+        ArmFaultKind.LINK_LOST: 2,
+        ArmFaultKind.SCRIPT_STOPPED: 3,
+        ArmFaultKind.TARGETS_REFUSED: 4,
+        ArmFaultKind.SERVOJ_REFUSED: 5,
+        ArmFaultKind.OTHER: 6,
+    }),
 })
 
 # Wire kind of every field, in dataclass declaration order (the order on the wire).
-# A kind is "i64", "f64", "bool", "str", an enum class, or a tuple shape (an f64 array).
+# A kind is "i64", "f64", "bool", "str", "i64[]", an enum class, or a tuple shape (an f64 array).
 FieldKind = str | type[StrEnum] | tuple[int, ...]
 FIELD_LAYOUTS: Mapping[type, tuple[tuple[str, FieldKind], ...]] = MappingProxyType({
     RobotState: (
@@ -239,9 +305,17 @@ FIELD_LAYOUTS: Mapping[type, tuple[tuple[str, FieldKind], ...]] = MappingProxyTy
     ClockTick: (("t", "f64"), ("step", "i64")),
     GripperState: (("robot_id", "i64"), ("t", "f64"), ("width_m", "f64"), ("force_n", "f64"),
                    ("closed", "bool")),
+    Hello: (("t", "f64"), ("name", "str")),
+    Ready: (("robot_id", "i64"),),
+    Join: (("robot_id", "i64"),),
+    Roster: (("t", "f64"), ("robots", "i64[]")),
+    ReplayEnd: (("t", "f64"), ("count", "i64")),
+    Stop: (("t", "f64"), ("reason", "str")),
+    ArmFault: (("robot_id", "i64"), ("t", "f64"), ("fault", ArmFaultKind)),
 })
 
 _MAX_STR_BYTES = 0xFFFF
+_MAX_INTS = 0xFFFF
 
 
 # --------------------------------------------------------------------------------------------
@@ -272,7 +346,14 @@ class _String:
     name: str
 
 
-_Segment = _Scalars | _Array | _String
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Ints:
+    """A variable-length tuple of i64 (u16 count first)."""
+
+    name: str
+
+
+_Segment = _Scalars | _Array | _String | _Ints
 
 _SCALAR_CHAR = {"i64": "q", "f64": "d", "bool": "B"}
 
@@ -316,12 +397,15 @@ def _compile(cls: type, code: int, fields: tuple[tuple[str, FieldKind], ...]) ->
         elif kind == "str":
             flush()
             segments.append(_String(name))
+        elif kind == "i64[]":
+            flush()
+            segments.append(_Ints(name))
         else:
             run.append((name, kind))
     flush()
     fixed_size: int | None = HEADER_SIZE
     for seg in segments:
-        if isinstance(seg, _String):
+        if isinstance(seg, _String | _Ints):
             fixed_size = None
             break
         fixed_size += seg.packer.size if isinstance(seg, _Scalars) else seg.nbytes
@@ -376,6 +460,12 @@ def encode(msg: Message) -> bytes:
                 if not isinstance(arr, np.ndarray) or arr.shape != seg.shape:
                     raise MessageError(f"{seg.name}: expected an array shaped {seg.shape}")
                 parts.append(arr.astype(_F64, copy=False).tobytes())
+            elif isinstance(seg, _Ints):
+                ints = getattr(msg, seg.name)
+                if len(ints) > _MAX_INTS:
+                    raise MessageError(f"{seg.name}: {len(ints)} integers > {_MAX_INTS}")
+                parts.append(_U16.pack(len(ints)))
+                parts.append(struct.pack(f"<{len(ints)}q", *ints))
             else:
                 raw = getattr(msg, seg.name).encode("utf-8")
                 if len(raw) > _MAX_STR_BYTES:
@@ -451,6 +541,13 @@ def _decode_payload(layout: _Layout, view: memoryview) -> Message:
                 np.frombuffer(view, dtype=_F64, count=seg.count, offset=offset).reshape(seg.shape)
             )
             offset += seg.nbytes
+        elif isinstance(seg, _Ints):
+            _need(layout, seg.name, offset, _U16.size, total)
+            (n,) = _U16.unpack_from(view, offset)
+            offset += _U16.size
+            _need(layout, seg.name, offset, 8 * n, total)
+            values.append(struct.unpack_from(f"<{n}q", view, offset))
+            offset += 8 * n
         else:
             _need(layout, seg.name, offset, _U16.size, total)
             (n,) = _U16.unpack_from(view, offset)
