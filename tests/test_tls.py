@@ -137,3 +137,45 @@ def test_a_tls_run_with_access_control_joins_every_agent(certs, tmp_path):
         a = s["runtime"]["agents"][f"robot/{rid}"]
         assert a["cycles"] >= 400 and a["exit_reason"] == "stop"
         assert a["dropped_malformed"] == 0
+
+
+def test_access_control_lets_each_identity_put_its_control_messages():
+    """The control messages' topics (dvmc.messages TOPIC roots) are those the ACL grants: a
+    robot its hello/ready/join keys, an arm's bridge its fault key, nobody else's."""
+    from dvmc.messages import ArmFault, Hello, Join, Ready
+    from dvmc.transport.tls import access_control
+
+    acl = access_control([1, 2], "dvmc/run")
+    keys = {r["id"]: set(r["key_exprs"]) for r in acl["rules"]}
+    for r, other in ((1, 2), (2, 1)):
+        mine = {f"dvmc/run/{Hello.TOPIC}/robot/{r}", f"dvmc/run/{Ready.TOPIC}/{r}",
+                f"dvmc/run/{Join.TOPIC}/{r}"}
+        assert mine <= keys[f"robot{r}"]
+        assert not {k.replace(f"/{r}", f"/{other}") for k in mine} & keys[f"robot{r}"]
+        assert f"dvmc/run/{ArmFault.TOPIC}/{r}" in keys[f"arm{r}"]
+        assert f"dvmc/run/{ArmFault.TOPIC}/{r}" not in keys[f"robot{r}"]
+
+
+def test_identity_check_binds_control_messages_to_their_keys():
+    """With security on, a control message naming a robot or participant must be on its key."""
+    from dvmc.errors import MessageError
+    from dvmc.messages import ArmFault, ArmFaultKind, Hello, Join, Ready, ReplayEnd, Stop
+    from dvmc.transport.zenoh_transport import _check_identity
+
+    ns = "dvmc/run"
+    good = [(f"{ns}/runtime/hello/robot/1", Hello(0.0, "robot/1")),
+            (f"{ns}/runtime/hello/world", Hello(0.0, "world")),
+            (f"{ns}/runtime/hello/human/2", Hello(0.0, "human/2")),
+            (f"{ns}/runtime/ready/1", Ready(1)), (f"{ns}/runtime/join/1", Join(1)),
+            (f"{ns}/arm/fault/1", ArmFault(1, 0.0, ArmFaultKind.LINK_LOST)),
+            (f"{ns}/runtime/replay/1", ReplayEnd(0.0, 3)), (f"{ns}/runtime/stop", Stop(1.0))]
+    for key, msg in good:
+        _check_identity(key, msg)
+    bad = [(f"{ns}/runtime/hello/robot/1", Hello(0.0, "robot/2")),
+           (f"{ns}/runtime/hello/robot/1", Hello(0.0, "world")),
+           (f"{ns}/runtime/hello/robot/11", Hello(0.0, "robot/1")),
+           (f"{ns}/runtime/ready/1", Ready(2)), (f"{ns}/runtime/join/2", Join(1)),
+           (f"{ns}/arm/fault/1", ArmFault(2, 0.0, ArmFaultKind.LINK_LOST))]
+    for key, msg in bad:
+        with pytest.raises(MessageError):
+            _check_identity(key, msg)

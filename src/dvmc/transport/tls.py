@@ -24,7 +24,9 @@ CN                  keys (under ``<key_prefix>/<run_id>/``)
 So an agent publishing as another robot (on ``state/robot/2`` with robot 1's certificate) is
 refused by every receiver. With security on, :class:`~dvmc.transport.zenoh_transport.
 ZenohTransport` also drops a message whose ``robot_id`` differs from its key's trailing id
-(robot 1's certificate on its own key, claiming to be robot 2 inside the payload).
+(robot 1's certificate on its own key, claiming to be robot 2 inside the payload), and a
+``Hello`` whose participant name is not its key's (``runtime/hello/robot/1`` greeting as
+``robot/2``).
 
 Certificates: ECDSA P-256, SHA-256, valid ``days`` (default 365); the participants'
 certificates carry the given host names and addresses as subject alternative names (the

@@ -57,7 +57,7 @@ import zenoh
 
 from dvmc.errors import ConfigError, MessageError, check_int, check_keys, check_positive
 from dvmc.interest import topic_category
-from dvmc.messages import Message
+from dvmc.messages import Hello, Message
 from dvmc.transport.base import (
     TransportError,
     check_message,
@@ -134,8 +134,13 @@ def _free_port(proto: str, host: str) -> int:
 
 
 def _check_identity(key: str, msg: Message) -> None:
-    """With security on: a message naming a robot must be on that robot's key (the key is
-    what the access control authenticates)."""
+    """With security on: a message naming a robot must be on that robot's key, and a
+    :class:`Hello` on its participant's key ``…/runtime/hello/<name>`` (the key is what the
+    access control authenticates)."""
+    if isinstance(msg, Hello):
+        if not key.endswith(f"/{msg.name}"):
+            raise MessageError(f"hello of {msg.name} on another participant's key ({key})")
+        return
     rid = getattr(msg, "robot_id", None)
     if rid is None:
         return
@@ -210,7 +215,7 @@ class ZenohConfig:
         None (default: plain TCP on loopback). With it every endpoint must be ``tls/...``,
         sessions authenticate each other (mutual TLS), every session refuses puts its
         identity may not make, and a message whose ``robot_id`` differs from its key's
-        trailing id is dropped as malformed.
+        trailing id (a ``Hello`` whose name is not its key's) is dropped as malformed.
     """
 
     mode: str = "peer"
