@@ -373,6 +373,7 @@ def test_garbage_on_every_key_keeps_every_process_running(tmp_path):
     assert s["collisions"] == 0 and s["double_takes"] == 0
     rt = s["runtime"]
     assert rt["world"]["dropped_malformed"] > 0
+    assert rt["world"]["rejected_control"] > 0   # the wrong-type messages on runtime/...
     for name in ("robot/1", "robot/2"):
         a = rt["agents"][name]
         assert a["exit_reason"] == "stop"

@@ -146,6 +146,7 @@ class AgentProcess:
         self._js_wall = 0.0
         self._started = time.time()
         self.held: str | None = None   # a real arm's latched fault: no more cycles
+        self._greeter: Greeter | None = None
 
     # ------------------------------------------------------------------ helpers
     def _check_exit(self) -> None:
@@ -482,7 +483,9 @@ class AgentProcess:
             stats.update(self.ft.stats())
         stats.update(mode=self.opts.mode, exit_reason=reason, joined_mid_task=self.joined,
                      skipped_ticks=self.skipped_ticks, stale_joint_states=self.stale_states,
-                     rejected_messages=self.rejected, claims_replayed=self.replayed,
+                     rejected_messages=self.rejected + (self._greeter.rejected
+                                                        if self._greeter is not None else 0),
+                     claims_replayed=self.replayed,
                      claims_released_on_join=self.released_on_join,
                      first_t=self.first_t, last_t=self.last_t, held=self.held)
         write_json_atomic(agent_report_path(self.out, self.id, os.getpid()), {

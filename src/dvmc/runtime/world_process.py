@@ -206,6 +206,7 @@ class WorldProcess:
         self._late_cycles = 0
         self._ready: set[int] = set()
         self.rejected_control = 0   # messages of the wrong type on runtime/join, runtime/ready
+        self._greeters: list[Greeter] = []
 
     # ------------------------------------------------------------------ sessions
     def _open_sessions(self) -> None:
@@ -519,6 +520,7 @@ class WorldProcess:
                                   for s in (self.main, *self.sessions.values())),
             published=tr.published, received=tr.received,
             handshake_s=round(handshake_s, 3),
+            rejected_control=self.rejected_control + sum(g.rejected for g in self._greeters),
         )
         if self.lockstep and self._wait_s:
             ms = np.asarray(self._wait_s) * 1e3
