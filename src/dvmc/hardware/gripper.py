@@ -6,9 +6,10 @@ drives them through ``ur_rtde``'s I/O interface (``RTDEIOInterface``, a second R
 
 * **Command.** The jaws are closed while the agent's published status is ``grasping`` or
   ``holding`` and open otherwise (the same rule as the MuJoCo world's gripper): the close
-  signal goes out when the agent enters its grasp dwell at the grasp point (``grasp_time_s``,
-  0.5 s, covers the jaws' own closing time, 0.1-0.3 s for common grippers), the open signal
-  when it enters its release dwell; at the start the jaws are opened (the agents start
+  signal goes out when the agent, in its grasp dwell at the grasp point, has its tool at rest
+  (status ``grasping``; the dwell then lasts at least ``grip_time_s``, 0.3 s, which covers the
+  jaws' own closing time, 0.1-0.3 s for common grippers), the open signal likewise in its
+  release dwell (:class:`dvmc.task.PickPlaceSequence`, "Settling"); at the start the jaws are opened (the agents start
   empty-handed), so the gripper is in a known state. The signal is a tool-flange output
   (``output = "tool"``, pins 0-1) or a cabinet output (``"standard"``, pins 0-7),
   ``close_high`` giving the level that closes.
