@@ -204,7 +204,10 @@ def test_kill_agent_mid_task(tmp_path):
     assert set(s["frozen"]) == {"robot/1"}   # the survivor, however slow, is not dead
     left = set(range(16)) - {int(b) for b in s["placements"]}
     assert left and {int(b) for b in s["unreachable"]["blocks"]} == left
-    assert all("frozen" in r and "robot/1" in r for r in s["unreachable"]["blocks"].values())
+    # every block left names the frozen robot, or has no cell left: every cell left does
+    assert all("frozen" in r and "robot/1" in r or r == "no cell left for it"
+               for r in s["unreachable"]["blocks"].values())
+    assert all("frozen" in r and "robot/1" in r for r in s["unreachable"]["cells"].values())
     assert s["collisions"] == 0 and s["double_takes"] == 0
     events = _events(out)
     # the world noticed and held the arm; the survivor let the lease expire

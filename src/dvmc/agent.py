@@ -112,10 +112,9 @@ from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
 from dvmc.task.sequence import (
     STEP_DESCEND,
-    STEP_LIFT,
     STEP_PLACE_DESCENT,
     STEP_RELEASE,
-    WP_BLOCK,
+    STEP_RETREAT,
     WP_CELL,
 )
 
@@ -147,14 +146,14 @@ class TaskParams:
     settle_speed_mps: float = 0.02
     settle_time_s: float = 0.05
     grip_time_s: float = 0.3
-    #: a yield does not suspend the goal while the tool is this close above the grasp or place
-    #: height (block top 1.5 cm above it, the jaws reach 0.6 cm below the tool, margin)
+    #: leaving a block it set down, a yield does not suspend the goal until the tool is this far
+    #: above the place position (block top 1.5 cm above it, jaws 0.6 cm below the tool, margin)
     lift_clear_m: float = 0.04
     #: goal speed [m/s] of the descents to the grasp and place positions (None: the
     #: controller's goal_speed, 0.4): slower, so the tool does not overshoot and ring with the
     #: open jaws around the block (they push it) or the held block on the table (it slides in
-    #: the grip)
-    descent_speed_mps: float | None = 0.15
+    #: the grip); off by default (README, "The MuJoCo world")
+    descent_speed_mps: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("approach_height", "reach_tolerance_m", "settle_speed_mps",
@@ -745,19 +744,20 @@ class RobotAgent:
             return self.selector.current.block
         return -1
 
-    def _among_blocks(self, tool: np.ndarray) -> bool:
-        """True while the tool is less than ``lift_clear_m`` above the block's grasp (or place)
-        height during a pick-and-place: the jaws, or the held block, are among the blocks on
-        the table. A yield then does not suspend the goal spring (the avoidance springs stay):
-        a descent backs off to the move above (:meth:`dvmc.task.PickPlaceSequence.back_off`),
-        a grasp, lift, release or retreat goes on, so the tool leaves vertically. Pushed
-        sideways there instead, a robot drags blocks out of their cells (seen in MuJoCo; the
-        kinematic world has no block-block contact to show it)."""
+    def _leaving_block(self, tool: np.ndarray) -> bool:
+        """True while the open gripper is still around a block just set down: the release
+        dwell once the gripper is commanded open, and the retreat until the tool is
+        ``lift_clear_m`` above the place position. A yield then does not suspend the goal
+        spring (the avoidance springs stay): pushed sideways there, a robot drags the block out
+        of its cell (seen in MuJoCo; the kinematic world has no block contact to show it), so
+        it first finishes the short vertical lift."""
         seq = self.sequence
-        if seq is None or seq.done:
+        if seq is None or seq.step not in (STEP_RELEASE, STEP_RETREAT):
             return False
-        low = seq.waypoints[WP_BLOCK if seq.step <= STEP_LIFT else WP_CELL]
-        return float(tool[2]) < float(low[2]) + self.config.task.lift_clear_m
+        if seq.step == STEP_RELEASE and not seq.commanded:
+            return False
+        place = seq.waypoints[WP_CELL]
+        return float(tool[2]) < float(place[2]) + self.config.task.lift_clear_m
 
     def current_status(self) -> Status:
         if self.finished:
@@ -899,12 +899,8 @@ class RobotAgent:
         goal_active, avoid_active = True, True
         if self.negotiator is not None:
             goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
-            if not goal_active and self._among_blocks(tool):
-                # a yield with the jaws among the blocks: first lift clear, vertically
-                goal_active = True
-                if self.sequence.back_off():
-                    self.ctrl.set_target(self.sequence.target, t)
-                    self.events.append((t, "backed_off", {"step": self.sequence.step}))
+            if not goal_active and self._leaving_block(tool):
+                goal_active = True  # lift the open jaws clear of the block before yielding
             if goal_active and not self._goal_was_active:
                 seq = self.sequence
                 if (seq is not None and math.dist(tool[:2].tolist(), seq.target[:2].tolist())

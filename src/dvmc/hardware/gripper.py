@@ -9,7 +9,8 @@ drives them through ``ur_rtde``'s I/O interface (``RTDEIOInterface``, a second R
   signal goes out when the agent, in its grasp dwell at the grasp point, has its tool at rest
   (status ``grasping``; the dwell then lasts at least ``grip_time_s``, 0.3 s, which covers the
   jaws' own closing time, 0.1-0.3 s for common grippers), the open signal likewise in its
-  release dwell (:class:`dvmc.task.PickPlaceSequence`, "Settling"); at the start the jaws are opened (the agents start
+  release dwell (:class:`dvmc.task.PickPlaceSequence`, "Settling"); at the
+  start the jaws are opened (the agents start
   empty-handed), so the gripper is in a known state. The signal is a tool-flange output
   (``output = "tool"``, pins 0-1) or a cabinet output (``"standard"``, pins 0-7),
   ``close_high`` giving the level that closes.
