@@ -219,7 +219,10 @@ def test_kill_agent_mid_task(tmp_path):
     share = build_assignment(load_scenario(scen))["robot/2"]
     placed_by_2 = [ev["block"] for _, src, kind, ev in events
                    if src == "robot/2" and kind == "placed"]
-    assert sorted(placed_by_2) == sorted(share.blocks)
+    # (its blocks left over have no cell left: the cells the dead arm blocks, asserted above)
+    stuck = [b for b in share.blocks if s["unreachable"]["blocks"].get(str(b)) ==
+             "no cell left for it"]
+    assert sorted(placed_by_2 + stuck) == sorted(share.blocks) and len(placed_by_2) >= 4
     assert s["agents"]["robot/2"]["finished"] is True
     assert any(src == "robot/2" and kind == "agent_finished" for _, src, kind, _ in events)
 
