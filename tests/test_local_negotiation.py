@@ -217,3 +217,29 @@ def test_late_bid_and_release_of_a_decided_round_change_nothing():
     mode, _ = n.update(t + DT, info, [late, stray])
     assert mode == PRIORITY and n.counts == {1: 1}
     assert mode != NORMAL
+
+
+def test_only_robots_near_the_winners_bid_position_yield_to_it():
+    """``yields_to_me``: within local_radius_m of the winner's bid position, by the same rule
+    the others apply to decide whether they yield; always True with global epochs."""
+    negs = [LocalNegotiator(i, LOCAL, seed=3) for i in (1, 2, 3, 4)]
+    global bus
+    bus = Bus(negs)
+    scene = two_conflicts()
+    winner = None
+    for _ in range(200):
+        m = dict(bus.step(scene))
+        winner = next((i for i, v in m.items() if v == PRIORITY and i in (1, 2)), None)
+        if winner is not None:
+            break
+    assert winner is not None
+    w = negs[winner - 1]
+    at = w.grants[w._my_grant].position
+    assert w.yields_to_me(at + np.array([0.79, 0.0, 0.0]))
+    assert not w.yields_to_me(at + np.array([0.0, 0.81, 0.0]))
+    assert not w.yields_to_me(np.array([FAR, 0.3, 0.1]))   # the other conflict's robots
+    # a robot that is not prioritised has nobody yielding to it by this rule
+    loser = negs[(3 - winner) - 1]
+    assert loser.holder == winner and loser.yielding
+    g = Negotiator(1, GLOBAL, seed=0)
+    assert g.yields_to_me(np.array([100.0, 0.0, 0.0]))   # global epochs: everyone yields

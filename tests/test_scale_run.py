@@ -12,8 +12,13 @@ from dvmc.negotiation import LocalNegotiator
 from dvmc.sim import World, scenario_from_dict, summary_dict
 
 
-def test_eight_robots_on_the_line_place_every_block_without_contact():
-    sc = scenario_from_dict({"robots": 8, "seed": 0, "run": {"max_time_s": 400.0}})
+@pytest.mark.parametrize("profile", ["dvmc", "paper"])
+def test_eight_robots_on_the_line_place_every_block_without_contact(profile):
+    # the paper profile drops all robot avoidance under priority: with local rounds the winner
+    # keeps it while a robot that does not yield to it is near (robot/3 and robot/4 touched at
+    # 50 s on seed 0 without that rule)
+    sc = scenario_from_dict({"robots": 8, "seed": 0, "profile": profile,
+                             "run": {"max_time_s": 400.0}})
     assert sc.cell_plan.kind == "line" and sc.negotiation_params.rounds == "local"
     w = World(sc)
     assert all(isinstance(d.agent.negotiator, LocalNegotiator) for d in w.drivers.values())

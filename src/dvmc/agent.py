@@ -52,8 +52,10 @@ paused in the middle of the table):
   agent: its last body points stay in the avoidance springs; it is not negotiated with (the
   negotiator gets the distance to the closest *living* robot only, so a stall against a frozen
   arm alone sends no bid); and while this robot holds the priority it keeps its full robot
-  avoidance whenever a frozen robot is within ``frozen_guard_m`` of its tool (priority drops
-  avoidance only toward robots that can yield).
+  avoidance whenever a frozen robot is within ``frozen_guard_m`` of its tool, or a living robot
+  that does not yield to it (local rounds: its tool beyond ``local_radius_m`` of the winner's
+  bid position) within ``frozen_guard_m`` of its body points (priority drops avoidance only
+  toward robots that yield).
 * **Giving up.** The supervisor tracks the distance ``d`` from the tool to the current
   waypoint. Progress is a new waypoint, or ``d`` shrinking ``progress_m`` below its best since
   the waypoint began. With no progress for ``give_up_s`` (with or without priority, yielding
@@ -766,9 +768,26 @@ class RobotAgent:
         while self._n_excl < len(neg.exclusions):
             self.events.append((t, "priority_excluded", neg.exclusions[self._n_excl]))
             self._n_excl += 1
-        if frozen_near and mode == (True, False):
-            mode = (True, True)  # a frozen robot cannot yield: keep avoiding it
+        if mode == (True, False) and (frozen_near or self._unyielding_near(t)):
+            mode = (True, True)  # a frozen or non-yielding robot is near: keep avoiding it
         return mode
+
+    def _unyielding_near(self, t: float) -> bool:
+        """While prioritised: is a living robot that does not yield to this robot's priority
+        (:meth:`dvmc.negotiation.Negotiator.yields_to_me`: its tool beyond ``local_radius_m``
+        of this robot's bid position) within ``frozen_guard_m`` of this robot's body points?
+        Priority drops robot avoidance only toward robots that yield (module docstring); with
+        the paper's global epochs every robot yields and this is never true."""
+        neg = self.negotiator
+        if neg is None or neg.params.local_radius_m is None or self.last is None:
+            return False
+        timeout = self.config.neighbour_timeout_s
+        others = [nb.state.points for nb in self.neighbours.values()
+                  if t - nb.t_heard <= timeout and not neg.yields_to_me(nb.state.tool)]
+        if not others:
+            return False
+        gaps = nbh.point_set_gaps(self.last.points, np.stack(others))
+        return bool((gaps <= self.config.frozen_guard_m).any())
 
     # ---------------------------------------------------------------- control
     def foreign_points(self) -> np.ndarray:

@@ -253,6 +253,21 @@ class Negotiator:
     def yielding(self) -> bool:
         return self.holder is not None and self.holder != self.id and self._local()
 
+    def yields_to_me(self, position: np.ndarray) -> bool:
+        """Whether a robot whose tool is at ``position`` yields to this robot's priority period
+        by the yield rule: within ``local_radius_m`` of the winner's tool at its bid (everyone
+        when ``local_radius_m`` is None, the paper's global epochs). The winner keeps its robot
+        avoidance while a robot that does not yield to it is near
+        (:class:`dvmc.agent.RobotAgent`)."""
+        r = self.params.local_radius_m
+        centre = self._grant_position()
+        if r is None or centre is None:
+            return True
+        return float(np.linalg.norm(np.asarray(position, dtype=float) - centre)) <= r
+
+    def _grant_position(self) -> np.ndarray | None:
+        return self.holder_position if self.holder == self.id else None
+
     def _local(self) -> bool:
         r = self.params.local_radius_m
         if r is None or self.holder_position is None or self._own_pos is None:
@@ -476,6 +491,10 @@ class LocalNegotiator(Negotiator):
 
     def _near(self, a: np.ndarray, b: np.ndarray) -> bool:
         return float(np.linalg.norm(np.asarray(a) - np.asarray(b))) <= self.params.local_radius_m
+
+    def _grant_position(self) -> np.ndarray | None:
+        g = self.grants.get(self._my_grant) if self._my_grant is not None else None
+        return None if g is None else g.position
 
     def _ingest_local(self, t: float, msgs) -> None:
         for m in msgs:
