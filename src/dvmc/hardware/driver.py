@@ -74,6 +74,12 @@ LOOKAHEAD_RANGE = (0.03, 0.2)
 GAIN_RANGE = (100.0, 2000.0)
 #: servoJ's speed and acceleration arguments (ur_rtde requires them; the servo law ignores them)
 SERVOJ_SPEED, SERVOJ_ACCEL = 0.5, 0.5
+CAUSE_WAIT_S = 0.1
+"""How long [s] a fault that a protective or emergency stop would also cause (the control
+script stopped, servoJ refused) waits for the safety bits before it is latched under its own
+name: ``ur_rtde``'s receive and control interfaces read two RTDE streams, and a protective stop
+pauses the program, so the pause (or a refused servoJ) can be seen a few packages before the
+safety bits that explain it. The fault is latched either way; only its name waits."""
 
 
 class HardwareError(DvmcError):
@@ -362,6 +368,28 @@ class URArmDriver:
             log.error("%s: %s: holding; clear it on the pendant, then restart the run", self.name,
                       what)
 
+    def _latch_unless_safety_stop(self, what: str) -> None:
+        """Latch ``what``, or the protective / emergency stop behind it if the receive interface
+        reports one within :data:`CAUSE_WAIT_S` (polled every 5 ms)."""
+        if self.fault is not None:
+            return
+        rr = self._rr
+        deadline = time.monotonic() + CAUSE_WAIT_S
+        while True:
+            try:
+                if rr.isProtectiveStopped():
+                    what = "protective stop"
+                    break
+                if rr.isEmergencyStopped():
+                    what = "emergency stop"
+                    break
+            except Exception:  # noqa: BLE001 - a dead link: keep the original name
+                break
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.005)
+        self._latch(what)
+
     def _check_faults(self, r: JointReading) -> None:
         rr, rc = self._rr, self._rc
         now = time.monotonic()
@@ -382,8 +410,8 @@ class URArmDriver:
         elif rr.isEmergencyStopped():
             self._latch("emergency stop")
         elif not rc.isProgramRunning():
-            self._latch("the control script stopped (RTDE watchdog expired, or stopped on the "
-                        "pendant)")
+            self._latch_unless_safety_stop("the control script stopped (RTDE watchdog expired, "
+                                           "or stopped on the pendant)")
 
     # ------------------------------------------------------------------ cycle
     def read(self) -> JointReading:
@@ -424,7 +452,7 @@ class URArmDriver:
         if not ok:
             self.servoj_refused += 1
             self._check_faults(self._read_raw())
-            self._latch("the controller refused servoJ")
+            self._latch_unless_safety_stop("the controller refused servoJ")
             return None
         self.cycles += 1
         return q_cmd
