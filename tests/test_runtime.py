@@ -654,3 +654,19 @@ def test_bad_runtime_arguments_exit_2_without_starting_anything(argv, tmp_path, 
     assert main([*argv, "--out", str(tmp_path / "o")]) == 2
     assert "error" in capsys.readouterr().err
     assert not (tmp_path / "o" / "logs").exists()
+
+
+@pytest.mark.parametrize("extra", [[], ["--layout", "line"], ["--layout", "grid", "--humans", "1"]])
+def test_children_build_the_scenario_the_launcher_built(extra):
+    """The agents and the world get the launch's scenario flags (--layout included): each child's
+    scenario equals the launcher's."""
+    from dvmc.runtime.launch import scenario_argv
+
+    argv = ["launch", "--robots", "6", "--seed", "3", "--max-time", "5", *extra]
+    parent = scenario_from_args(build_parser().parse_args(argv))
+    child = scenario_from_args(build_parser().parse_args(
+        ["world", *scenario_argv(build_parser().parse_args(argv))]))
+    assert child.cell_plan.kind == parent.cell_plan.kind
+    assert [r.base for r in child.robots] == [r.base for r in parent.robots]
+    assert child.seed == parent.seed and child.run.max_time_s == parent.run.max_time_s
+    assert len(child.humans) == len(parent.humans)

@@ -253,6 +253,18 @@ class Negotiator:
     def yielding(self) -> bool:
         return self.holder is not None and self.holder != self.id and self._local()
 
+    def _period_end(self, t: float, own: OwnInfo, since: float) -> str | None:
+        """Why this robot's own priority period ends now: ``"reached"`` (its tool within
+        ``reach_tolerance_m`` of the target it held priority for, not handling a block, or that
+        target changed), ``"timeout"`` (``max_priority_s`` since it began), else None."""
+        p = self.params
+        ht = None if self.holder_target is None else self.holder_target.tolist()
+        if ht is not None and (own.target.tolist() != ht or (
+                not own.handling
+                and math.dist(own.position.tolist(), ht) <= p.reach_tolerance_m)):
+            return "reached"
+        return "timeout" if t - since >= p.max_priority_s else None
+
     def _local(self) -> bool:
         r = self.params.local_radius_m
         if r is None or self.holder_position is None or self._own_pos is None:
@@ -302,16 +314,11 @@ class Negotiator:
 
         if self.holder is not None:
             if self.holder == self.id:
-                ht = None if self.holder_target is None else self.holder_target.tolist()
-                reached = (ht is not None and not own.handling
-                           and math.dist(own.position.tolist(), ht) <= p.reach_tolerance_m)
-                changed = ht is not None and own.target.tolist() != ht
-                timeout = t - self.holder_since >= p.max_priority_s
-                if reached or changed or timeout:
-                    self._end_own_period(t, own, reached or changed)
+                end = self._period_end(t, own, self.holder_since)
+                if end is not None:
+                    self._end_own_period(t, own, end == "reached")
                     out.append(PriorityRelease(self.id, self.epoch, t))
-                    self._advance(self.epoch + 1, t, reason="reached" if (reached or changed)
-                                  else "timeout")
+                    self._advance(self.epoch + 1, t, reason=end)
             elif not holder_alive or t - self.holder_since >= p.max_priority_s + p.lease_s:
                 log.info("robot %d: priority of robot %d expired", self.id, self.holder)
                 self._advance(self.epoch + 1, t, reason="lease")
@@ -584,17 +591,12 @@ class LocalNegotiator(Negotiator):
         # this robot's own priority period
         g = self.grants.get(self._my_grant) if self._my_grant is not None else None
         if g is not None:
-            ht = None if self.holder_target is None else self.holder_target.tolist()
-            reached = (ht is not None and not own.handling
-                       and math.dist(own.position.tolist(), ht) <= p.reach_tolerance_m)
-            changed = ht is not None and own.target.tolist() != ht
-            timeout = t - g.since >= p.max_priority_s
-            if reached or changed or timeout:
-                self._end_own_period(t, own, reached or changed)
+            end = self._period_end(t, own, g.since)
+            if end is not None:
+                self._end_own_period(t, own, end == "reached")
                 out.append(PriorityRelease(self.id, g.round_id, t))
                 del self.grants[g.round_id]
-                self._log_end(g.round_id, t - g.since,
-                              "reached" if (reached or changed) else "timeout")
+                self._log_end(g.round_id, t - g.since, end)
                 self._my_grant = None
                 self.holder_target = None
         elif self._my_grant is not None:

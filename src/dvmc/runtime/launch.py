@@ -106,15 +106,22 @@ def scenario_argv(args: Any) -> list[str]:
     out: list[str] = []
     if getattr(args, "scenario_file", None):
         out.append(str(Path(args.scenario_file).resolve()))
-        if args.seed is not None:
-            out += ["--seed", str(args.seed)]
-        if args.no_negotiation:
-            out.append("--no-negotiation")
-        if args.max_time is not None:
-            out += ["--max-time", repr(float(args.max_time))]
-        if getattr(args, "world", None):
-            out += ["--world", args.world]
-        return out
+    else:
+        out += ["--robots", str(args.robots), "--scenario", args.scenario,
+                "--preset", args.preset]
+        if getattr(args, "humans", 0):
+            out += ["--humans", str(args.humans)]
+    if getattr(args, "layout", None):
+        out += ["--layout", args.layout]
+    if args.seed is not None:
+        out += ["--seed", str(args.seed)]
+    if args.no_negotiation:
+        out.append("--no-negotiation")
+    if args.max_time is not None:
+        out += ["--max-time", repr(float(args.max_time))]
+    if getattr(args, "world", None):
+        out += ["--world", args.world]
+    return out
     out += ["--robots", str(args.robots), "--scenario", args.scenario, "--preset", args.preset]
     if args.seed is not None:
         out += ["--seed", str(args.seed)]
