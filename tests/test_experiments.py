@@ -80,3 +80,19 @@ def test_cli_run_writes_outputs_and_refuses_bad_input(tmp_path, capsys):
     bad.write_text("robots = 2\n[run]\ndt = nan\n")
     assert main(["run", str(bad), "--out", str(tmp_path / "x")]) == 2
     assert "run.dt" in capsys.readouterr().err
+
+
+def test_experiment_profile_defaults(tmp_path, monkeypatch):
+    """The paper's experiments default to the paper profile; the scale experiment (beyond the
+    paper) to dvmc's; --profile overrides both."""
+    import dvmc.experiments as ex
+
+    seen = {}
+    monkeypatch.setattr(ex, "run_one", lambda name, opts: seen.setdefault(name, opts.profile)
+                        and {})
+    for name, extra, want in (("intersections", [], "paper"), ("scale", [], "dvmc"),
+                              ("scale", ["--profile", "paper"], "paper")):
+        seen.clear()
+        assert main(["experiment", name, "--out", str(tmp_path / name), "--no-progress",
+                     *extra]) == 0
+        assert seen[name] == want

@@ -28,6 +28,11 @@ EXPERIMENTS: dict[str, str] = {
 }
 #: experiments beyond the paper, left out of ``all`` (long: 64 robots)
 NOT_IN_ALL = ("scale",)
+#: the profile of an experiment without --profile: the paper's rules for the paper's experiments;
+#: dvmc's for the scale experiment, whose workcells are beyond the paper — there the paper's rule
+#: that a prioritised robot drops all robot avoidance (no safety spring) let arms touch (16
+#: robots on the line, seed 0: contacts at 62 s and 102-108 s; 0 with dvmc's safety spring)
+DEFAULT_PROFILE = {"scale": "dvmc"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,9 +47,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run the trials on this Dask scheduler (tcp://HOST:PORT) instead")
     p.add_argument("--horizon", type=float, default=None,
                    help="cap on simulated seconds per trial (smoke runs)")
-    p.add_argument("--profile", default="paper", choices=("paper", "dvmc"),
-                   help="the paper's rules (default) or dvmc's defaults where they differ "
-                        "(docs/paper-map.md); every table states which")
+    p.add_argument("--profile", default=None, choices=("paper", "dvmc"),
+                   help="the paper's rules (default; dvmc's for the scale experiment, beyond "
+                        "the paper) or dvmc's defaults where they differ (docs/paper-map.md); "
+                        "every table states which")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.add_argument("--world", default="kinematic", choices=("kinematic", "mujoco"),
                    help="world backend of every trial (default kinematic: fast)")
@@ -75,7 +81,8 @@ def main(args: argparse.Namespace) -> int:
             else Path(args.out)
         opts = Options(out=out, trials=args.trials, seed=args.seed, jobs=args.jobs,
                        horizon_s=args.horizon, progress=args.progress,
-                       scheduler=args.scheduler, profile=args.profile,
+                       scheduler=args.scheduler,
+                       profile=args.profile or DEFAULT_PROFILE.get(name, "paper"),
                        world=getattr(args, "world", "kinematic"), robots=robots)
         writable_dir("--out", out)
         print(f"experiment {name} -> {out}/", file=sys.stderr)
