@@ -122,18 +122,6 @@ def scenario_argv(args: Any) -> list[str]:
     if getattr(args, "world", None):
         out += ["--world", args.world]
     return out
-    out += ["--robots", str(args.robots), "--scenario", args.scenario, "--preset", args.preset]
-    if args.seed is not None:
-        out += ["--seed", str(args.seed)]
-    if getattr(args, "humans", 0):
-        out += ["--humans", str(args.humans)]
-    if args.no_negotiation:
-        out.append("--no-negotiation")
-    if args.max_time is not None:
-        out += ["--max-time", repr(float(args.max_time))]
-    if getattr(args, "world", None):
-        out += ["--world", args.world]
-    return out
 
 
 def _check(scenario: Scenario, opts: LaunchOptions) -> None:
