@@ -4,7 +4,9 @@ viewer itself in a real browser (Debian's chromium, headless, WebGL through Swif
 from __future__ import annotations
 
 import io
+import json
 import math
+import os
 import re
 import shutil
 import socket
@@ -318,6 +320,59 @@ def test_dvmc_run_view_shows_the_run_live_then_serves_its_replay(tmp_path):
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+def test_dvmc_launch_view_shows_the_run_live_then_serves_its_replay(tmp_path):
+    """`dvmc launch --view` end to end: the world process of the distributed runtime shows the
+    run live (frames displayed, counted in summary.json), then the launcher serves the replay of
+    the run folder on the same port until Ctrl-C (SIGINT)."""
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    out = tmp_path / "launched"
+    p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "launch", "--robots", "2", "--seed",
+                          "1", "--max-time", "2", "--out", str(out), "--view", "--view-port",
+                          "0", "--timeout", "240"], stdout=subprocess.PIPE,
+                         stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    try:
+        lines = []
+        for line in p.stdout:
+            lines.append(line)
+            if line.startswith("replay of"):
+                break
+        text = "".join(lines)
+        assert "live view at http://127.0.0.1:" in text, text
+        live_url = text.split("live view at ")[1].split()[0]
+        assert not live_url.endswith(":0/")  # the port the world will use, known up front
+        summary = json.loads((out / "summary.json").read_text())
+        lv = summary["runtime"]["live_view"]
+        assert lv["url"] == live_url and lv["frames_shown"] > 0, lv
+        assert f"live view: {lv['frames_shown']} frames shown" in text
+        replay_url = lines[-1].split(" at ")[1].split()[0]
+        assert replay_url == live_url  # the same port: a connected browser reconnects to it
+        with urllib.request.urlopen(replay_url, timeout=60) as r:
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=60) == 0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def test_dvmc_launch_view_refuses_a_port_in_use(tmp_path, capsys):
+    """Before any process starts: the launcher checks the live view's port."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        rc = main(["launch", "--robots", "1", "--out", str(tmp_path / "x"), "--view",
+                       "--view-port", str(port)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--view-port" in err and str(port) in err and "in use" in err, err
+    assert not (tmp_path / "x" / "logs").exists()  # nothing was launched
 
 
 def test_live_viewer_refuses_a_port_in_use():

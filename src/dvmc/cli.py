@@ -215,9 +215,18 @@ def cmd_view(args: argparse.Namespace) -> int:
         page = viewer.write_replay(args.run_dir, meshes=args.meshes)
         print(f"replay written to {page}")
         return 0
-    srv = viewer.serve_replay(args.run_dir, port=viewer.check_port(args.port, args.host),
-                              host=args.host, meshes=args.meshes)
-    print(f"dvmc view: {args.run_dir} at {srv.url}  (Ctrl-C to stop)", flush=True)
+    _serve_replay(args.run_dir, viewer.check_port(args.port, args.host), "dvmc view:",
+                  host=args.host, meshes=args.meshes)
+    return 0
+
+
+def _serve_replay(run_dir: str | Path, port: int, label: str, **kw: Any) -> None:
+    """Serve the 3D replay of ``run_dir`` on ``port`` (:func:`dvmc.viewer.serve_replay`) until
+    Ctrl-C."""
+    from dvmc import viewer
+
+    srv = viewer.serve_replay(run_dir, port=port, **kw)
+    print(f"{label} {run_dir} at {srv.url}  (Ctrl-C to stop)", flush=True)
     try:
         while True:
             time.sleep(3600)
@@ -225,7 +234,18 @@ def cmd_view(args: argparse.Namespace) -> int:
         pass
     finally:
         srv.close()
-    return 0
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    """``dvmc launch`` (:func:`dvmc.runtime.cli.cmd_launch`); with ``--view``, as ``dvmc run
+    --view``: the world shows itself live on ``--view-port`` while it runs, then the replay of
+    the run folder is served on the same port until Ctrl-C."""
+    from dvmc.runtime.cli import cmd_launch as launch_
+
+    rc = launch_(args)
+    if rc == 0 and args.view and args.hardware is None:
+        _serve_replay(args.out, args.view_port, "replay of")
+    return rc
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -340,6 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     from dvmc.runtime.cli import add_runtime_commands
 
     add_runtime_commands(sub)  # dvmc agent / world / launch (multi-process runtime, Zenoh)
+    sub.choices["launch"].set_defaults(func=cmd_launch)  # --view: then the replay (viewer layer)
 
     try:
         from dvmc import experiments

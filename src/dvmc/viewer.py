@@ -39,7 +39,6 @@ import csv
 import json
 import logging
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -50,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import proc
 from dvmc.errors import ConfigError, DvmcError
 
 log = logging.getLogger(__name__)
@@ -645,19 +645,8 @@ def _hand_within(hands: np.ndarray, tool: np.ndarray, radius: float) -> bool:
 
 def check_port(port: Any, host: str = "127.0.0.1") -> int:
     """``port`` as an int in 0..65535 that is free on ``host`` (0: any free port), else a
-    :class:`~dvmc.errors.ConfigError` naming ``--port``."""
-    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
-        raise ConfigError("--port", port, "must be an integer in 0..65535")
-    if port == 0:
-        return 0
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        # as the server will bind: a port only in TIME_WAIT (a closed connection) is free
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-        except OSError as exc:
-            raise ConfigError("--port", port, f"is in use on {host} ({exc.strerror})") from exc
-    return port
+    :class:`~dvmc.errors.ConfigError` naming ``--port`` (:func:`dvmc.proc.check_port`)."""
+    return proc.check_port(port, host, field="--port")
 
 
 def start_server(port: int = 0, host: str = "127.0.0.1") -> Any:

@@ -17,6 +17,7 @@ import logging
 from typing import Any
 
 from dvmc.errors import ConfigError, check_finite, writable_dir
+from dvmc.proc import check_port
 
 log = logging.getLogger(__name__)
 
@@ -122,8 +123,10 @@ def add_runtime_commands(sub: Any) -> None:
                          "each with its group of agents in client mode (dvmc.runtime.router)")
     ln.add_argument("--run-id", default=None, help="default: a fresh unique id")
     ln.add_argument("--view", action="store_true",
-                    help="show the world live in the browser (viser; its own process)")
-    ln.add_argument("--view-port", type=int, default=8080, help="viewer port (default 8080)")
+                    help="show the world live in the browser (viser; its own process), then "
+                         "the run's replay on the same port until Ctrl-C")
+    ln.add_argument("--view-port", type=int, default=8080,
+                    help="viewer port (default 8080; 0: a free one)")
     ln.add_argument("--tls", default=None, metavar="DIR",
                     help="Zenoh over TLS with access control: a `dvmc certs` folder")
     ln.add_argument("--hardware", default=None, metavar="HARDWARE.toml",
@@ -301,6 +304,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
         return cmd_launch_hardware(args)
 
     sc = scenario_from_args(args)
+    if args.view:  # known before the world starts, so it is printed now (0: a free one)
+        args.view_port = check_port(args.view_port, field="--view-port", pick=True)
     opts = LaunchOptions(
         mode=args.mode, delay_ms=args.delay_ms, loss=args.loss,
         # a scenario's [[freeze]] is a kill of that agent's process here
@@ -315,11 +320,14 @@ def cmd_launch(args: argparse.Namespace) -> int:
     print(f"dvmc launch: world + {sc.n_robots - len(opts.join)} agent process(es), scenario "
           f"{sc.scenario}, {args.mode}")
     if args.view:
-        print(f"live view at http://127.0.0.1:{args.view_port}/ (once the world is up)"
-              if args.view_port else f"live view: its address is in {out}/logs/world.log")
+        print(f"live view at http://127.0.0.1:{args.view_port}/ (once the world is up)",
+              flush=True)
     summary = launch(sc, scenario_argv(args), out, opts)
     print(f"run finished: {summary['blocks_placed']}/{summary['blocks_total']} blocks placed"
           f"{' (DEADLOCKED: ' + summary['deadlock_reason'] + ')' if summary['deadlocked'] else ''}")
     print(runtime_table(summary))
+    lv = summary.get("runtime", {}).get("live_view")
+    if lv is not None:
+        print(f"live view: {lv.get('frames_shown')} frames shown ({lv.get('display_hz')} Hz)")
     print(f"outputs written to {out}/")
     return 0

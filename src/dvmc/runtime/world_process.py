@@ -181,6 +181,7 @@ class WorldProcess:
     ) -> None:
         self.scenario = scenario
         self.view_port = view_port  # live 3D view (dvmc.sim.live) on this port
+        self._live_view: dict[str, Any] | None = None  # its url and counts, for the summary
         self.zcfg = zenoh_cfg
         self.opts = options or RuntimeOptions()
         self.faults = faults or FaultConfig(seed=scenario.seed)
@@ -415,6 +416,7 @@ class WorldProcess:
             live = LiveViewerProcess(self.view_port, replay_after=False)
             tap = WorldTap(world, live.send)
             live.send(tap.header())
+            self._live_view = {"url": live.url, "rate_hz": round(1.0 / tap.period, 3)}
             log.info("world: live view at %s", live.url)
         if self.lockstep:
             for rid in list(world.drivers):
@@ -455,6 +457,8 @@ class WorldProcess:
         self._stats.stop()
         if live is not None:
             st = live.end(None)
+            assert self._live_view is not None
+            self._live_view.update({k: st.get(k) for k in ("frames_shown", "display_hz")})
             log.info("world: live view showed %s frames (%s Hz)", st.get("frames_shown"),
                      st.get("display_hz"))
             live.close()
@@ -546,6 +550,8 @@ class WorldProcess:
             "world": world_stats,
             "agents": agents_rt,
         }
+        if self._live_view is not None:
+            summary["runtime"]["live_view"] = self._live_view
         write_json_atomic(self.out / "summary.json", summary)
         return summary
 
