@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+import socket
 import sys
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -159,6 +160,26 @@ def writable_dir(field: str, path: Any) -> Any:
         raise ConfigError(field, str(p), f"is not a writable folder "
                           f"({exc.strerror or type(exc).__name__})") from exc
     return p
+
+
+def check_port(port: Any, host: str = "127.0.0.1", *, field: str = "--port",
+               pick: bool = False) -> int:
+    """``port`` as an int in 0..65535 that is free for a TCP server on ``host``, else a
+    :class:`~dvmc.errors.ConfigError` naming ``field``. 0 means any free port: returned as 0
+    (the server picks), or with ``pick`` as a concrete free port chosen now (for a server
+    another process will start, whose address must be known before it runs)."""
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ConfigError(field, port, "must be an integer in 0..65535")
+    if port == 0 and not pick:
+        return 0
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        # as the server will bind: a port only in TIME_WAIT (a closed connection) is free
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise ConfigError(field, port, f"is in use on {host} ({exc.strerror})") from exc
+        return int(s.getsockname()[1])
 
 
 def run_command(func: Callable[[], int | None], *, verbose: bool = False) -> int:

@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from dvmc import proc
+from dvmc import errors
 from dvmc.errors import ConfigError, DvmcError
 
 log = logging.getLogger(__name__)
@@ -645,8 +645,8 @@ def _hand_within(hands: np.ndarray, tool: np.ndarray, radius: float) -> bool:
 
 def check_port(port: Any, host: str = "127.0.0.1") -> int:
     """``port`` as an int in 0..65535 that is free on ``host`` (0: any free port), else a
-    :class:`~dvmc.errors.ConfigError` naming ``--port`` (:func:`dvmc.proc.check_port`)."""
-    return proc.check_port(port, host, field="--port")
+    :class:`~dvmc.errors.ConfigError` naming ``--port`` (:func:`dvmc.errors.check_port`)."""
+    return errors.check_port(port, host, field="--port")
 
 
 def start_server(port: int = 0, host: str = "127.0.0.1") -> Any:

@@ -16,8 +16,7 @@ import argparse
 import logging
 from typing import Any
 
-from dvmc.errors import ConfigError, check_finite, writable_dir
-from dvmc.proc import check_port
+from dvmc.errors import ConfigError, check_finite, check_port, writable_dir
 
 log = logging.getLogger(__name__)
 
