@@ -9,7 +9,12 @@ p50 / p99 / max. The same for the world. ``--mode lockstep`` measures the lockst
 (there the processes run as fast as they can, so CPU % is not a 500 Hz figure; the achieved
 real-time factor is printed).
 
-Run: ``python benchmarks/bench_runtime_cpu.py [--robots 4] [--seconds 10] [--mode realtime]``.
+``--view`` runs the same launch twice, without and then with ``--view`` (the world shows itself
+live in the browser through its own viewer process, ``dvmc.sim.live``), and prints both tables
+and the live view's frames shown and display rate: does the live view slow the control loop?
+
+Run: ``python benchmarks/bench_runtime_cpu.py [--robots 4] [--seconds 10] [--mode realtime]
+[--view]``.
 The run is bounded by ``--timeout`` wall seconds; every process is stopped at the end.
 """
 
@@ -33,29 +38,56 @@ def main() -> None:
     ap.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"))
     ap.add_argument("--scenario", default="A")
     ap.add_argument("--timeout", type=float, default=300.0, help="bound of the run [s]")
+    ap.add_argument("--view", action="store_true",
+                    help="run it without and with the live 3D view and compare")
     args = ap.parse_args()
 
+    for view in ((False, True) if args.view else (False,)):
+        s, wall = one_launch(args, view)
+        report(args, s, wall, view)
+
+
+def one_launch(args: argparse.Namespace, view: bool) -> tuple[dict, float]:
+    """One bounded ``dvmc launch``; returns its summary and the wall time with start-up. With
+    ``view`` the launcher serves the replay after the run until SIGINT: it gets one then."""
     with tempfile.TemporaryDirectory(prefix="dvmc-bench-cpu-") as tmp:
         out = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "dvmc.cli", "launch", "--robots", str(args.robots),
                "--scenario", args.scenario, "--mode", args.mode, "--max-time",
                str(args.seconds), "--out", str(out), "--timeout", str(args.timeout)]
+        if view:
+            cmd += ["--view", "--view-port", "0"]
         t0 = time.monotonic()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                start_new_session=True, text=True)
+        lines: list[str] = []
         try:
-            log, _ = proc.communicate(timeout=args.timeout + 60)
+            assert proc.stdout is not None
+            deadline = t0 + args.timeout + 60
+            for line in proc.stdout:
+                lines.append(line)
+                if line.startswith("replay of"):  # the run is over; the replay is served
+                    wall = time.monotonic() - t0
+                    proc.send_signal(signal.SIGINT)
+                if time.monotonic() > deadline:
+                    break
+            proc.wait(timeout=60)
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(timeout=10)
-        wall = time.monotonic() - t0
+        if not view:
+            wall = time.monotonic() - t0
         if proc.returncode != 0:
-            print(log.decode(errors="replace"))
+            print("".join(lines))
             raise SystemExit(f"dvmc launch failed with {proc.returncode}")
-        s = json.loads((out / "summary.json").read_text())
+        return json.loads((out / "summary.json").read_text()), wall
+
+
+def report(args: argparse.Namespace, s: dict, wall: float, view: bool) -> None:
     rt = s["runtime"]
-    print(f"dvmc launch: {args.robots} robots, {rt['mode']}, {s['sim_time_s']:.1f} sim s in "
+    print(f"dvmc launch{' --view' if view else ''}: {args.robots} robots, {rt['mode']}, "
+          f"{s['sim_time_s']:.1f} sim s in "
           f"{s['wall_time_s']:.1f} s of world loop (real-time factor {s['realtime_factor']:.2f}; "
           f"{wall:.1f} s with start-up), {os.cpu_count()} CPUs")
     head = (f"  {'process':<9} {'CPU %':>7} {'cycles':>7} {'overruns':>8} {'missed':>6} "
@@ -79,7 +111,10 @@ def main() -> None:
         cpus.sort()
         print(f"  agents: CPU per agent median {cpus[len(cpus) // 2]:.1f} %, max {cpus[-1]:.1f} % "
               f"of one core")
-
+    lv = rt.get("live_view")
+    if lv is not None:
+        print(f"  live view: {lv['frames_shown']} frames shown at {lv['display_hz']} Hz "
+              f"(asked {lv['rate_hz']} Hz)")
 
 if __name__ == "__main__":
     main()
