@@ -35,7 +35,7 @@ def test_silent_neighbour_claims_released_but_held_block_stays_used():
         "robot/1"
     # ... but the block still in its gripper is not offered to anyone
     assert agent.book.done(ClaimKind.BLOCK, 3)
-    kinds = [e[1] for e in agent.events]
+    kinds = [e.kind for e in agent.events]
     assert "lease_expired" in kinds and "block_stranded" in kinds
     # and its last known body points are still avoided (not forgotten)
     assert np.array_equal(agent.foreign_points(), pts)

@@ -20,6 +20,7 @@ from helpers import assert_config_error
 
 from dvmc.cli import main
 from dvmc.errors import ConfigError
+from dvmc.events import Event
 from dvmc.messages import ClaimKind, NegotiationBid, PriorityRelease
 from dvmc.negotiation import NegotiationParams, Negotiator, OwnInfo
 from dvmc.sim import World, scenario_from_dict, summary_dict
@@ -54,7 +55,7 @@ def _freeze_time(base, case: str, robot: int) -> float:
     carry (grasped .. placed), mid-task; ``prioritised`` half-way through its first priority
     period (at least 0.4 s) after its first placement; ``late`` at two thirds of the baseline's
     completion time."""
-    mine = [(t, kind) for t, src, kind, _ in base.events if src == f"robot/{robot}"]
+    mine = [(t, kind) for t, src, kind, _ in map(Event.row, base.events) if src == f"robot/{robot}"]
     grasps = [t for t, kind in mine if kind == "grasped"]
     placed = [t for t, kind in mine if kind == "placed"]
     if case == "early":
@@ -88,7 +89,7 @@ def frozen_run(request, baseline):
 
 
 def _frozen_event(res, robot):
-    ev = [info for _, src, kind, info in res.events if kind == "frozen"]
+    ev = [info for _, src, kind, info in map(Event.row, res.events) if kind == "frozen"]
     assert len(ev) == 1 and ev[0]["robot"] == robot
     return ev[0]
 
@@ -98,7 +99,7 @@ def test_freeze_run_is_the_baseline_until_the_freeze(frozen_run, baseline):
     the freeze is the baseline (same placements, same grasps, same priority periods)."""
     case, robot, at, res = frozen_run
     def before(r):
-        return [(round(t, 6), src, kind) for t, src, kind, _ in r.events
+        return [(round(t, 6), src, kind) for t, src, kind, _ in map(Event.row, r.events)
                 if t < at and kind in ("placed", "grasped", "agent_negotiation")]
     assert before(res) == before(baseline)
     assert before(res), "nothing happened before the freeze"
@@ -110,7 +111,8 @@ def test_survivors_finish_what_they_can_reach(frozen_run):
     # the case is what it claims to be
     if case == "early":
         assert ev["holding"] == -1 and not any(
-            kind == "grasped" and src == f"robot/{robot}" for _, src, kind, _ in res.events)
+            kind == "grasped" and src == f"robot/{robot}"
+            for _, src, kind, _ in map(Event.row, res.events))
     if case == "holding":
         assert ev["holding"] >= 0
     if case == "prioritised":
@@ -136,7 +138,7 @@ def test_survivors_finish_what_they_can_reach(frozen_run):
         if rid != robot:
             assert s["agents"][f"robot/{rid}"]["finished"] is True
     assert not any(kind == "placed" and src == f"robot/{robot}" and t > at
-                   for t, src, kind, _ in res.events)
+                   for t, src, kind, _ in map(Event.row, res.events))
 
 
 def test_survivors_place_blocks_after_the_freeze(frozen_run):
@@ -144,7 +146,7 @@ def test_survivors_place_blocks_after_the_freeze(frozen_run):
     leaves the survivors most of the task; every item given up names the frozen robot in at
     least one of its give-ups (which is what keeps ``deadlocked`` false)."""
     case, robot, at, res = frozen_run
-    after = [t for t, src, kind, _ in res.events if kind == "placed" and t > at]
+    after = [t for t, src, kind, _ in map(Event.row, res.events) if kind == "placed" and t > at]
     assert after, "nothing placed after the freeze"
     un = summary_dict(res)["unreachable"]
     for what in ("blocks", "cells"):
@@ -349,7 +351,7 @@ def test_reported_stop_is_frozen_at_once(tmp_path):
         sc = scenario_from_dict(base | {"freeze": [{"robot": 2, "at_s": 0.5, "report": report}]})
         res[report] = World(sc).run()
     for report, r in res.items():
-        t_lease = [t for t, src, kind, ev in r.events
+        t_lease = [t for t, src, kind, ev in map(Event.row, r.events)
                    if src == "robot/1" and kind == "agent_lease_expired"]
         assert len(t_lease) == 1
         assert (t_lease[0] < 0.5 + 0.2) if report else (t_lease[0] >= 0.5 + 2.0)

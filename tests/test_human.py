@@ -126,8 +126,8 @@ class MiniWorld:
 
 def test_human_imports_only_task_messages_errors_capsules_numpy_stdlib() -> None:
     pkg = Path(human_pkg.__file__).parent
-    allowed = ("dvmc.task", "dvmc.messages", "dvmc.errors", "dvmc.human", "dvmc.capsules",
-               "dvmc.kernels")
+    allowed = ("dvmc.task", "dvmc.messages", "dvmc.events", "dvmc.errors", "dvmc.human",
+               "dvmc.capsules", "dvmc.kernels")
     for path in pkg.glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             names: list[str] = []
@@ -299,9 +299,9 @@ def test_simulated_human_places_its_blocks_and_publishes_claims() -> None:
         np.testing.assert_allclose(gp, lay.blocks[b], atol=1e-4)  # grasped at the block
     cells = lay.cell_centers()
     for _, b, c in w.placements:
-        rel = [e for e in h.events if e[1] == "released" and e[2]["block"] == b][0]
-        assert rel[2]["cell"] == c
-        sample = min(w.samples, key=lambda s: abs(s[0] - rel[0]))
+        rel = [e for e in h.events if e.kind == "released" and e.info["block"] == b][0]
+        assert rel.info["cell"] == c
+        sample = min(w.samples, key=lambda s: abs(s[0] - rel.t))
         np.testing.assert_allclose(sample[2], cells[c], atol=1e-4)
     claims = bus.claims("human/1")
     assert all(topic == "claim" for topic, m in bus.published if isinstance(m, Claim))
@@ -337,7 +337,7 @@ def test_simulated_human_waits_for_a_robot_on_its_block_and_resumes() -> None:
     bus.publish("state/robot/1", robot_at(block, seq=0))
     w = MiniWorld(h)
     w.run(3.0)
-    assert any(e[1] == "wait" and e[2]["item"] == 1 for e in h.events)
+    assert any(e.kind == "wait" and e.info["item"] == 1 for e in h.events)
     assert h.phase is Phase.REACH and h.waiting and not w.grasps
     np.testing.assert_allclose(h.grasp_point, h.rest_pose)  # did not even start
     assert np.all(h.velocity == 0)
@@ -347,7 +347,7 @@ def test_simulated_human_waits_for_a_robot_on_its_block_and_resumes() -> None:
     t_left = w.t
     bus.publish("state/robot/1", robot_at((0.0, 2.0, 1.0), seq=1))  # the robot leaves
     w.run(15.0, until=lambda x: x.finished)
-    assert any(e[1] == "resume" and e[0] >= t_left for e in h.events)
+    assert any(e.kind == "resume" and e.t >= t_left for e in h.events)
     assert len(w.grasps) == 1 and w.grasps[0][0] > t_left
     assert h.finished and h.placed == 1
 
@@ -380,11 +380,11 @@ def test_patience_runs_out_and_the_person_goes_anyway() -> None:
     bus.publish("state/robot/1", robot_at(h.layout.blocks[1] + np.array([0.25, 0.0, 0.0])))
     w = MiniWorld(h)
     w.run(20.0, until=lambda x: x.finished)
-    waits = [e[0] for e in h.events if e[1] == "wait"]
-    proceeds = [e[0] for e in h.events if e[1] == "proceed"]
+    waits = [e.t for e in h.events if e.kind == "wait"]
+    proceeds = [e.t for e in h.events if e.kind == "proceed"]
     assert waits and proceeds and proceeds[0] - waits[0] == pytest.approx(1.0, abs=0.02)
     assert h.placed == 1
-    assert not any(e[1] in ("blocked", "back_off") for e in h.events)
+    assert not any(e.kind in ("blocked", "back_off") for e in h.events)
 
 
 def test_a_person_does_not_push_into_a_robot_sitting_on_the_block() -> None:
@@ -396,7 +396,7 @@ def test_a_person_does_not_push_into_a_robot_sitting_on_the_block() -> None:
     bus.publish("state/robot/1", robot_at(h.layout.blocks[1]))
     w = MiniWorld(h)
     w.run(8.0)
-    kinds = [e[1] for e in h.events]
+    kinds = [e.kind for e in h.events]
     assert "proceed" in kinds and "blocked" in kinds and "back_off" in kinds
     assert h.holding == -1 and h.placed == 0 and h.body_gap() > 0
     bus.publish("state/robot/1", robot_at(h.layout.blocks[1] + np.array([0.0, 0.0, 1.0]), seq=1))
@@ -411,7 +411,7 @@ def test_standby_when_everything_is_claimed_by_others() -> None:
     w = MiniWorld(h)
     w.run(12.0)
     assert [c for _, _, c in w.placements] == [6]
-    assert any(e[1] == "standby" for e in h.events)
+    assert any(e.kind == "standby" for e in h.events)
     assert not h.visible and not h.finished and h.selector.current is None  # out of the way
     assert not any(c.kind is ClaimKind.CELL and c.item == 5 for c in bus.claims("human/1"))
     bus.publish("claim", Claim("robot/1", 12.0, ClaimKind.CELL, 5, ClaimAction.RELEASE))
@@ -455,8 +455,8 @@ def test_long_run_rests_at_least_four_times_and_is_deterministic() -> None:
         w = MiniWorld(h, dt=0.01)
         w.run(150.0, until=lambda x: x.finished)
         assert h.finished and h.placed == 8
-        starts = [e[0] for e in h.events if e[1] == "rest_start"]
-        ends = [e[0] for e in h.events if e[1] == "rest_end"]
+        starts = [e.t for e in h.events if e.kind == "rest_start"]
+        ends = [e.t for e in h.events if e.kind == "rest_end"]
         assert len(starts) == len(ends) == h.rests
         for t0, t1 in zip(starts, ends, strict=True):
             inside = [vis for t, vis, _ in w.samples if t0 + 0.02 < t < t1 - 0.02]
@@ -465,7 +465,7 @@ def test_long_run_rests_at_least_four_times_and_is_deterministic() -> None:
 
     h = run(3, HumanStyle())
     assert h.rests >= 4
-    assert [e[2]["placed"] for e in h.events if e[1] == "rest_start"] == [1, 3, 5, 7]
+    assert [e.info["placed"] for e in h.events if e.kind == "rest_start"] == [1, 3, 5, 7]
     again = run(3, HumanStyle())
     assert again.events == h.events
     other = run(4, HumanStyle())
@@ -521,7 +521,7 @@ def test_reaching_human_reaches_to_the_configured_distance_and_rests(reach: floa
     assert min(dist) == pytest.approx(reach, abs=1e-9)
     assert max(speed) == pytest.approx(BRISK.peak_speed_mps, rel=0.01)
     assert max(speed) <= BRISK.peak_speed_mps + 1e-9
-    ends = [e[2]["distance_m"] for e in h.events if e[1] == "reach_end"]
+    ends = [e.info["distance_m"] for e in h.events if e.kind == "reach_end"]
     assert len(ends) >= 6 and np.allclose(ends, reach, atol=1e-9)
     assert h.rests >= 3 and not all(vis) and any(vis)
     assert h.holding == -1 and h.keypoints.shape == (21, 3)
@@ -538,8 +538,9 @@ def test_reaching_human_finishes_after_n_reaches_and_follows_a_new_target() -> N
         h.step(t, 0.01)
         t += 0.01
     assert h.finished and h.reaches == 3 and not h.visible and h.rests == 0
-    ends = [e for e in h.events if e[1] == "reach_end"]
-    assert len(ends) == 3 and ends[-1][2]["distance_m"] < 1e-9  # the later reaches hit the new one
+    ends = [e for e in h.events if e.kind == "reach_end"]
+    # the later reaches hit the new one
+    assert len(ends) == 3 and ends[-1].info["distance_m"] < 1e-9
 
 
 # ------------------------------------------------------------------------------------------------
@@ -676,7 +677,7 @@ def test_replay_interface_and_interpolation() -> None:
     r.step(10.0 + t[-1], 0.01)
     assert r.finished and not r.visible and np.all(r.velocity == 0)
     np.testing.assert_allclose(r.keypoints, kp[3], atol=1e-12)  # the last pose seen is kept
-    assert [e[1] for e in r.events] == ["shown", "hidden"]
+    assert [e.kind for e in r.events] == ["shown", "hidden"]
 
 
 def test_replay_gap_handling() -> None:

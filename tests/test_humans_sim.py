@@ -71,7 +71,7 @@ def test_stale_hand_is_held_with_growing_margin_then_forgotten_outside(lone_agen
     agent.step(10.0, q)
     assert len(agent.hand_arrays(11.0)[0]) == 2
     assert len(agent.hand_arrays(12.5)[0]) == 1
-    assert any(e[1] == "hand_forgotten" for e in agent.events)
+    assert any(e.kind == "hand_forgotten" for e in agent.events)
 
 
 def test_malformed_hand_data_is_dropped_and_robot_keeps_going(lone_agent):
@@ -157,16 +157,17 @@ def test_mixed_teams_finish_without_contact(robots, humans):
     res = World(sc).run()
     assert res.blocks_placed == 16, res.deadlock_reason
     assert res.collisions == [] and res.double_takes == 0
-    by_human = [e for e in res.events if e[2] == "placed" and e[1].startswith("human/")]
-    by_robot = [e for e in res.events if e[2] == "placed" and e[1].startswith("robot/")]
+    by_human = [e for e in res.events if e.label == "placed" and e.source.startswith("human/")]
+    by_robot = [e for e in res.events if e.label == "placed" and e.source.startswith("robot/")]
     assert len(by_human) == 8 and len(by_robot) == 8  # checkerboard: 8 cells each
     assert len(set(res.placements.values())) == 16
     assert 0.05 < res.d_min_rh_m < 1.0
     # people rest (withdraw out of view) and come back during the task: with the default style
     # after their 1st, 3rd, 5th, 7th placement, so at least twice for 4 or more placements each
     for h in range(1, humans + 1):
-        n_placed = sum(e[1] == f"human/{h}" for e in by_human)
-        rests = [e for e in res.events if e[2] == "human_rest_start" and e[1] == f"human/{h}"]
+        n_placed = sum(e.source == f"human/{h}" for e in by_human)
+        rests = [e for e in res.events
+                 if e.label == "human_rest_start" and e.source == f"human/{h}"]
         assert len(rests) >= min(4, n_placed // 2)
 
 

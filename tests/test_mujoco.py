@@ -134,7 +134,7 @@ def test_two_robots_place_all_blocks_in_mujoco(runs, scen):
     assert s["contacts"]["robot_robot"] == 0
     assert s["collisions"] == 0
     assert mj["blocks_off_table"] == 0 and mj["blocks_lost"] == 0
-    kinds = [e[2] for e in res.events]
+    kinds = [e.label for e in res.events]
     assert kinds.count("grasped") == 16 and kinds.count("placed") == 16
     assert "grasp_missed" not in kinds and "slipped" not in kinds
 
@@ -165,7 +165,7 @@ def test_every_block_ends_in_its_cell_on_more_seeds(scen, seed):
     assert all(cells[b] == c for b, c in res.placements.items())
     assert s["contacts"]["robot_robot"] == 0 and s["collisions"] == 0
     assert s["mujoco"]["blocks_off_table"] == 0 and s["mujoco"]["blocks_lost"] == 0
-    kinds = [e[2] for e in res.events]
+    kinds = [e.label for e in res.events]
     assert kinds.count("placed") == 16 and "dropped" not in kinds
 
 
@@ -196,9 +196,9 @@ def test_weak_grasp_is_noticed_and_the_run_ends_with_the_reason():
     assert s["deadlocked"] and s["blocks_placed"] == 0
     assert "lost from the gripper" in s["deadlock_reason"] and "block 13" in s["deadlock_reason"]
     assert res.t_end < 30.0  # ended by the reason, not by the 60 s cap
-    lost = [e for e in res.events if e[2] == "agent_block_lost"]
-    assert [e[3]["block"] for e in lost] == [13, 14]
-    assert all(e[3]["width_m"] < 0.03 - 0.01 for e in lost)
+    lost = [e for e in res.events if e.label == "agent_block_lost"]
+    assert [e.info["block"] for e in lost] == [13, 14]
+    assert all(e.info["width_m"] < 0.03 - 0.01 for e in lost)
     assert s["mujoco"]["blocks_lost"] == 2
     # the blocks stay where physics put them: on the table, not in a cell
     assert (w.block_cell < 0).all()

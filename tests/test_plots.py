@@ -71,7 +71,7 @@ def test_load_run_reads_the_three_files(run: plots.RunData) -> None:
     assert run.robot_ids == [1, 2]
     placed = [e for e in run.events if e.kind == "placed"]
     assert len(placed) == run.summary["blocks_placed"]
-    assert all(isinstance(e.details, dict) and "cell" in e.details for e in placed)
+    assert all(isinstance(e.info, dict) and "cell" in e.info for e in placed)
     assert run.robot_index("robot/2") == 1 and run.robot_index(1) == 0
     assert run.source_index("world") is None
 

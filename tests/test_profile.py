@@ -17,6 +17,7 @@ from helpers import assert_config_error
 
 from dvmc.cli import main
 from dvmc.errors import ConfigError
+from dvmc.events import Event, EventKind
 from dvmc.metrics import crossing_times
 from dvmc.sim import RunResult, World, scenario_from_dict, summary_dict
 from dvmc.sim.output import interaction_metrics, transfers
@@ -106,9 +107,10 @@ def _three_crossing_transfers(profile: str) -> RunResult:
              (int(np.argmax(blocks[:, 0])), int(np.argmin(cells[:, 0])))]
     events = []
     for k, (b, c) in enumerate(picks):
-        events.append((float(k), f"robot/{k + 1}", "grasped", {"block": b}))
-        events.append((float(k + 4), f"robot/{k + 1}", "placed", {"block": b, "cell": c}))
-    events.sort(key=lambda e: e[0])
+        events.append(Event(float(k), f"robot/{k + 1}", EventKind.GRASPED, {"block": b}))
+        events.append(Event(float(k + 4), f"robot/{k + 1}", EventKind.PLACED,
+                            {"block": b, "cell": c}))
+    events.sort(key=lambda e: e.t)
     series = {"t": np.array([0.0, 6.0]), "tool": np.zeros((2, 3, 3))}
     return RunResult(sc, 6.0, None, 3, False, "", [], 0.3, events, series, 1.0, {}, 0)
 

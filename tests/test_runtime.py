@@ -550,7 +550,8 @@ def test_agent_control_receivers_drop_wrong_types():
     assert ap._drain_ticks() == ClockTick(0.2, 100)
     ap._check_arm_fault(None)
     assert ap.held.startswith("arm fault (code 3)")
-    assert ap.agent.events[-1][1:] == ("arm_fault", {"code": 3})
+    e = ap.agent.events[-1]
+    assert (e.kind, e.info) == ("arm_fault", {"code": 3})
     world.publish("runtime/stop", Stop(1.0, "end of run"))
     bus.advance_to(0.003)
     with pytest.raises(_Exit, match="stop"):
@@ -602,11 +603,11 @@ def test_lockstep_driver_liveness_and_rejections():
         assert not d.poll(t)
         d.end_wait(t)
         np.testing.assert_array_equal(d.command(t, np.zeros(6), np.zeros(6)), q)
-    assert not d.live and d.events[-1][1] == "controller_silent"
+    assert not d.live and d.events[-1].kind == "controller_silent"
     agent.publish("arm/target/1", JointTarget(1, 0.006, 2 * q))
     bus.advance_to(0.01)
     d.end_wait(0.008)
-    assert d.live and d.events[-1][1] == "controller_back"
+    assert d.live and d.events[-1].kind == "controller_back"
     assert d.info()["cycles_without_target"] == 2
 
 

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from dvmc.errors import ConfigError
+from dvmc.events import Event
 from dvmc.sim import (
     World,
     default_scenario,
@@ -57,9 +58,9 @@ def _check_complete(res):
     for b, c in res.placements.items():
         assert grid.cell_of(final[b]) == c
     # placements agree with the events, each block placed exactly once
-    placed = [e for e in res.events if e[2] == "placed"]
-    assert sorted(e[3]["block"] for e in placed) == sorted(res.placements)
-    assert res.completion_time_s == pytest.approx(max(e[0] for e in placed))
+    placed = [e for e in res.events if e.label == "placed"]
+    assert sorted(e.info["block"] for e in placed) == sorted(res.placements)
+    assert res.completion_time_s == pytest.approx(max(e.t for e in placed))
     assert res.completion_time_s < 200.0
 
 
@@ -71,7 +72,7 @@ def test_full_task_completes(full_runs, key):
 def test_scenario_b_each_robot_fills_its_own_half(full_runs):
     res = full_runs[(2, "B")]
     centers = res.scenario.layout.cell_centers()
-    for _t, src, kind, info in res.events:
+    for _t, src, kind, info in map(Event.row, res.events):
         if kind == "placed":
             x = centers[info["cell"]][0]
             # robot 1 stands at -x, robot 2 at +x
@@ -80,7 +81,7 @@ def test_scenario_b_each_robot_fills_its_own_half(full_runs):
 
 def test_scenario_a_both_robots_work(full_runs):
     res = full_runs[(2, "A")]
-    by = [e[1] for e in res.events if e[2] == "placed"]
+    by = [e.source for e in res.events if e.label == "placed"]
     assert by.count("robot/1") >= 4 and by.count("robot/2") >= 4
 
 
@@ -89,7 +90,7 @@ def test_center_outward_order(full_runs):
     robot's list is still waiting for longer than one transfer (claims settle the rest)."""
     res = full_runs[(1, "A")]
     centers = res.scenario.layout.cell_centers()
-    cells = [e[3]["cell"] for e in res.events if e[2] == "placed"]
+    cells = [e.info["cell"] for e in res.events if e.label == "placed"]
     r = np.linalg.norm(centers[cells][:, :2], axis=1)
     assert np.all(np.diff(r) >= -1e-9)
 
@@ -125,7 +126,7 @@ def test_same_seed_same_run_different_seed_different_order():
         np.testing.assert_array_equal(a.series[k], b.series[k])
 
     def order(res):
-        return [(e[1], e[3]["cell"]) for e in res.events if e[2] == "agent_pair"]
+        return [(e.source, e.info["cell"]) for e in res.events if e.label == "agent_pair"]
 
     assert order(a) == order(b)
     assert order(a) != order(c)
@@ -156,7 +157,7 @@ def test_crossing_completes_with_negotiation(conflict_runs):
     _, on = conflict_runs
     assert not on.deadlocked and on.blocks_placed == 2
     assert on.collisions == []
-    neg = [e for e in on.events if e[2] == "agent_negotiation"]
+    neg = [e for e in on.events if e.label == "agent_negotiation"]
     assert neg, "the crossing must be resolved by a negotiation"
     winners_by_round: dict[int, set] = {}
     for e in neg:

@@ -12,6 +12,7 @@ import pytest
 
 import dvmc.task as task_pkg
 from dvmc.errors import ConfigError, MessageError
+from dvmc.events import EventKind
 from dvmc.messages import Claim, ClaimAction, ClaimKind, Status
 from dvmc.task import (
     Assignment,
@@ -20,7 +21,6 @@ from dvmc.task import (
     Layout,
     PairState,
     PickPlaceSequence,
-    TaskEvent,
     TaskSelector,
     agent_kind,
     assign,
@@ -51,9 +51,9 @@ def rng(seed: int = 0) -> np.random.Generator:
 # Layer boundary
 
 
-def test_task_imports_only_messages_errors_numpy_stdlib() -> None:
+def test_task_imports_only_messages_events_errors_numpy_stdlib() -> None:
     pkg = Path(task_pkg.__file__).parent
-    allowed_dvmc = {"dvmc.messages", "dvmc.errors"}
+    allowed_dvmc = {"dvmc.messages", "dvmc.events", "dvmc.errors"}
     for path in pkg.glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             names: list[str] = []
@@ -765,18 +765,18 @@ def test_sequence_walkthrough_teleporting_tool() -> None:
         tool = up.target.copy()                   # the fake tool teleports to the target
         t += 0.1
     events = [e for _, _, evs, _ in log for e in evs]
-    assert events == [TaskEvent.GRASPED, TaskEvent.RELEASED, TaskEvent.DONE]
+    assert events == [EventKind.GRASPED, EventKind.RELEASED, EventKind.DONE]
     assert events == ["grasped", "released", "done"]
     # t=0.0 far away; 0.1 reaches above-block; 0.2 reaches the block -> grasp dwell from 0.2
     assert [s for _, s, _, _ in log[:9]] == [Status.MOVING, Status.MOVING] + [Status.GRASPING] * 5 \
         + [Status.HOLDING] * 2
     assert log[6] == (0.6, Status.GRASPING, (), False)
-    assert log[7] == (0.7, Status.HOLDING, (TaskEvent.GRASPED,), True)
+    assert log[7] == (0.7, Status.HOLDING, (EventKind.GRASPED,), True)
     # 0.8 above block, 0.9 above cell, 1.0 place -> release dwell 1.0..1.5
     assert log[10] == (1.0, Status.RELEASING, (), True)
     assert log[14] == (1.4, Status.RELEASING, (), True)
-    assert log[15] == (1.5, Status.MOVING, (TaskEvent.RELEASED,), False)
-    assert log[16] == (1.6, Status.IDLE, (TaskEvent.DONE,), False)
+    assert log[15] == (1.5, Status.MOVING, (EventKind.RELEASED,), False)
+    assert log[16] == (1.6, Status.IDLE, (EventKind.DONE,), False)
     assert seq.done and seq.status is Status.IDLE
     np.testing.assert_allclose(seq.target, seq.waypoints[5])
     assert all(s is Status.IDLE and evs == () for _, s, evs, _ in log[17:])
@@ -799,14 +799,14 @@ def test_sequence_zero_dwell_one_move_per_update() -> None:
     w = seq.waypoints
     seq.update(0.0, w[0], True)
     up = seq.update(0.0, w[1], True)                # reach grasp: zero dwell ends at once
-    assert up.events == (TaskEvent.GRASPED,) and up.status is Status.HOLDING and seq.holding
+    assert up.events == (EventKind.GRASPED,) and up.status is Status.HOLDING and seq.holding
     np.testing.assert_allclose(up.target, w[2])     # ... but the next move is not skipped
     seq.update(0.0, w[2], True)
     seq.update(0.0, w[3], True)
     up = seq.update(0.0, w[4], True)
-    assert up.events == (TaskEvent.RELEASED,) and not seq.holding
+    assert up.events == (EventKind.RELEASED,) and not seq.holding
     up = seq.update(0.0, w[5], True)
-    assert up.events == (TaskEvent.DONE,) and seq.done
+    assert up.events == (EventKind.DONE,) and seq.done
 
 
 def test_sequence_commands_the_gripper_only_with_the_tool_at_rest() -> None:
@@ -833,7 +833,7 @@ def test_sequence_commands_the_gripper_only_with_the_tool_at_rest() -> None:
         events.append((round(t, 2), up.status, up.events))
     # slow from 0.61 (first sample at rest), at rest at 0.66, GRASPING from then, 0.3 s to grip
     assert [e for e in events if e[1] is Status.GRASPING][0][0] == 0.66
-    assert events[-1] == (0.96, Status.HOLDING, (TaskEvent.GRASPED,))
+    assert events[-1] == (0.96, Status.HOLDING, (EventKind.GRASPED,))
     # without settle_speed_mps: GRASPING on arrival (the dwell as before)
     seq = PickPlaceSequence(BLOCK_POS, CELL_POS)
     seq.update(0.0, w[0], True)

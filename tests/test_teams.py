@@ -142,12 +142,12 @@ def test_hand_waits_for_an_arm_in_its_way_and_goes_around() -> None:
         after = h.body_gap()
         if t < arm_gone_at and after < before - 1e-12:   # the hand moved toward the arm
             toward.append(after)
-    kinds = [e[1] for e in h.events]
+    kinds = [e.kind for e in h.events]
     assert h.finished and h.placed == 1, kinds
     assert "blocked" in kinds and "back_off" in kinds
     # (to within what a straight 3 cm look-ahead can miss of a convex gap: a few mm)
     assert toward and min(toward) >= BRISK.body_margin_m - 0.005
-    t_released = next(e[0] for e in h.events if e[1] == "released")
+    t_released = next(e.t for e in h.events if e.kind == "released")
     assert t_released > arm_gone_at
 
 
@@ -171,5 +171,5 @@ def test_bigger_mixed_teams_complete_without_contact(robots, humans, scen, seed)
     assert res.double_takes == 0
     s = res.safety
     assert s is not None and s.d_min_rr_body_m > 0 and s.d_min_rh_body_m > 0
-    by_human = sum(1 for e in res.events if e[2] == "placed" and e[1].startswith("human/"))
+    by_human = sum(1 for e in res.events if e.label == "placed" and e.source.startswith("human/"))
     assert by_human >= 1            # the people really took part

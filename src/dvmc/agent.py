@@ -96,6 +96,7 @@ import numpy as np
 from dvmc import neighbourhood as nbh
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
 from dvmc.errors import ConfigError, MessageError, check_positive
+from dvmc.events import Event, EventKind, Origin
 from dvmc.interest import SLOW_TOPIC, InterestParams, NeighbourFeed
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
@@ -300,7 +301,8 @@ class RobotAgent:
         )
         self.status = Status.IDLE
         self.finished = False
-        self.events: list[tuple[float, str, dict]] = []
+        #: what this agent did and noticed (:class:`dvmc.events.Event`, origin ``AGENT``)
+        self.events: list[Event] = []
         self.cycle = 0
         self.dropped_messages = 0
         #: every message delivered into this agent's subscriptions (states, claims, negotiation,
@@ -359,7 +361,7 @@ class RobotAgent:
             # it reports its own stop: frozen now, its lease ends at the next check
             nb.t_heard = -math.inf
             self.heard[nb.agent_id] = -math.inf
-            self.events.append((t, "neighbour_reported_frozen", {"robot": msg.robot_id}))
+            self.log_event(t, EventKind.NEIGHBOUR_REPORTED_FROZEN, {"robot": msg.robot_id})
         if self._marked_under and msg.robot_id in self._marked_under:
             self._unmark_under(t, msg.robot_id)
         return True
@@ -425,7 +427,7 @@ class RobotAgent:
                 log.info("robot %d: no message from %s for %.2f s: releasing its claims",
                          self.id, agent, t - t_heard)
                 self.book.drop_agent(agent)
-                self.events.append((t, "lease_expired", {"agent": agent}))
+                self.log_event(t, EventKind.LEASE_EXPIRED, {"agent": agent})
                 del self.heard[agent]
                 # a block the silent robot last reported holding is still in its gripper: no one
                 # else can take it, so it is marked used (not freed) in this agent's book
@@ -434,8 +436,8 @@ class RobotAgent:
                 if nb is not None and nb.state.holding >= 0:
                     self.book.ingest(Claim(agent, nb.state.t, ClaimKind.BLOCK,
                                            nb.state.holding, ClaimAction.DONE))
-                    self.events.append((t, "block_stranded",
-                                        {"agent": agent, "block": nb.state.holding}))
+                    self.log_event(t, EventKind.BLOCK_STRANDED,
+                                  {"agent": agent, "block": nb.state.holding})
                 if nb is not None:
                     self._mark_under(t, nb)
 
@@ -462,9 +464,9 @@ class RobotAgent:
         if not marked:
             return
         self._marked_under.setdefault(rid, []).extend(marked)
-        self.events.append((t, "marked_unreachable", {
+        self.log_event(t, EventKind.MARKED_UNREACHABLE, {
             "reason": why, "blocks": [i for k, i in marked if k == "block"],
-            "cells": [i for k, i in marked if k == "cell"]}))
+            "cells": [i for k, i in marked if k == "cell"]})
         pair = sel.current
         if pair is None or self.finished:
             return
@@ -480,8 +482,8 @@ class RobotAgent:
                         self._put_back(t)
                 else:
                     self._publish(sel.abandon(self.book, t))
-                self.events.append((t, "gave_up", {"block": None if holding else pair.block,
-                                                   "cell": pair.cell, "reason": why}))
+                self.log_event(t, EventKind.GAVE_UP, {"block": None if holding else pair.block,
+                                                     "cell": pair.cell, "reason": why})
             else:
                 self._give_up(t, tool, why)
 
@@ -493,7 +495,7 @@ class RobotAgent:
             book = sel.unreachable_blocks if kind == "block" else sel.unreachable_cells
             if book.get(item) == why:
                 del book[item]
-        self.events.append((t, "unmarked", {"robot": rid}))
+        self.log_event(t, EventKind.UNMARKED, {"robot": rid})
 
     def report_frozen(self, t: float) -> None:
         """A protective stop: publish one last state with status ``frozen`` (the others need not
@@ -505,6 +507,9 @@ class RobotAgent:
         self.transport.publish(self._state_topic, RobotState.unchecked(
             self.id, float(t), self.cycle, out.points, out.tool, Status.FROZEN, self._holding,
             False))
+
+    def log_event(self, t: float, kind: EventKind, info: dict[str, Any]) -> None:
+        self.events.append(Event(t, self.agent_id, kind, info, Origin.AGENT))
 
     def _publish(self, msgs) -> None:
         for m in msgs:
@@ -520,7 +525,7 @@ class RobotAgent:
             if pair is None:
                 return
             self.finished = False  # something became free (a lease, another's give-up)
-            self.events.append((t, "resumed", {"block": pair.block, "cell": pair.cell}))
+            self.log_event(t, EventKind.RESUMED, {"block": pair.block, "cell": pair.cell})
             self._publish(pair.claims)
             return
         if self.sequence is None:
@@ -547,28 +552,28 @@ class RobotAgent:
         for ev in upd.events:
             pair = self.selector.current
             info = {"block": pair.block, "cell": pair.cell} if pair else {}
-            if ev.value == "grasped":
+            if ev is EventKind.GRASPED:
                 self.selector.hold_block()
-            if ev.value == "released" and self._putting_back:
+            if ev is EventKind.RELEASED and self._putting_back:
                 parked = self._putting_back == 2
                 self._putting_back = 0
                 if parked:
                     # off its pick position no one else finds it: used, with the reason
-                    self.events.append((t, "parked", info | {
+                    self.log_event(t, EventKind.PARKED, info | {
                         "reason": f"parked beside robot/{self.id}: no cell it can reach, and "
-                                  f"its pick position blocked ({self._park_why})"}))
+                                  f"its pick position blocked ({self._park_why})"})
                     msgs = self.selector.release_block(self.book, t, "parked")
                     done = Claim(self.agent_id, t, ClaimKind.BLOCK, info["block"],
                                  ClaimAction.DONE)
                     self.book.ingest(done)
                     self._publish(msgs + (done,))
                 else:
-                    self.events.append((t, "put_back", info))
+                    self.log_event(t, EventKind.PUT_BACK, info)
                     self._publish(self.selector.release_block(
                         self.book, t, "no cell left that this robot can reach"))
                 continue
-            self.events.append((t, ev.value, info))
-            if ev.value == "released":
+            self.log_event(t, ev, info)
+            if ev is EventKind.RELEASED:
                 self._publish(self.selector.complete(self.book, t))
         if seq.done:
             self.sequence = None
@@ -595,8 +600,8 @@ class RobotAgent:
         self._carried = None
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
-        self.events.append((t, "pair", {"block": b, "cell": c} | (
-            {"carried": True} if carried else {})))
+        self.log_event(t, EventKind.PAIR, {"block": b, "cell": c} | (
+            {"carried": True} if carried else {}))
 
     def _put_back(self, t: float, park: bool = False) -> None:
         """No cell left for the held block: put it down where it was picked — or, when that
@@ -617,8 +622,8 @@ class RobotAgent:
         self._putting_back = 2 if park else 1
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
-        self.events.append((t, "parking" if park else "putting_back",
-                            {"block": b, "at": spot.round(4).tolist()}))
+        self.log_event(t, EventKind.PARKING if park else EventKind.PUTTING_BACK,
+                      {"block": b, "at": spot.round(4).tolist()})
 
     def _progress(self, t: float, tool: np.ndarray) -> None:
         """The give-up rule (module docstring): no progress toward the waypoint for
@@ -672,7 +677,7 @@ class RobotAgent:
         if pair is None or self._putting_back:
             # stuck putting the block back (or after the release): keep what is in hand
             info["block"] = None if pair is None else pair.block
-            self.events.append((t, "gave_up", info | {"putting_back": True}))
+            self.log_event(t, EventKind.GAVE_UP, info | {"putting_back": True})
             stage = self._putting_back
             self._putting_back = 0
             if stage and pair is not None:
@@ -681,21 +686,21 @@ class RobotAgent:
                     self._park_why = why
                     self._put_back(t, park=True)
                 else:                    # nowhere to put it: stop, holding it
-                    self.events.append((t, "stuck_holding", {"block": pair.block,
-                                                             "reason": why}))
+                    self.log_event(t, EventKind.STUCK_HOLDING, {"block": pair.block,
+                                                               "reason": why})
                     self._finish(t)
             return
         if not seq.holding:
             if seq.step >= 7:  # already released (placed): only the last rise is stuck
-                self.events.append((t, "gave_up", info | {"block": None}))
+                self.log_event(t, EventKind.GAVE_UP, info | {"block": None})
                 return
             info |= {"block": pair.block, "cell": None}
-            self.events.append((t, "gave_up", info))
+            self.log_event(t, EventKind.GAVE_UP, info)
             self._publish(self.selector.give_up_block(self.book, t, why, retry))
             self.ctrl.set_target(self.rest_position, t)
             return
         info |= {"block": None, "cell": pair.cell, "holding": pair.block}
-        self.events.append((t, "gave_up", info))
+        self.log_event(t, EventKind.GAVE_UP, info)
         self._carried = pair.block
         new, msgs = self.selector.give_up_cell(self.book, t, why, retry)
         self._publish(msgs)
@@ -712,8 +717,8 @@ class RobotAgent:
         docstring): mark the block used, release the cell, drop the sequence."""
         pair = self.selector.current
         g = self.gripper
-        self.events.append((t, "block_lost", {"block": pair.block, "cell": pair.cell,
-                                              "width_m": round(g.width_m, 4)}))
+        self.log_event(t, EventKind.BLOCK_LOST, {"block": pair.block, "cell": pair.cell,
+                                                "width_m": round(g.width_m, 4)})
         log.warning("robot %d lost block %d (gripper width %.4f m)", self.id, pair.block,
                     g.width_m)
         msgs = self.selector.abandon(self.book, t)
@@ -725,7 +730,7 @@ class RobotAgent:
     def _finish(self, t: float) -> None:
         self.finished = True
         self.ctrl.set_target(self.rest_position, t)
-        self.events.append((t, "finished", {}))
+        self.log_event(t, EventKind.FINISHED, {})
 
     def traffic(self) -> dict[str, Any]:
         """Messages this agent received from the other agents (what its controller, task,
@@ -808,10 +813,10 @@ class RobotAgent:
                      else f"negotiation/release/{self.id}")
             self.transport.publish(topic, m)
         while self._n_logged < len(neg.log):
-            self.events.append((t, "negotiation", neg.log[self._n_logged]))
+            self.log_event(t, EventKind.NEGOTIATION, neg.log[self._n_logged])
             self._n_logged += 1
         while self._n_excl < len(neg.exclusions):
-            self.events.append((t, "priority_excluded", neg.exclusions[self._n_excl]))
+            self.log_event(t, EventKind.PRIORITY_EXCLUDED, neg.exclusions[self._n_excl])
             self._n_excl += 1
         if mode == (True, False) and (frozen_near or self._unyielding_near(t)):
             mode = (True, True)  # a frozen or non-yielding robot is near: keep avoiding it
@@ -886,7 +891,7 @@ class RobotAgent:
                 wrist = h.obs.keypoints[0, :2] - self._home_grid[:2]
                 if float(np.hypot(*wrist)) > cfg.workspace_radius_m:
                     del self.hands[hid]
-                    self.events.append((t, "hand_forgotten", {"human": hid}))
+                    self.log_event(t, EventKind.HAND_FORGOTTEN, {"human": hid})
         if not self.hands:
             return _NO_HANDS, None
         hands = list(self.hands.values())
@@ -926,7 +931,7 @@ class RobotAgent:
                         > 2 * self.config.task.reach_tolerance_m and seq.back_off()):
                     # pushed sideways off a descent: back up above the block (the cell) first
                     self.ctrl.set_target(seq.target, t)
-                    self.events.append((t, "backed_off", {"step": seq.step}))
+                    self.log_event(t, EventKind.BACKED_OFF, {"step": seq.step})
                 else:
                     self.ctrl.restart_goal(t)  # resume: filter again from where the tool is
         self._goal_was_active = goal_active

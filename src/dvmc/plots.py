@@ -26,7 +26,6 @@ This module reads files; it imports numpy, matplotlib, the standard library and 
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -43,6 +42,7 @@ from matplotlib.patches import Patch, Rectangle
 
 from dvmc.components import GaussianSpring
 from dvmc.errors import ConfigError, DvmcError, check_finite, check_int, check_positive
+from dvmc.events import Event, EventKind, Origin, read_events
 from dvmc.negotiation import RHO_THRESHOLD_N
 from dvmc.task import Layout
 
@@ -51,7 +51,6 @@ __all__ = [
     "RHO_THRESHOLD_N",
     "ForceSnapshot",
     "RunData",
-    "RunEvent",
     "SpringProfiles",
     "StallEvent",
     "Stat",
@@ -95,15 +94,6 @@ _ROBOT_COLORS = ("tab:orange", "tab:green", "tab:cyan", "tab:gray", "tab:olive",
 # --------------------------------------------------------------------------------------------
 
 
-class RunEvent(NamedTuple):
-    """One row of ``events.csv``: time [s], source (e.g. ``robot/1``), kind, details."""
-
-    t: float
-    source: str
-    kind: str
-    details: dict[str, Any]
-
-
 @dataclass(frozen=True)
 class RunData:
     """A run folder in memory: ``summary.json``, the ``timeseries.npz`` arrays, the events.
@@ -113,7 +103,7 @@ class RunData:
 
     summary: dict[str, Any]
     series: dict[str, np.ndarray]
-    events: list[RunEvent] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)  # events.csv (dvmc.events)
     path: Path | None = None
 
     @property
@@ -173,17 +163,7 @@ def load_run(run_dir: str | Path) -> RunData:
     summary: dict[str, Any] = {}
     if (d / "summary.json").is_file():
         summary = json.loads((d / "summary.json").read_text())
-    events: list[RunEvent] = []
-    if (d / "events.csv").is_file():
-        with open(d / "events.csv", newline="") as fh:
-            for row in csv.DictReader(fh):
-                try:
-                    details = json.loads(row.get("details") or "{}")
-                except json.JSONDecodeError:
-                    details = {"raw": row.get("details")}
-                if not isinstance(details, dict):
-                    details = {"value": details}
-                events.append(RunEvent(float(row["t"]), row["source"], row["kind"], details))
+    events = read_events(d / "events.csv") if (d / "events.csv").is_file() else []
     return RunData(summary=summary, series=series, events=events, path=d)
 
 
@@ -383,8 +363,9 @@ def plot_top_view(run_dir: str | Path | RunData, out: str | Path | None = None, 
 # --------------------------------------------------------------------------------------------
 
 
-def _event_times(run: RunData, kind: str) -> list[tuple[float, int | None]]:
-    return [(e.t, run.source_index(e.source)) for e in run.events if e.kind == kind]
+def _event_times(run: RunData, kind: EventKind,
+                 origin: Origin = Origin.WORLD) -> list[tuple[float, int | None]]:
+    return [(e.t, run.source_index(e.source)) for e in run.events if e.is_(kind, origin)]
 
 
 def plot_timeline(run_dir: str | Path | RunData, out: str | Path | None = None, *,
@@ -406,7 +387,7 @@ def plot_timeline(run_dir: str | Path | RunData, out: str | Path | None = None, 
     goal = s.get("tool_goal")
     pri = s.get("prioritised")
     yld = s.get("yielding")
-    placed = _event_times(run, "placed")
+    placed = _event_times(run, EventKind.PLACED)
     for r in range(R):
         c = _robot_color(r)
         pri_spans = bool_spans(t, pri[:, r]) if pri is not None else []
@@ -483,9 +464,9 @@ def stall_events(run_dir: str | Path | RunData, *, threshold: float = RHO_THRESH
     rho = run.series.get("rho")
     merged: dict[tuple[Any, Any], dict[str, Any]] = {}
     for e in run.events:
-        if e.kind != "agent_negotiation":
+        if not e.is_(EventKind.NEGOTIATION, Origin.AGENT):
             continue
-        d = e.details
+        d = e.info
         key = (d.get("round"), str(d.get("winner")))
         after = d.get("resolved_after_s")
         resolved = e.t + float(after) if isinstance(after, int | float) else None

@@ -35,7 +35,6 @@ the blocks' first sample.
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -51,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from dvmc.errors import ConfigError, DvmcError
+from dvmc.events import EventKind, read_events
 
 log = logging.getLogger(__name__)
 
@@ -232,14 +232,7 @@ def load_recording(run_dir: str | Path) -> Recording:
 def _placement_times(events: Path) -> np.ndarray:
     if not events.is_file():
         return np.zeros(0)
-    times = []
-    with open(events, newline="") as fh:
-        for row in csv.DictReader(fh):
-            if row.get("kind") == "placed":
-                try:
-                    times.append(float(row["t"]))
-                except (TypeError, ValueError):
-                    continue
+    times = [e.t for e in read_events(events) if e.is_(EventKind.PLACED)]
     return np.sort(np.asarray(times, dtype=float))
 
 

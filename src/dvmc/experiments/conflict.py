@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from dvmc.events import EventKind, Origin
 from dvmc.experiments.common import Options, markdown_table, write_text
 from dvmc.sim import make_world, write_outputs
 from dvmc.sim.scenario import scenario_from_options
@@ -48,8 +49,8 @@ def run(opts: Options) -> dict[str, Any]:
         above = np.all(rho > sc.negotiation_params.rho_threshold, axis=1)
         if above.any():
             stall_t = float(res.series["t"][int(np.argmax(above))])
-        neg_events = [e for e in res.events if e[2] == "agent_negotiation"]
-        first = neg_events[0][3] if neg_events else None
+        neg_events = [e for e in res.events if e.is_(EventKind.NEGOTIATION, Origin.AGENT)]
+        first = neg_events[0].info if neg_events else None
         rows.append([
             "on" if neg else "off", s["blocks_placed"], s["completion_time_s"] or "not done",
             f"{res.t_end:.1f}", "—" if stall_t is None else f"{stall_t:.2f}",

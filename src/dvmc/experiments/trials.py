@@ -6,6 +6,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from dvmc.events import EventKind
 from dvmc.experiments.common import Options, run_parallel, write_csv
 from dvmc.sim import make_world, scenario_from_dict, summary_dict, write_outputs
 
@@ -27,7 +28,7 @@ def run_trial(task: dict[str, Any]) -> dict[str, Any]:
 
         def stop() -> bool:
             return world.t >= t_min and all(
-                sum(1 for e in h.events if e[1] == "rest_end") >= n_rests
+                sum(1 for e in h.events if e.kind is EventKind.REST_END) >= n_rests
                 for h in world.humans.values())
     res = world.run(stop=stop)
     s = summary_dict(res)

@@ -46,6 +46,7 @@ from dvmc.errors import (
     check_int,
     check_positive,
 )
+from dvmc.events import Event, EventKind, Origin
 from dvmc.human.hand import APERTURE_MAX, APERTURE_MIN, hand_shape, place_hand
 from dvmc.human.motion import MinJerkMotion, min_jerk
 from dvmc.kernels import capsule_gaps
@@ -485,7 +486,7 @@ class SimulatedHuman:
         self._last_refresh = -math.inf
         self._active_since = self._t
         self._next_interval = self._draw_interval()
-        self.events: list[tuple[float, str, dict]] = []
+        self.events: list[Event] = []  # (origin HUMAN)
         self.dropped_messages = 0
 
     # ---------------------------------------------------------------- read-only interface
@@ -657,8 +658,8 @@ class SimulatedHuman:
             return self._dwell(t_step, now, rem)
         return rem  # FINISHED: parked
 
-    def _event(self, t: float, kind: str, info: dict | None = None) -> None:
-        self.events.append((t, kind, info or {}))
+    def _event(self, t: float, kind: EventKind, info: dict | None = None) -> None:
+        self.events.append(Event(t, self.agent_id, kind, info or {}, Origin.HUMAN))
         log.debug("%s t=%.3f %s %s", self.agent_id, t, kind, info or "")
 
     # -- IDLE: claim a pair
@@ -671,7 +672,7 @@ class SimulatedHuman:
                     self._start_withdraw(t, "final")
                     return 0.0
                 if self.visible:
-                    self._event(t, "standby")
+                    self._event(t, EventKind.STANDBY)
                     self._start_withdraw(t, "standby")
                     return 0.0
                 return rem
@@ -698,7 +699,7 @@ class SimulatedHuman:
         b = self.layout.blocks[block]
         up = np.array([0.0, 0.0, self.style.approach_height_m])
         spot = (ClaimKind.BLOCK, block, b)
-        self._event(t, "pair", {"block": block, "cell": cell})
+        self._event(t, EventKind.PAIR, {"block": block, "cell": cell})
         self._start_legs(Phase.REACH, [_Leg(b + up, spot), _Leg(b.copy(), spot)])
 
     def _start_carry(self) -> None:
@@ -712,7 +713,7 @@ class SimulatedHuman:
     def _start_withdraw(self, t: float, mode: str) -> None:
         self._withdraw_mode = mode
         if mode == "rest":
-            self._event(t, "withdraw", {"placed": self._placed})
+            self._event(t, EventKind.WITHDRAW, {"placed": self._placed})
         self._start_legs(Phase.WITHDRAW, [_Leg(self.rest_pose.copy(), None)])
 
     # -- moving phases
@@ -728,14 +729,14 @@ class SimulatedHuman:
         if r == 0.0 and self._waited_s >= self.style.patience_s:
             self._bold = True
             self._waiting = False
-            self._event(now, "proceed", {"spot": kind.value, "item": item, "distance_m": d})
+            self._event(now, EventKind.PROCEED, {"spot": kind.value, "item": item, "distance_m": d})
             return self.style.bold_rate
         if r == 0.0 and not self._waiting:
             self._waiting = True
-            self._event(now, "wait", {"spot": kind.value, "item": item, "distance_m": d})
+            self._event(now, EventKind.WAIT, {"spot": kind.value, "item": item, "distance_m": d})
         elif r > 0.0 and self._waiting:
             self._waiting = False
-            self._event(now, "resume", {"spot": kind.value, "item": item, "distance_m": d})
+            self._event(now, EventKind.RESUME, {"spot": kind.value, "item": item, "distance_m": d})
         return r
 
     def _move(self, now: float, rem: float) -> float:
@@ -753,7 +754,7 @@ class SimulatedHuman:
         blocked = self._held_back(self._leg.target)
         if blocked != self._body_blocked:
             self._body_blocked = blocked
-            self._event(now, "blocked" if blocked else "unblocked",
+            self._event(now, EventKind.BLOCKED if blocked else EventKind.UNBLOCKED,
                         {"gap_m": self.body_gap()})
         if blocked:
             self._rate = 0.0
@@ -779,7 +780,7 @@ class SimulatedHuman:
         away = np.array([0.0, 0.0, 1.0]) + (back / n if n > 1e-9 else 0.0)
         away /= np.linalg.norm(away)
         retreat = self._hand.pos + self.style.backoff_m * away
-        self._event(now, "back_off", {"gap_m": self.body_gap(),
+        self._event(now, EventKind.BACK_OFF, {"gap_m": self.body_gap(),
                                       "waited_s": self._blocked_s})
         if not leg.retreat:
             self._legs.insert(0, leg)
@@ -803,12 +804,12 @@ class SimulatedHuman:
             mode = self._withdraw_mode
             if mode == "final":
                 self._phase = Phase.FINISHED
-                self._event(now, "finished", {"placed": self._placed})
+                self._event(now, EventKind.FINISHED, {"placed": self._placed})
             elif mode == "rest":
                 lo, hi = self.style.rest_duration_s
                 dur = float(self.rng.uniform(lo, hi))
                 self._rests += 1
-                self._event(now, "rest_start", {"duration_s": dur, "placed": self._placed})
+                self._event(now, EventKind.REST_START, {"duration_s": dur, "placed": self._placed})
                 self._start_dwell(Phase.RESTING, dur)
             else:
                 self._phase = Phase.IDLE
@@ -843,18 +844,18 @@ class SimulatedHuman:
         block, cell = self._pair if self._pair is not None else (-1, -1)
         if ph is Phase.GRASP:
             self._holding = block
-            self._event(end, "grasped", {"block": block, "cell": cell})
+            self._event(end, EventKind.GRASPED, {"block": block, "cell": cell})
             self._start_carry()
         elif ph is Phase.PLACE:
             self._holding = -1
             self._placed += 1
-            self._event(end, "released", {"block": block, "cell": cell})
+            self._event(end, EventKind.RELEASED, {"block": block, "cell": cell})
             self._publish(self.selector.complete(self.book, t_step), t_step)
             self._pair = None
             up = np.array([0.0, 0.0, self.style.approach_height_m])
             self._start_legs(Phase.RETURN, [_Leg(self._cells[cell] + up, None)])
         else:
-            self._event(end, "rest_end", {"placed": self._placed})
+            self._event(end, EventKind.REST_END, {"placed": self._placed})
             self._active_since = end
             self._next_interval = self._draw_interval()
             self._phase = Phase.IDLE
@@ -958,7 +959,7 @@ class ReachingHuman:
         self._rests = 0
         self._active_since = self._t
         self._next_interval = self._draw_interval()
-        self.events: list[tuple[float, str, dict]] = []
+        self.events: list[Event] = []  # (origin HUMAN)
 
     # ---------------------------------------------------------------- interface
     @property
@@ -1084,18 +1085,18 @@ class ReachingHuman:
         return used
 
     def _start_reach(self, now: float) -> None:
-        self._event(now, "reach_start", {"n": self._reaches + 1})
+        self._event(now, EventKind.REACH_START, {"n": self._reaches + 1})
         self._go(ReachPhase.REACH, self._jittered_reach_point())
 
-    def _event(self, t: float, kind: str, info: dict | None = None) -> None:
-        self.events.append((t, kind, info or {}))
+    def _event(self, t: float, kind: EventKind, info: dict | None = None) -> None:
+        self.events.append(Event(t, self.agent_id, kind, info or {}, Origin.HUMAN))
 
     def _end_motion(self, now: float) -> None:
         ph = self._phase
         if ph is ReachPhase.REACH:
             self._reaches += 1
             d = float(np.linalg.norm(self._hand.pos - self._target))
-            self._event(now, "reach_end", {"n": self._reaches, "distance_m": d})
+            self._event(now, EventKind.REACH_END, {"n": self._reaches, "distance_m": d})
             self._wait(ReachPhase.DWELL, self._draw(self.style.dwell_s))
         elif ph is ReachPhase.RETURN:
             self._wait(ReachPhase.PAUSE, self._draw(self.style.dwell_s))
@@ -1104,11 +1105,12 @@ class ReachingHuman:
             if self._after_withdraw is ReachPhase.FINISHED:
                 self._phase = ReachPhase.FINISHED
                 self._motion = None
-                self._event(now, "finished", {"reaches": self._reaches})
+                self._event(now, EventKind.FINISHED, {"reaches": self._reaches})
             else:
                 self._rests += 1
                 dur = self._draw(self.style.rest_duration_s)
-                self._event(now, "rest_start", {"duration_s": dur, "reaches": self._reaches})
+                self._event(now, EventKind.REST_START,
+                            {"duration_s": dur, "reaches": self._reaches})
                 self._wait(ReachPhase.RESTING, dur)
 
     def _end_wait(self, now: float) -> None:
@@ -1126,7 +1128,7 @@ class ReachingHuman:
         elif ph is ReachPhase.PAUSE:
             self._start_reach(now)
         elif ph is ReachPhase.RESTING:
-            self._event(now, "rest_end", {"reaches": self._reaches})
+            self._event(now, EventKind.REST_END, {"reaches": self._reaches})
             self._active_since = now
             self._next_interval = self._draw_interval()
             self._start_reach(now)

@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from dvmc.errors import ConfigError, check_finite, check_int, check_keys, check_positive
+from dvmc.events import Event, EventKind, Origin
 from dvmc.human.hand import INDEX_TIP, THUMB_TIP
 from dvmc.messages import N_HAND_KEYPOINTS
 
@@ -140,7 +141,8 @@ class RecordedHand:
         self._kp_now: np.ndarray | None = None
         self._last_seen = self._vk[0].copy()
         self._vel = np.zeros(3)
-        self.events: list[tuple[float, str, dict]] = []
+        self.agent_id = f"human/{self.human_id}"
+        self.events: list[Event] = []  # (origin HUMAN)
 
     # ---------------------------------------------------------------- recording
     @property
@@ -222,7 +224,9 @@ class RecordedHand:
             self._vel = np.zeros(3)
         now = self._kp_now is not None
         if now != was:
-            self.events.append((self._t, "shown" if now else "hidden", {}))
+            self.events.append(Event(self._t, self.agent_id,
+                                     EventKind.SHOWN if now else EventKind.HIDDEN, {},
+                                     Origin.HUMAN))
 
     @property
     def t(self) -> float:

@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from dvmc import seeds
+from dvmc.events import EventKind
 from dvmc.messages import (
     ArmFault,
     Claim,
@@ -319,7 +320,7 @@ class AgentProcess:
             log.warning("%s: %s (%s): holding (no more control cycles)", self.name,
                         self.held, m.fault.value)
             if self.agent is not None:
-                self.agent.events.append((m.t, "arm_fault", {"code": m.code}))
+                self.agent.log_event(m.t, EventKind.ARM_FAULT, {"code": m.code})
                 # tell the others at once (a last state "frozen"), not only by silence
                 self.agent.report_frozen(m.t)
             return
@@ -471,7 +472,7 @@ class AgentProcess:
                     "traffic": a.traffic()}
             if a.negotiator is not None:
                 info.update(a.negotiator.summary())
-            events = [list(e) for e in a.events]
+            events = [e.entry() for e in a.events]
         stats = self.stats.summary()
         tr = self.transport
         if tr is not None:

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from dvmc.errors import ConfigError, DvmcError
+from dvmc.events import Event, EventKind, Origin
 from dvmc.hardware.bridge import FAULT_TOPIC
 from dvmc.hardware.config import HardwareConfig
 from dvmc.hardware.driver import HardwareError
@@ -199,7 +200,7 @@ def launch_hardware(
     pipes: dict[int, Any] = {}
     agents: dict[int, _Proc] = {}
     tr: ZenohTransport | None = None
-    events: list[tuple[float, str, str, dict]] = []
+    events: list[Event] = []
     faults: dict[int, dict[str, Any]] = {}
     stop_reason = ""
     t_start = t_end = 0.0
@@ -315,7 +316,8 @@ def launch_hardware(
                         and m.action == ClaimAction.DONE and m.item not in placed):
                     placed[m.item] = (m.t, m.agent_id)
                     last_progress = t
-                    events.append((m.t - t_start, m.agent_id, "placed", {"block": m.item}))
+                    events.append(Event(m.t - t_start, m.agent_id, EventKind.PLACED,
+                                        {"block": m.item}))
                     say(f"t={m.t - t_start:6.2f} s  {m.agent_id} placed block {m.item} "
                         f"({len(placed)}/{len(task_blocks)})")
             for m in states.drain():
@@ -327,15 +329,15 @@ def launch_hardware(
                     if rid in bridges and rid not in faults:
                         faults[rid] = {"robot": rid, "fault": name,
                                        "t": round(m.t - t_start, 4)}
-                        events.append((m.t - t_start, f"robot/{rid}", "arm_fault",
-                                       {"fault": name}))
+                        events.append(Event(m.t - t_start, f"robot/{rid}",
+                                            EventKind.ARM_FAULT, {"fault": name}))
                         say(f"t={m.t - t_start:6.2f} s  arm {rid}: {name} "
                             "(latched: the arm and its agent hold)")
             for h, p in cameras.items():
                 if p.popen.poll() is not None and h not in camera_exits:
                     camera_exits[h] = p.popen.returncode
-                    events.append((t - t_start, f"perception/{h}", "perception_exit",
-                                   {"code": p.popen.returncode}))
+                    events.append(Event(t - t_start, f"perception/{h}",
+                                        EventKind.PERCEPTION_EXIT, {"code": p.popen.returncode}))
                     say(f"t={t - t_start:6.2f} s  perception {h} exited "
                         f"({p.popen.returncode}): no more hands from that camera; the robots "
                         "treat its hands as no longer seen")
@@ -343,8 +345,8 @@ def launch_hardware(
                 if rid not in faults and p.popen.poll() is not None:
                     faults[rid] = {"robot": rid, "t": round(t - t_start, 4),
                                    "fault": f"bridge exited ({p.popen.returncode})"}
-                    events.append((t - t_start, f"robot/{rid}", "arm_fault",
-                                   {"fault": faults[rid]["fault"]}))
+                    events.append(Event(t - t_start, f"robot/{rid}", EventKind.ARM_FAULT,
+                                        {"fault": faults[rid]["fault"]}))
             live = [r for r in bridges if r not in faults]
             if all_placed_at is None and all(b in placed for b in task_blocks):
                 all_placed_at = t
@@ -419,9 +421,10 @@ def _summary(out: Path, scenario: Scenario, run_id: str, stop_reason: str, t_sta
                                "events": reps[-1]["events"]})
     # a block an agent lost (its gripper read closed and empty while it held it) is marked
     # done by a claim like a placement (nobody else takes it): the agents' reports tell
-    lost = {int(e[2]["block"]): (round(e[0] - t_start, 4), who)
-            for who, rep in agents.items() for e in rep.get("events", [])
-            if len(e) >= 3 and e[1] == "block_lost" and isinstance(e[2], dict)}
+    logged = (Event.from_entry(e, who, Origin.AGENT)
+              for who, rep in agents.items() for e in rep.get("events", []))
+    lost = {int(e.info["block"]): (round(e.t - t_start, 4), e.source)
+            for e in logged if e.kind is EventKind.BLOCK_LOST}
     placed = {b: v for b, v in placed.items() if b not in lost}
     complete = bool(task_blocks) and all(b in placed for b in task_blocks)
     if lost and not complete:
@@ -442,8 +445,7 @@ def _summary(out: Path, scenario: Scenario, run_id: str, stop_reason: str, t_sta
         "stop_reason": stop_reason, "wall_time_s": round(t_end - t_start, 4),
         "faults": sorted(faults.values(), key=lambda f: f["robot"]),
         "arms": arms, "agents": agents,
-        "events": [[round(t, 4), who, kind, d] for t, who, kind, d in sorted(
-            events, key=lambda e: e[0])],
+        "events": [[round(e.t, 4), *e.row()[1:]] for e in sorted(events, key=lambda e: e.t)],
         "processes": [p.record() for p in procs],
     }
     write_json_atomic(out / "summary.json", summary)

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from dvmc import seeds
+from dvmc.events import Event, EventKind, Origin
 from dvmc.messages import (
     Claim,
     ClockTick,
@@ -126,9 +127,10 @@ class LockstepDriver(RemoteDriver):
                 self.live = True
                 self.misses = 0
                 self.silent = False
-                kind = "controller_back" if self.ever_live else "controller_joined"
+                kind = (EventKind.CONTROLLER_BACK if self.ever_live
+                        else EventKind.CONTROLLER_JOINED)
                 self.ever_live = True
-                self.events.append((t, kind, {"robot": self.id}))
+                self.log_event(t, kind, {"robot": self.id})
                 log.info("world: robot %d %s at t=%.3f s", self.id, kind.split("_")[1], t)
         elif self.fresh:
             self.misses = 0
@@ -138,8 +140,8 @@ class LockstepDriver(RemoteDriver):
             if self.misses >= self.miss_limit:
                 self.live = False
                 self.silent = True
-                self.events.append((t, "controller_silent", {"robot": self.id,
-                                                             "missed_cycles": self.misses}))
+                self.log_event(t, EventKind.CONTROLLER_SILENT,
+                               {"robot": self.id, "missed_cycles": self.misses})
                 log.warning("world: robot %d missed %d cycles at t=%.3f s: its arm holds its "
                             "last target; no longer waiting for it", self.id, self.misses, t)
         self._got_new = False
@@ -495,8 +497,8 @@ class WorldProcess:
                 rep = reps[-1]  # the latest life of this robot
                 info = {**rep.get("info", {}), **info}
                 for r in reps:
-                    for t, kind, ev in r.get("events", []):
-                        res.events.append((float(t), key, f"agent_{kind}", ev))
+                    res.events.extend(Event.from_entry(e, key, Origin.AGENT)
+                                      for e in r.get("events", []))
                 agents_rt[key] = {**rep.get("stats", {}),
                                   "report": "received" if rep.get("final") else "partial",
                                   "lives": len(reps)}
@@ -509,7 +511,7 @@ class WorldProcess:
             else:
                 agents_rt[key] = {"report": "missing"}
             res.agents_info[key] = info
-        res.events.sort(key=lambda e: e[0])
+        res.events.sort(key=lambda e: e.t)
         settle(res, build_assignment(self.scenario))  # with the agents' events (give-ups) now
         write_outputs(res, self.out)
         summary = summary_dict(res)

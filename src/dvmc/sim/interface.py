@@ -62,7 +62,7 @@ class WorldBackend(Protocol):
     block_cell: np.ndarray    # (B,) cell of each placed block, -1 if not placed
     n_placed: int
     collisions: list          # CollisionEvent (t, body_a, body_b, distance)
-    events: list
+    events: list              # dvmc.events.Event, sorted by time at the end of the run
 
     def step(self) -> None: ...
     def run(self, progress: Any = None, stop: Any = None) -> RunResult: ...

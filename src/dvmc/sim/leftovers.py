@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from dvmc.events import EventKind, Origin
 from dvmc.task import Assignment
 
 
@@ -50,17 +51,20 @@ def settle(res: Any, assignment: dict[str, Assignment]) -> Any:
     gave_up.update({("cell", c): {} for c in cells_left})
     stuck: dict[int, str] = {}
     parked: dict[int, str] = {}
-    for _, src, kind, info in res.events:
-        if kind == "agent_stuck_holding":
+    for e in res.events:
+        if e.origin is not Origin.AGENT:
+            continue
+        src, kind, info = e.source, e.kind, e.info
+        if kind is EventKind.STUCK_HOLDING:
             stuck[int(info["block"])] = str(info.get("reason", ""))
-        if kind == "agent_parked":
+        if kind is EventKind.PARKED:
             parked[int(info["block"])] = str(info.get("reason", ""))
-        if kind == "agent_marked_unreachable":   # under a frozen arm, marked at once
+        if kind is EventKind.MARKED_UNREACHABLE:   # under a frozen arm, marked at once
             for what in ("block", "cell"):
                 for item in info.get(what + "s", []):
                     if (what, item) in gave_up:
                         gave_up[(what, item)].setdefault(src, str(info.get("reason", "")))
-        if kind != "agent_gave_up":
+        if kind is not EventKind.GAVE_UP:
             continue
         for what in ("block", "cell"):
             item = info.get(what)

@@ -70,6 +70,7 @@ import numpy as np
 
 from dvmc.agent import GRIPPER_EMPTY_MARGIN_M
 from dvmc.errors import DvmcError
+from dvmc.events import Event, EventKind
 from dvmc.messages import GripperState, Status
 from dvmc.metrics import BodySafety, Contact
 from dvmc.sim.mujoco_model import LINK_NAMES as _LINKS
@@ -373,13 +374,14 @@ class MujocoWorld(World):
             self._judge_block(who, prev)
         if now >= 0:
             if not 0 <= now < self.layout.n_blocks:
-                self.events.append((self.t, who, "grasp_unknown_block", {"block": int(now)}))
+                self.events.append(Event(self.t, who, EventKind.GRASP_UNKNOWN_BLOCK,
+                                         {"block": int(now)}))
             elif self._gripped[now] == rid:
-                self.events.append((self.t, who, "grasped", {"block": int(now)}))
+                self.events.append(Event(self.t, who, EventKind.GRASPED, {"block": int(now)}))
             else:
                 miss = float(np.linalg.norm(self.block_pos[now] - self._phys_points[rid][11]))
-                self.events.append((self.t, who, "grasp_missed",
-                                    {"block": int(now), "miss_m": round(miss, 4)}))
+                self.events.append(Event(self.t, who, EventKind.GRASP_MISSED,
+                                         {"block": int(now), "miss_m": round(miss, 4)}))
 
     def _judge_block(self, who: str, b: int) -> None:
         """The holder let go of block ``b``: where is it now?"""
@@ -389,9 +391,9 @@ class MujocoWorld(World):
         info = {"block": int(b), "cell": cell,
                 "pos": [round(float(x), 4) for x in self.block_pos[b]]}
         if cell >= 0:
-            self.events.append((self.t, who, "placed", info))
+            self.events.append(Event(self.t, who, EventKind.PLACED, info))
         else:
-            self.events.append((self.t, who, "dropped", info))
+            self.events.append(Event(self.t, who, EventKind.DROPPED, info))
 
     def _cell_of_block(self, b: int) -> int:
         p = self.data.xpos[self.wc.block_bodies[b]]
@@ -461,7 +463,7 @@ class MujocoWorld(World):
                 info = {"block": b, "by": f"robot/{r}", "t": round(self.t, 3),
                         "pos": [round(float(x), 4) for x in d.xpos[self.wc.block_bodies[b]]]}
                 self._lost.append(info)
-                self.events.append((self.t, f"robot/{r}", "slipped", info))
+                self.events.append(Event(self.t, f"robot/{r}", EventKind.SLIPPED, info))
         self._gripped_l = gripped
         self._gripped = np.array(gripped)
 
@@ -492,8 +494,9 @@ class MujocoWorld(World):
                | (np.abs(pos[:, 1] - self._table_c[1]) > self._table_h[1]))
         if (off & ~self._off_table).any():
             for b in np.flatnonzero(off & ~self._off_table):
-                self.events.append((self.t, "world", "block_off_table",
-                                    {"block": int(b), "pos": [round(float(x), 4) for x in pos[b]]}))
+                self.events.append(Event(self.t, "world", EventKind.BLOCK_OFF_TABLE,
+                                         {"block": int(b),
+                                          "pos": [round(float(x), 4) for x in pos[b]]}))
             self._off_table |= off
         self.block_held_by = np.where(self._gripped >= 0, self._gripped,
                                       np.where(self._human_held >= 0,
@@ -532,10 +535,10 @@ class MujocoWorld(World):
                 miss = float(np.linalg.norm(self.block_pos[now] - h.grasp_point))
                 if miss <= GRASP_TOLERANCE_M and self._gripped[now] < 0:
                     self._human_held[now] = hid
-                    self.events.append((self.t, who, "grasped", {"block": now}))
+                    self.events.append(Event(self.t, who, EventKind.GRASPED, {"block": now}))
                 else:
-                    self.events.append((self.t, who, "grasp_missed",
-                                        {"block": now, "miss_m": round(miss, 4)}))
+                    self.events.append(Event(self.t, who, EventKind.GRASP_MISSED,
+                                             {"block": now, "miss_m": round(miss, 4)}))
 
     def _set_block(self, b: int, pos: np.ndarray) -> None:
         m, d = self.model, self.data

@@ -41,12 +41,13 @@ both variants are always in the summary as ``d_min_rh_true_m`` / ``d_min_rh_trac
 ``t_below_sp_true_s`` / ``t_below_sp_tracked_s``.
 
 ``events.csv``: ``t,source,kind,details`` with ``details`` a JSON object (placed, grasped,
-collision, negotiation, lease_expired, ...). ``pandas.read_csv`` reads it.
+collision, agent_negotiation, agent_lease_expired, human_rest_end, ...): one row per
+:class:`dvmc.events.Event` (:func:`dvmc.events.write_events`; the kinds and their prefixes are in
+:mod:`dvmc.events`). ``pandas.read_csv`` reads it, :func:`dvmc.events.read_events` too.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from pathlib import Path
@@ -55,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from dvmc.capsules import TOOL_POINT
+from dvmc.events import EventKind, Origin, write_events
 from dvmc.metrics import (
     BodySafety,
     Transfer,
@@ -73,13 +75,13 @@ def transfers(res: RunResult) -> list[Transfer]:
     grasp: dict[int, tuple[float, str]] = {}
     out = []
     centers = res.scenario.layout.cell_centers()
-    for t, src, kind, info in res.events:
-        if kind == "grasped":
-            grasp[info["block"]] = (t, src)
-        elif kind == "placed" and info["block"] in grasp:
-            t0, who = grasp.pop(info["block"])
-            out.append(Transfer(who, t0, t, res.scenario.layout.blocks[info["block"]],
-                                centers[info["cell"]]))
+    for e in res.events:
+        if e.is_(EventKind.GRASPED):
+            grasp[e.info["block"]] = (e.t, e.source)
+        elif e.is_(EventKind.PLACED) and e.info["block"] in grasp:
+            t0, who = grasp.pop(e.info["block"])
+            out.append(Transfer(who, t0, e.t, res.scenario.layout.blocks[e.info["block"]],
+                                centers[e.info["cell"]]))
     return out
 
 
@@ -140,7 +142,7 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
     sc = res.scenario
     safety = run_safety(res)
     contacts = safety.contact_counts
-    negotiations = [e for e in res.events if e[2] == "agent_negotiation"]
+    negotiations = [e for e in res.events if e.is_(EventKind.NEGOTIATION, Origin.AGENT)]
     counts: dict[str, int] = {}
     for info in res.agents_info.values():
         for rid, c in info.get("priority_counts", {}).items():
@@ -160,9 +162,10 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         **_rh_metrics(res, safety),
         "d_min_rh_body_m": _r(safety.d_min_rh_body_m),
         "s_p_m": _r(res.s_p_m),
-        "blocks_placed_by_humans": sum(1 for e in res.events
-                                       if e[2] == "placed" and e[1].startswith("human/")),
-        "human_rests": sum(1 for e in res.events if e[2] == "human_rest_end"),  # re-entries
+        "blocks_placed_by_humans": sum(1 for e in res.events if e.is_(EventKind.PLACED)
+                                       and e.source.startswith("human/")),
+        "human_rests": sum(1 for e in res.events  # re-entries
+                           if e.is_(EventKind.REST_END, Origin.HUMAN)),
         "double_takes": res.double_takes,
         "seed": sc.seed,
         "profile": sc.profile.name,
@@ -171,7 +174,7 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "preset": sc.preset,
         "negotiation_enabled": sc.negotiation,
         "priority_counts": counts,
-        "negotiations": len({(e[3].get("round"), e[3].get("winner")) for e in negotiations}),
+        "negotiations": len({(e.info.get("round"), e.info.get("winner")) for e in negotiations}),
         "sim_time_s": _r(res.t_end),
         "wall_time_s": _r(res.wall_time_s),
         "realtime_factor": _r(res.realtime_factor),
@@ -226,17 +229,5 @@ def write_outputs(res: RunResult, out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary_dict(res), indent=2) + "\n")
     np.savez_compressed(out / "timeseries.npz", **res.series)
-    with open(out / "events.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", "source", "kind", "details"])
-        for t, src, kind, info in res.events:
-            w.writerow([f"{t:.4f}", src, kind, json.dumps(info, default=_json_default)])
+    write_events(out / "events.csv", res.events)
     return out
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)

@@ -61,6 +61,7 @@ from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
 )
 from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError
+from dvmc.events import Event, EventKind, Origin
 from dvmc.human import HandPerception
 from dvmc.interest import InterestParams, candidate_sets, reach_bound
 from dvmc.kernels import GROUPS
@@ -119,7 +120,7 @@ class RunResult:
     deadlock_reason: str
     collisions: list[CollisionEvent]
     d_min_rr_m: float
-    events: list[tuple[float, str, str, dict]]
+    events: list[Event]
     series: dict[str, np.ndarray]
     wall_time_s: float
     placements: dict[int, int]
@@ -297,7 +298,7 @@ class InProcessDriver:
             info.update(a.negotiator.summary())
         return info
 
-    def agent_events(self) -> list[tuple[float, str, dict]]:
+    def agent_events(self) -> list[Event]:
         return self.agent.events
 
 
@@ -320,7 +321,8 @@ class RemoteDriver:
         self.t_heard = -math.inf
         self.state: RobotState | None = None
         self.silent = False
-        self.events: list[tuple[float, str, dict]] = []
+        self.agent_id = f"robot/{robot_id}"
+        self.events: list[Event] = []  # the driver's own (origin AGENT, as the agent's)
 
     def command(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
         self.transport.publish(f"{JointState.TOPIC}/{self.id}", JointState(self.id, t, q, dq))
@@ -334,11 +336,11 @@ class RemoteDriver:
         if t - self.t_heard > self.hold_after_s:
             if not self.silent:
                 self.silent = True
-                self.events.append((t, "controller_silent", {"robot": self.id}))
+                self.log_event(t, EventKind.CONTROLLER_SILENT, {"robot": self.id})
             return self.target.q_d  # hold the last target
         if self.silent:
             self.silent = False
-            self.events.append((t, "controller_back", {"robot": self.id}))
+            self.log_event(t, EventKind.CONTROLLER_BACK, {"robot": self.id})
         return self.target.q_d
 
     def liveness(self) -> str:
@@ -362,7 +364,10 @@ class RemoteDriver:
     def info(self) -> dict:
         return {"remote": True, "silent_at_end": self.silent}
 
-    def agent_events(self) -> list[tuple[float, str, dict]]:
+    def log_event(self, t: float, kind: EventKind, info: dict) -> None:
+        self.events.append(Event(t, self.agent_id, kind, info, Origin.AGENT))
+
+    def agent_events(self) -> list[Event]:
         return self.events
 
 
@@ -396,7 +401,7 @@ class World:
         self.models: dict[int, UR5Model] = {}
         self.arms: dict[int, PositionServoArm] = {}
         self.drivers: dict[int, InProcessDriver | RemoteDriver] = {}
-        self.events: list[tuple[float, str, str, dict]] = []
+        self.events: list[Event] = []
         self.collisions: list[CollisionEvent] = []
         self.double_takes = 0
         self.n_placed = 0
@@ -490,19 +495,20 @@ class World:
 
     def _grasp(self, who: str, b: int, tool: np.ndarray) -> None:
         if not 0 <= b < self.layout.n_blocks:
-            self.events.append((self.t, who, "grasp_unknown_block", {"block": int(b)}))
+            self.events.append(Event(self.t, who, EventKind.GRASP_UNKNOWN_BLOCK,
+                                     {"block": int(b)}))
             return
         if self.block_held_by[b] != -1 or self.block_cell[b] >= 0:
             self.double_takes += 1
-            self.events.append((self.t, who, "double_take", {"block": int(b)}))
+            self.events.append(Event(self.t, who, EventKind.DOUBLE_TAKE, {"block": int(b)}))
             return
         off = self.block_pos[b] - tool
         if np.linalg.norm(off) > GRASP_TOLERANCE_M:
-            self.events.append((self.t, who, "grasp_missed",
-                                {"block": int(b), "miss_m": float(np.linalg.norm(off))}))
+            self.events.append(Event(self.t, who, EventKind.GRASP_MISSED,
+                                     {"block": int(b), "miss_m": float(np.linalg.norm(off))}))
             return
         self.block_held_by[b] = self._holder_code(who)
-        self.events.append((self.t, who, "grasped", {"block": int(b)}))
+        self.events.append(Event(self.t, who, EventKind.GRASPED, {"block": int(b)}))
 
     def _release(self, who: str, b: int, tool: np.ndarray) -> None:
         if not 0 <= b < self.layout.n_blocks or self.block_held_by[b] != self._holder_code(who):
@@ -516,14 +522,14 @@ class World:
         if cell >= 0:
             if self.cell_filled_by[cell] >= 0:
                 self.double_takes += 1
-                self.events.append((self.t, who, "cell_taken_twice", info))
+                self.events.append(Event(self.t, who, EventKind.CELL_TAKEN_TWICE, info))
             else:
                 self.cell_filled_by[cell] = b
                 self.block_cell[b] = cell
                 self.n_placed += 1
-                self.events.append((self.t, who, "placed", info))
+                self.events.append(Event(self.t, who, EventKind.PLACED, info))
                 return
-        self.events.append((self.t, who, "dropped", info))
+        self.events.append(Event(self.t, who, EventKind.DROPPED, info))
 
     # ------------------------------------------------------------------ backend hooks
     # (the world interface of :mod:`dvmc.sim.interface`: a physics backend overrides these)
@@ -559,7 +565,7 @@ class World:
                     drv.agent.report_frozen(self.t)
                 drv.freeze(self.t)
                 a = drv.agent
-                self.events.append((self.t, f"robot/{rid}", "frozen", {
+                self.events.append(Event(self.t, f"robot/{rid}", EventKind.FROZEN, {
                     "robot": rid, "holding": int(a.holding), "status": a.status.value,
                     "prioritised": bool(a.negotiator is not None and a.negotiator.prioritised)}))
                 log.info("robot %d frozen at t=%.3f s", rid, self.t)
@@ -688,16 +694,14 @@ class World:
         safety = self.safety(series)
         for c in safety.contacts:
             self.collisions.append(CollisionEvent(c.t, c.a, c.b, c.gap_m, c.kind))
-            self.events.append((c.t, "world", "collision",
-                                {"a": c.a, "b": c.b, "gap_m": c.gap_m, "kind": c.kind}))
+            self.events.append(Event(c.t, "world", EventKind.COLLISION,
+                                     {"a": c.a, "b": c.b, "gap_m": c.gap_m, "kind": c.kind}))
             log.warning("collision at t=%.3f s: %s / %s (gap %.3f m)", c.t, c.a, c.b, c.gap_m)
-        for rid, drv in self.drivers.items():
-            for t, kind, info in drv.agent_events():
-                self.events.append((t, f"robot/{rid}", f"agent_{kind}", info))
-        for hid, h in self.humans.items():
-            for t, kind, info in h.events:
-                self.events.append((t, f"human/{hid}", f"human_{kind}", info))
-        self.events.sort(key=lambda e: e[0])
+        for drv in self.drivers.values():
+            self.events.extend(drv.agent_events())
+        for h in self.humans.values():
+            self.events.extend(h.events)
+        self.events.sort(key=lambda e: e.t)
         placed = int((self.block_cell >= 0).sum())
         res = RunResult(
             scenario=sc, t_end=self.t, completion_time_s=completion, blocks_placed=placed,

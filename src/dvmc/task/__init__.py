@@ -8,8 +8,8 @@ Scenarios of Section V-C (A: all share; B: own part only; checkerboard for mixed
 next pair and settles its claims; :class:`PickPlaceSequence` turns one transfer into waypoints and
 grasp/release dwells.
 
-This layer knows nothing of physics: it imports only :mod:`dvmc.messages`, :mod:`dvmc.errors`,
-numpy and the standard library.
+This layer knows nothing of physics: it imports only :mod:`dvmc.messages`, :mod:`dvmc.events`
+(the kinds of its events), :mod:`dvmc.errors`, numpy and the standard library.
 """
 
 from dvmc.task.assignment import (
@@ -23,7 +23,7 @@ from dvmc.task.claims import ClaimBook
 from dvmc.task.layout import Grid, Layout
 from dvmc.task.order import TIE_TOLERANCE_M, placement_order
 from dvmc.task.selector import Pair, PairState, Resolution, TaskSelector
-from dvmc.task.sequence import PickPlaceSequence, SequenceUpdate, TaskEvent
+from dvmc.task.sequence import PickPlaceSequence, SequenceUpdate
 
 __all__ = [
     "TIE_TOLERANCE_M",
@@ -37,7 +37,6 @@ __all__ = [
     "Resolution",
     "Scenario",
     "SequenceUpdate",
-    "TaskEvent",
     "TaskSelector",
     "agent_kind",
     "assign",

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from dvmc.errors import ConfigError, as_vector, check_finite, check_positive
+from dvmc.events import EventKind
 from dvmc.messages import Status
 
 _EPS = 1e-9  # slack so a clock stepping in floats (0.1 + 0.1 + ...) ends a dwell on time
@@ -25,16 +25,10 @@ WP_ABOVE_BLOCK, WP_BLOCK, WP_LIFT, WP_ABOVE_CELL, WP_CELL, WP_RETREAT = range(6)
 HANDLING_STEPS = frozenset((STEP_DESCEND, STEP_GRASP, STEP_PLACE_DESCENT, STEP_RELEASE))
 
 
-class TaskEvent(StrEnum):
-    GRASPED = "grasped"
-    RELEASED = "released"
-    DONE = "done"
-
-
 class SequenceUpdate(NamedTuple):
     target: np.ndarray            # (3,) current waypoint, the goal to give the controller
     status: Status
-    events: tuple[TaskEvent, ...]  # what happened during this update, in order
+    events: tuple[EventKind, ...]  # what happened during this update, in order
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,7 +36,7 @@ class _Step:
     waypoint: int        # index into PickPlaceSequence.waypoints
     dwell_s: float | None  # None: a move (ends on reach); else a dwell of that length
     status: Status
-    event: TaskEvent | None = None
+    event: EventKind | None = None
     grasp: bool | None = None  # holding after the step ends (None: unchanged)
     idle_status: Status | None = None  # a dwell's status until the tool is at rest (settle_*)
 
@@ -140,14 +134,14 @@ class PickPlaceSequence:
         self._steps: tuple[_Step, ...] = (  # indexed by the STEP_* constants
             _Step(WP_ABOVE_BLOCK, None, Status.MOVING),
             _Step(WP_BLOCK, None, Status.MOVING),
-            _Step(WP_BLOCK, self.grasp_time_s, Status.GRASPING, TaskEvent.GRASPED, grasp=True,
+            _Step(WP_BLOCK, self.grasp_time_s, Status.GRASPING, EventKind.GRASPED, grasp=True,
                   idle_status=Status.MOVING if settle else None),
             _Step(WP_LIFT, None, Status.HOLDING),
             _Step(WP_ABOVE_CELL, None, Status.HOLDING),
             _Step(WP_CELL, None, Status.HOLDING),
-            _Step(WP_CELL, self.release_time_s, Status.RELEASING, TaskEvent.RELEASED,
+            _Step(WP_CELL, self.release_time_s, Status.RELEASING, EventKind.RELEASED,
                   grasp=False, idle_status=Status.HOLDING if settle else None),
-            _Step(WP_RETREAT, None, Status.MOVING, TaskEvent.DONE),
+            _Step(WP_RETREAT, None, Status.MOVING, EventKind.DONE),
         )
         self._step = 4 if start_holding else 0
         self._holding = bool(start_holding)
@@ -259,7 +253,7 @@ class PickPlaceSequence:
             self._track_speed(t, tool)
         self._t_last = t
         goal_settled = bool(goal_settled)
-        events: list[TaskEvent] = []
+        events: list[EventKind] = []
         moved = False
         while not self.done:
             st = self._steps[self._step]
