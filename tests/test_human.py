@@ -699,9 +699,9 @@ def test_replay_gap_handling() -> None:
     r.step(t[18], 0.001)
     assert r.visible
     r.step(t[21], 0.001)
-    assert not r.visible and r.events[-1][1] == "hidden"
+    assert not r.visible and r.events[-1].kind == "hidden"
     r.step(t[26], 0.001)
-    assert r.visible and r.events[-1][1] == "shown"
+    assert r.visible and r.events[-1].kind == "shown"
 
 
 def test_replay_validation_errors(tmp_path: Path) -> None:

@@ -161,7 +161,7 @@ def test_crossing_completes_with_negotiation(conflict_runs):
     assert neg, "the crossing must be resolved by a negotiation"
     winners_by_round: dict[int, set] = {}
     for e in neg:
-        winners_by_round.setdefault(e[3]["round"], set()).add(e[3]["winner"])
+        winners_by_round.setdefault(e.info["round"], set()).add(e.info["winner"])
     # every robot agreed on every round's winner
     assert all(len(w) == 1 for w in winners_by_round.values())
 
