@@ -38,3 +38,4 @@ class SignalLatch:
         for s, h in self._old.items():
             signal.signal(s, h)
         self._old = {}
+
