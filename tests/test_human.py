@@ -11,17 +11,20 @@ import pytest
 
 import dvmc.human as human_pkg
 from dvmc.errors import ConfigError, MessageError
+from dvmc.events import EventKind, Origin
 from dvmc.human import (
     BRISK,
     CAUTIOUS,
     FINGER_CHAINS,
     KEYPOINT_NAMES,
     HandPerception,
+    HandSource,
     HumanStyle,
     MinJerkMotion,
     Phase,
     ReachingHuman,
     RecordedHand,
+    SimulatedHand,
     SimulatedHuman,
     hand_keypoints,
     hand_shape,
@@ -541,6 +544,33 @@ def test_reaching_human_finishes_after_n_reaches_and_follows_a_new_target() -> N
     ends = [e for e in h.events if e.kind == "reach_end"]
     # the later reaches hit the new one
     assert len(ends) == 3 and ends[-1].info["distance_m"] < 1e-9
+
+
+def test_every_hand_is_a_hand_source_and_logs_typed_events() -> None:
+    """The world sees the three hands through one protocol (dvmc.human.HandSource); the two
+    simulated participants share SimulatedHand; each logs Events about itself, origin HUMAN."""
+    task = make_human(cells=(5,), blocks=(1,), style=HumanStyle(rest_every=None))
+    reach = ReachingHuman(2, (0.0, 0.0, 0.15), ANCHOR, HumanStyle(rest_every=None),
+                          np.random.default_rng(1), n_reaches=1)
+    t = np.arange(0.0, 2.0, 0.1)
+    kp = np.tile(hand_keypoints([0.0, -0.2, 0.1], 1.57, 0.06), (t.size, 1, 1))
+    kp[5:10] = np.nan
+    rec = RecordedHand(t, kp, human_id=3)
+    for h in (task, reach, rec):
+        assert isinstance(h, HandSource), type(h).__name__
+    assert isinstance(task, SimulatedHand) and isinstance(reach, SimulatedHand)
+    assert not isinstance(rec, SimulatedHand)
+    for k in range(1500):
+        for h in (task, reach, rec):
+            h.step(k * 0.01, 0.01)
+    assert task.finished and reach.finished
+    for h, kinds in ((task, {"pair", "grasped", "released", "finished"}),
+                     (reach, {"reach_start", "reach_end", "finished"}),
+                     (rec, {"hidden", "shown"})):
+        assert kinds <= {e.kind for e in h.events}, (h.agent_id, h.events)
+        assert all(isinstance(e.kind, EventKind) and e.origin is Origin.HUMAN
+                   and e.source == h.agent_id for e in h.events)
+    assert [h.agent_id for h in (task, reach, rec)] == ["human/1", "human/2", "human/3"]
 
 
 # ------------------------------------------------------------------------------------------------

@@ -308,20 +308,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = p.add_subparsers(dest="command", required=True)
 
+    from dvmc.runtime.cli import add_runtime_commands, scenario_args
+
     r = sub.add_parser("run", help="simulate the block-placement task")
-    r.add_argument("scenario_file", nargs="?", help="scenario TOML (see dvmc.sim.scenario)")
-    r.add_argument("--robots", type=int, default=2,
-                   help="number of UR5s, 1-4 on the paper's table, up to 64 on a line "
-                        "or grid (default 2)")
-    r.add_argument("--layout", default=None, choices=("table", "line", "grid"),
-                   help="workcell: the paper's table (default up to 4 robots), a line of "
-                        "stations (default above 4) or a grid of them (dvmc.task.workcell)")
-    r.add_argument("--scenario", default="A", choices=("A", "B", "checkerboard"))
-    r.add_argument("--seed", type=int, default=None)
-    r.add_argument("--preset", default="medium", help="slow | medium | fast | scalability")
-    r.add_argument("--humans", type=int, default=0, help="number of simulated humans")
-    r.add_argument("--no-negotiation", action="store_true", help="turn stall negotiation off")
-    r.add_argument("--max-time", type=float, default=None, help="simulated-time cap [s]")
+    scenario_args(r)  # the scenario file or flags, --world: as dvmc agent / world / launch
     r.add_argument("--freeze", action="append", default=[], metavar="ID@T",
                    help="freeze robot ID at simulated time T [s]: its arm holds, its agent "
                         "stops (repeatable; adds to the file's [[freeze]] tables)")
@@ -330,8 +320,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "scenario file's, else dvmc; see docs/paper-map.md)")
     r.add_argument("--out", default="results/run", help="output folder")
     r.add_argument("--no-figures", dest="figures", action="store_false")
-    r.add_argument("--world", default=None, choices=("kinematic", "mujoco"),
-                   help="physics backend (default: the scenario's, else kinematic)")
     r.add_argument("--video", action="store_true",
                    help="MuJoCo world: render the run into DIR/workcell.mp4")
     add_view_arguments(r)
@@ -356,8 +344,6 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--write-html", action="store_true",
                    help="only write RUN_DIR/replay.html (the self-contained replay) and exit")
     v.set_defaults(func=cmd_view)
-
-    from dvmc.runtime.cli import add_runtime_commands
 
     add_runtime_commands(sub)  # dvmc agent / world / launch (multi-process runtime, Zenoh)
     sub.choices["launch"].set_defaults(func=cmd_launch)  # --view: then the replay (viewer layer)

@@ -314,13 +314,16 @@ class Negotiator:
         self._bid_sent = None
 
     # ------------------------------------------------------------------ cycle
+    def _begin_cycle(self, t: float, own: OwnInfo) -> tuple[NegotiationParams, list, bool]:
+        """What every cycle starts with: the parameters, an empty outbox, and the stall
+        detector fed this cycle's ρ (``stalled``)."""
+        self._own_pos = own.position
+        return self.params, [], self.stall.update(t, own.rho)
+
     def update(
         self, t: float, own: OwnInfo, msgs, *, holder_alive: bool = True
     ) -> tuple[tuple[bool, bool], list]:
-        p = self.params
-        self._own_pos = own.position
-        out: list = []
-        stalled = self.stall.update(t, own.rho)
+        p, out, stalled = self._begin_cycle(t, own)
         for rel in self._ingest(msgs):
             if rel.round_id == self.epoch and self.holder is not None:
                 self._advance(self.epoch + 1, rel.t, reason="release")
@@ -602,10 +605,7 @@ class LocalNegotiator(Negotiator):
     def update(
         self, t: float, own: OwnInfo, msgs, *, holder_alive: bool = True
     ) -> tuple[tuple[bool, bool], list]:
-        p = self.params
-        self._own_pos = own.position
-        out: list = []
-        stalled = self.stall.update(t, own.rho)
+        p, out, stalled = self._begin_cycle(t, own)
         self._ingest_local(t, msgs)
         # this robot's own priority period
         g = self.grants.get(self._my_grant) if self._my_grant is not None else None

@@ -2,7 +2,7 @@
 
 ``python -m dvmc.human.example [PATH]`` regenerates it (default: the package's data directory).
 
-The recording is 20 s of a :class:`~dvmc.human.participant.ReachingHuman` (the brisk style, a
+The recording is 20 s of a :class:`~dvmc.human.reaching.ReachingHuman` (the brisk style, a
 right hand of a person standing at ``(0, -0.6, 0)``) reaching in toward a point 0.15 m above
 the grid centre — a robot tool's hold position in Exp. 1 — to within 5 cm, with 2 cm of
 jitter, resting after reaches 1, 3, 5…, sampled at 15 Hz (300 frames, times ``k/15`` s).
@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dvmc.human.participant import BRISK, ReachingHuman
+from dvmc.human.reaching import ReachingHuman
 from dvmc.human.replay import save_npz
+from dvmc.human.style import BRISK
 
 log = logging.getLogger(__name__)
 

@@ -1,16 +1,8 @@
-"""Simulated participants: a human who does the block task, and a hand that only reaches in.
+"""The simulated participant who does the block task: :class:`SimulatedHuman`.
 
-Both move the grasp point (the midpoint of thumb tip and index tip, see :mod:`dvmc.human.hand`)
-along minimum-jerk point-to-point motions (:mod:`dvmc.human.motion`,
-``x(τ) = x0 + (x1 - x0)(10τ³ - 15τ⁴ + 6τ⁵)``, ``T = 1.875·D / v_peak``) at the style's peak speed,
-and expose the same read-only interface the world uses for every hand:
-
-``step(t, dt)``
-    advance the behaviour from ``t`` to ``t + dt``; afterwards every property describes the hand
-    at ``t + dt`` (so a world that steps agents at ``t`` and then sets its clock to ``t + dt``
-    reads them at its new time). Calls must not go back in time.
-``keypoints`` (21, 3), ``grasp_point`` (3,), ``velocity`` (3,) [m/s], ``visible``, ``holding``
-(block id or -1), ``finished``, ``events`` (list of ``(t, kind, info)``).
+It is a hand source (:class:`~dvmc.human.source.HandSource`, the interface the world uses for
+every hand) and shares its hand model, clock, event log and stepping loop with the reaching hand
+(:class:`~dvmc.human.source.SimulatedHand`); its style is a :class:`~dvmc.human.style.HumanStyle`.
 
 Humans are never controlled and never negotiate (paper Section III-B): they claim blocks and
 cells exactly like robots (so nothing is taken twice), look at where the robots are, and decide
@@ -29,7 +21,6 @@ points (yaw) from a shoulder point 0.25 m behind the farther of the anchor and t
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -42,183 +33,26 @@ from dvmc.capsules import CAP0, CAP1, CAPSULE_RADII, HAND_KEYPOINT_RADIUS_M
 from dvmc.errors import (
     ConfigError,
     as_vector,
-    check_finite,
-    check_int,
     check_positive,
 )
-from dvmc.events import Event, EventKind, Origin
-from dvmc.human.hand import APERTURE_MAX, APERTURE_MIN, hand_shape, place_hand
+from dvmc.events import EventKind
+from dvmc.human.hand import APERTURE_MAX, APERTURE_MIN
 from dvmc.human.motion import MinJerkMotion, min_jerk
+from dvmc.human.source import (
+    EPS_T,
+    SHOULDER_BACK_M,
+    SimulatedHand,
+    unit_xy,
+)
+from dvmc.human.style import HumanStyle
 from dvmc.kernels import capsule_gaps
 from dvmc.messages import Claim, ClaimAction, ClaimKind, RobotState
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, TaskSelector
 
 log = logging.getLogger(__name__)
 
-SSM_HUMAN_SPEED_MPS = 0.8
-"""The paper's Speed and Separation Monitoring assumption on the human hand speed (V-B)."""
-MAX_HAND_SPEED_MPS = 2.0
-"""Largest accepted peak speed (ISO 13855 hand approach speed is 2.0 m/s)."""
 PAD_WIDTH_M = 0.015
 """Aperture added to the block side when holding: fingertip keypoints sit inside the pads."""
-SHOULDER_BACK_M = 0.25
-_PARK_TOL_M = 1e-6
-_EPS_T = 1e-12
-_MAX_TRANSITIONS = 32
-
-
-# ------------------------------------------------------------------------------------------------
-# Style
-
-
-def _range(field: str, value: Any, *, positive: bool) -> tuple[float, float]:
-    try:
-        lo, hi = value
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(field, value, "must be a pair (low, high)") from exc
-    lo = check_positive(f"{field}[0]", lo, allow_zero=not positive)
-    hi = check_positive(f"{field}[1]", hi, allow_zero=not positive)
-    if hi < lo:
-        raise ConfigError(field, value, "must have low <= high")
-    return (lo, hi)
-
-
-@dataclass(frozen=True)
-class HumanStyle:
-    """How a participant moves, hesitates and rests.
-
-    ``peak_speed_mps``: peak speed of every hand motion (min-jerk, ``T = 1.875·D/v``); the paper
-    assumes ``v_h = 0.8 m/s`` for SSM (V-B), so ≤ 0.8 is the intended range (up to 2.0 accepted,
-    with a warning above 0.8).
-
-    Hesitation (adaptation rule of :class:`SimulatedHuman`): with ``d`` the distance from the
-    spot the hand is heading for (the block during the reach, the cell during the carry) to the
-    nearest robot body point, the hand's progress rate is
-
-        r = 0                          if d < wait_margin_m            (wait: hand holds still)
-        r = (d - wait_margin_m)/slow_band_m   if d < wait_margin_m + slow_band_m   (slow down)
-        r = 1                          otherwise
-
-    After waiting ``patience_s`` in total on one approach the person goes anyway at rate
-    ``bold_rate`` (the robots avoid hands); ``math.inf`` waits forever.
-
-    Body rule (above the hesitation rule, never overridden by patience): the hand does not move
-    into a robot. With ``g(x)`` the smallest surface gap between the hand's keypoints (1 cm
-    spheres) at grasp point ``x`` and the link capsules of every robot
-    (:mod:`dvmc.capsules`, from the robots' latest published body points), a step along the
-    leg direction ``ê`` is held back (rate 0) when the point ``lookahead_m`` ahead is too close
-    and closer than now: ``g(x + lookahead_m·ê) < body_margin_m`` and ``g(x + lookahead_m·ê) <
-    g(x)``. A hand can always move away from an arm, never toward one that is within the
-    margin: it waits for the arm (which avoids hands) to move. After ``patience_s`` held back by
-    an arm the person goes around it: the hand backs off ``backoff_m`` (up and back toward the
-    person, event ``back_off``) and then takes the rest of its path again from there.
-
-    ``grasp_time_s`` / ``release_time_s``: dwell at the block / cell (the fingers close / open).
-    ``approach_height_m``: the hand comes down onto blocks and cells vertically from this height.
-    ``open_aperture_m``: thumb-index distance of the open hand.
-
-    Rest schedule: the person rests (withdraws to the rest pose, out of view, and later comes
-    back) after placement ``n`` when ``rest_every`` is set, ``n ≥ first_rest_after`` and
-    ``(n - first_rest_after) % rest_every == 0`` — with the defaults (2, 1): after placements
-    1, 3, 5, 7…, i.e. 4 rests in a run of 8 placements — and also, if ``rest_interval_s`` is set,
-    when the time since the last rest (or the start) exceeds an interval drawn uniformly from
-    that range (checked between placements). Rests are never taken while holding a claim, and
-    not after the last placement. Each rest lasts a duration drawn uniformly from
-    ``rest_duration_s``. For :class:`ReachingHuman` the count is of reaches instead of
-    placements, and ``dwell_s`` is the range of the time spent at the reach point and between
-    reaches.
-    """
-
-    name: str = "default"
-    peak_speed_mps: float = 0.8
-    wait_margin_m: float = 0.10
-    slow_band_m: float = 0.06
-    patience_s: float = 5.0
-    bold_rate: float = 0.5
-    grasp_time_s: float = 0.4
-    release_time_s: float = 0.3
-    approach_height_m: float = 0.08
-    open_aperture_m: float = 0.07
-    rest_every: int | None = 2
-    first_rest_after: int = 1
-    rest_interval_s: tuple[float, float] | None = None
-    rest_duration_s: tuple[float, float] = (2.0, 4.0)
-    dwell_s: tuple[float, float] = (0.3, 1.0)
-    body_margin_m: float = 0.05
-    lookahead_m: float = 0.03
-    backoff_m: float = 0.10
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ConfigError("name", self.name, "must be a non-empty string")
-        v = check_positive("peak_speed_mps", self.peak_speed_mps)
-        if v > MAX_HAND_SPEED_MPS:
-            raise ConfigError("peak_speed_mps", self.peak_speed_mps,
-                              f"must be <= {MAX_HAND_SPEED_MPS} m/s")
-        if v > SSM_HUMAN_SPEED_MPS:
-            log.warning("style %s: peak hand speed %.2f m/s exceeds the SSM assumption %.1f m/s",
-                        self.name, v, SSM_HUMAN_SPEED_MPS)
-        check_positive("wait_margin_m", self.wait_margin_m, allow_zero=True)
-        check_positive("slow_band_m", self.slow_band_m, allow_zero=True)
-        p = self.patience_s
-        if (isinstance(p, bool) or not isinstance(p, int | float | np.floating | np.integer)
-                or math.isnan(p) or p <= 0):
-            raise ConfigError("patience_s", p, "must be a number > 0 (math.inf: wait forever)")
-        b = check_positive("bold_rate", self.bold_rate)
-        if b > 1.0:
-            raise ConfigError("bold_rate", self.bold_rate, "must be <= 1")
-        check_positive("grasp_time_s", self.grasp_time_s, allow_zero=True)
-        check_positive("release_time_s", self.release_time_s, allow_zero=True)
-        check_positive("approach_height_m", self.approach_height_m)
-        a = check_positive("open_aperture_m", self.open_aperture_m)
-        if not APERTURE_MIN <= a <= APERTURE_MAX:
-            raise ConfigError("open_aperture_m", self.open_aperture_m,
-                              f"must be in [{APERTURE_MIN}, {APERTURE_MAX}] m")
-        if self.rest_every is not None:
-            check_int("rest_every", self.rest_every, minimum=1)
-        check_int("first_rest_after", self.first_rest_after, minimum=1)
-        if self.rest_interval_s is not None:
-            object.__setattr__(self, "rest_interval_s",
-                               _range("rest_interval_s", self.rest_interval_s, positive=True))
-        object.__setattr__(self, "rest_duration_s",
-                           _range("rest_duration_s", self.rest_duration_s, positive=False))
-        object.__setattr__(self, "dwell_s", _range("dwell_s", self.dwell_s, positive=False))
-        check_positive("body_margin_m", self.body_margin_m, allow_zero=True)
-        check_positive("lookahead_m", self.lookahead_m)
-        check_positive("backoff_m", self.backoff_m)
-
-    def rest_due_after(self, n: int) -> bool:
-        """True if the count schedule asks for a rest after the ``n``-th placement (or reach)."""
-        k = self.rest_every
-        return k is not None and n >= self.first_rest_after and (n - self.first_rest_after) % k == 0
-
-    def progress_rate(self, distance: float) -> float:
-        """The hesitation rate ``r(d)`` of the class docstring (before patience)."""
-        m, b = self.wait_margin_m, self.slow_band_m
-        if distance < m:
-            return 0.0
-        if b > 0.0 and distance < m + b:
-            return (distance - m) / b
-        return 1.0
-
-
-CAUTIOUS = HumanStyle(
-    name="cautious", peak_speed_mps=0.45, wait_margin_m=0.15, slow_band_m=0.10, patience_s=8.0,
-    bold_rate=0.4, grasp_time_s=0.6, release_time_s=0.5, rest_duration_s=(3.0, 6.0),
-    dwell_s=(0.5, 1.5), body_margin_m=0.08,
-)
-"""A participant who moves slowly (0.45 m/s) and keeps well clear of the robots."""
-
-BRISK = HumanStyle(
-    name="brisk", peak_speed_mps=0.8, wait_margin_m=0.06, slow_band_m=0.04, patience_s=2.5,
-    bold_rate=0.7, grasp_time_s=0.3, release_time_s=0.25, rest_duration_s=(1.5, 3.0),
-    dwell_s=(0.2, 0.6), body_margin_m=0.04,
-)
-"""A participant at the SSM speed (0.8 m/s) who lets robots come close before waiting."""
-
-
-# ------------------------------------------------------------------------------------------------
-# Helpers shared by both participants
 
 
 class _Transport(Protocol):  # structural: any dvmc transport endpoint satisfies it
@@ -226,85 +60,11 @@ class _Transport(Protocol):  # structural: any dvmc transport endpoint satisfies
     def subscribe(self, topic_prefix: str) -> Any: ...
 
 
-def _unit_xy(v: np.ndarray, field: str, value: Any) -> np.ndarray:
-    n = float(np.hypot(v[0], v[1]))
-    if n < 1e-9:
-        raise ConfigError(field, value, "must not be straight above the workspace centre")
-    return np.array([v[0] / n, v[1] / n, 0.0])
-
-
-def _check_rng(rng: Any) -> np.random.Generator:
-    if not isinstance(rng, np.random.Generator):
-        raise ConfigError("rng", rng, "must be a numpy.random.Generator")
-    return rng
-
-
-def _check_style(style: Any) -> HumanStyle:
-    if not isinstance(style, HumanStyle):
-        raise ConfigError("style", style, "must be a HumanStyle")
-    return style
-
-
 def _check_transport(transport: Any) -> _Transport:
     if not (callable(getattr(transport, "publish", None))
             and callable(getattr(transport, "subscribe", None))):
         raise ConfigError("transport", transport, "must have publish() and subscribe()")
     return transport
-
-
-APERTURE_QUANTUM_M = 1e-4
-"""Simulated hands open and close in steps of 0.1 mm, so their poses can be cached."""
-
-
-@functools.lru_cache(maxsize=2048)
-def _cached_shape(aperture_steps: int, right_hand: bool) -> np.ndarray:
-    shape = hand_shape(aperture_steps * APERTURE_QUANTUM_M, right_hand=right_hand)
-    shape.setflags(write=False)
-    return shape
-
-
-class _HandState:
-    """Grasp point, yaw reference and aperture of one hand, and its keypoints (cached)."""
-
-    def __init__(self, position: np.ndarray, shoulder: np.ndarray, aperture: float,
-                 right_hand: bool) -> None:
-        self.pos = position.copy()
-        self.vel = np.zeros(3)
-        self.shoulder = shoulder
-        self.right_hand = bool(right_hand)
-        self._steps = 0
-        self.aperture = aperture
-        self._kp: np.ndarray | None = None
-
-    @property
-    def aperture(self) -> float:
-        return self._steps * APERTURE_QUANTUM_M
-
-    @aperture.setter
-    def aperture(self, value: float) -> None:
-        self._steps = int(round(value / APERTURE_QUANTUM_M))
-        self._kp = None
-
-    def touch(self) -> None:
-        self._kp = None
-
-    @property
-    def yaw(self) -> float:
-        d = self.pos - self.shoulder
-        return math.atan2(d[1], d[0])
-
-    def keypoints(self) -> np.ndarray:
-        if self._kp is None:
-            self._kp = place_hand(_cached_shape(self._steps, self.right_hand), self.pos, self.yaw)
-        return self._kp.copy()
-
-
-def _check_step(t: Any, dt: Any, t_now: float) -> tuple[float, float]:
-    t = check_finite("t", t)
-    dt = check_positive("dt", dt)
-    if t < t_now - 1e-9:
-        raise ConfigError("t", t, f"must not be before the hand's clock ({t_now})")
-    return t, dt
 
 
 STATION_BLOCKS_M = 0.25
@@ -328,7 +88,7 @@ def task_rest_pose(layout: Layout, anchor: Any, rest_offset_m: float = 0.35,
     a = as_vector("anchor", anchor, 3)
     grid = layout.grid_near(a)   # the station the person works at (the only grid on a table)
     g = grid.center_array
-    u = _unit_xy(a - g, "anchor", anchor)
+    u = unit_xy(a - g, "anchor", anchor)
     r_edge = max(grid.half_size,
                  float(np.max((_station_blocks(layout, g) - g) @ u)) + 0.5 * layout.block_size)
     p = g + (r_edge + rest_offset_m) * u
@@ -361,7 +121,7 @@ class _Leg:
     retreat: bool = False   # a back-off leg (see HumanStyle's body rule)
 
 
-class SimulatedHuman:
+class SimulatedHuman(SimulatedHand):
     """A participant who places blocks into cells with one hand (paper Sections IV, V-B, V-C).
 
     Parameters: ``human_id`` (agent id ``"human/<id>"``), ``anchor`` (3,) where the person
@@ -406,6 +166,8 @@ class SimulatedHuman:
     one duration per rest, one interval after each rest).
     """
 
+    _FINISHED = Phase.FINISHED
+
     def __init__(
         self,
         human_id: int,
@@ -424,14 +186,11 @@ class SimulatedHuman:
         right_hand: bool = True,
         t0: float = 0.0,
     ) -> None:
-        self.id = check_int("human_id", human_id, minimum=0)
-        self.agent_id = f"human/{self.id}"
+        super().__init__(human_id, style, rng)
         if not isinstance(layout, Layout):
             raise ConfigError("layout", layout, "must be a Layout")
         self.layout = layout
         self.anchor = as_vector("anchor", anchor, 3)
-        self.style = _check_style(style)
-        self.rng = _check_rng(rng)
         self.transport = _check_transport(transport)
         self.claim_refresh_s = check_positive("claim_refresh_s", claim_refresh_s)
         rest_offset_m = check_positive("rest_offset_m", rest_offset_m)
@@ -441,7 +200,7 @@ class SimulatedHuman:
 
         grid = layout.grid_near(self.anchor)   # the person's station (the table's only grid)
         g = grid.center_array
-        u = _unit_xy(self.anchor - g, "anchor", anchor)
+        u = unit_xy(self.anchor - g, "anchor", anchor)
         s = layout.block_size
         r_edge = max(grid.half_size,
                      float(np.max((_station_blocks(layout, g) - g) @ u)) + 0.5 * s)
@@ -450,7 +209,6 @@ class SimulatedHuman:
         r_anchor = float(np.hypot(*(self.anchor - g)[:2]))
         shoulder = g + (max(r_anchor, r_edge + rest_offset_m) + SHOULDER_BACK_M) * u
         shoulder[2] = self.table_z
-        self._hand = _HandState(self.rest_pose, shoulder, style.open_aperture_m, right_hand)
         self._held_aperture = min(max(s + PAD_WIDTH_M, APERTURE_MIN), APERTURE_MAX)
         self._cells = layout.cell_centers()
 
@@ -467,7 +225,6 @@ class SimulatedHuman:
         self._blocked_s = 0.0
         self._body_blocked = False
 
-        self._t = check_finite("t0", t0)
         self._phase = Phase.IDLE
         self._legs: list[_Leg] = []
         self._leg: _Leg | None = None
@@ -479,40 +236,14 @@ class SimulatedHuman:
         self._pair: tuple[int, int] | None = None
         self._holding = -1
         self._placed = 0
-        self._rests = 0
         self._waiting = False
         self._waited_s = 0.0
         self._bold = False
         self._last_refresh = -math.inf
-        self._active_since = self._t
-        self._next_interval = self._draw_interval()
-        self.events: list[Event] = []  # (origin HUMAN)
         self.dropped_messages = 0
+        self._start(shoulder, right_hand, t0)
 
     # ---------------------------------------------------------------- read-only interface
-    @property
-    def t(self) -> float:
-        """The time the properties describe (``t + dt`` of the last :meth:`step`)."""
-        return self._t
-
-    @property
-    def phase(self) -> Phase:
-        return self._phase
-
-    @property
-    def keypoints(self) -> np.ndarray:
-        """The true hand pose now, ``(21, 3)`` (:func:`~dvmc.human.hand.hand_keypoints`)."""
-        return self._hand.keypoints()
-
-    @property
-    def grasp_point(self) -> np.ndarray:
-        return self._hand.pos.copy()
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """Velocity of the grasp point [m/s] (the whole hand translates with it)."""
-        return self._hand.vel.copy()
-
     @property
     def aperture(self) -> float:
         """Thumb-index distance [m] (open, closing during the grasp, block + pads while
@@ -520,27 +251,9 @@ class SimulatedHuman:
         return self._hand.aperture
 
     @property
-    def visible(self) -> bool:
-        """False exactly while the hand is parked at the rest pose (out of the camera's view)."""
-        return float(np.linalg.norm(self._hand.pos - self.rest_pose)) > _PARK_TOL_M
-
-    @property
-    def holding(self) -> int:
-        return self._holding
-
-    @property
-    def finished(self) -> bool:
-        return self._phase is Phase.FINISHED
-
-    @property
     def placed(self) -> int:
         """Number of blocks released into cells so far."""
         return self._placed
-
-    @property
-    def rests(self) -> int:
-        """Number of rests started so far."""
-        return self._rests
 
     @property
     def waiting(self) -> bool:
@@ -620,33 +333,19 @@ class SimulatedHuman:
         return float(np.sqrt(((self._robot_pts - p) ** 2).sum(axis=1)).min())
 
     # ---------------------------------------------------------------- schedule
-    def _draw_interval(self) -> float:
-        r = self.style.rest_interval_s
-        return math.inf if r is None else float(self.rng.uniform(r[0], r[1]))
-
     def _rest_due(self, now: float) -> bool:
         return (self.style.rest_due_after(self._placed)
                 or now - self._active_since >= self._next_interval)
 
     # ---------------------------------------------------------------- stepping
-    def step(self, t: float, dt: float) -> None:
-        """Advance from ``t`` to ``t + dt`` (module doc): drain messages, decide, move."""
-        t, dt = _check_step(t, dt, self._t)
+    # (step: SimulatedHand.step — drain messages and refresh claims, then decide and move)
+    def _before_step(self, t: float) -> None:
         self._drain()
         self._refresh_claims(t)
-        now, rem = t, dt
-        for _ in range(_MAX_TRANSITIONS):
-            if rem <= _EPS_T:
-                break
-            used = self._advance(t, now, rem)
-            now += used
-            rem -= used
-        else:
-            log.debug("%s: transition limit reached at t=%.4f", self.agent_id, now)
-        self._hand.vel = (self._motion.velocity(self._rate)
-                          if self._motion is not None and self._phase in _MOVING else np.zeros(3))
-        self._hand.touch()
-        self._t = t + dt
+
+    def _hand_velocity(self) -> np.ndarray:
+        return (self._motion.velocity(self._rate)
+                if self._motion is not None and self._phase in _MOVING else np.zeros(3))
 
     def _advance(self, t_step: float, now: float, rem: float) -> float:
         ph = self._phase
@@ -657,10 +356,6 @@ class SimulatedHuman:
         if ph in (Phase.GRASP, Phase.PLACE, Phase.RESTING):
             return self._dwell(t_step, now, rem)
         return rem  # FINISHED: parked
-
-    def _event(self, t: float, kind: EventKind, info: dict | None = None) -> None:
-        self.events.append(Event(t, self.agent_id, kind, info or {}, Origin.HUMAN))
-        log.debug("%s t=%.3f %s %s", self.agent_id, t, kind, info or "")
 
     # -- IDLE: claim a pair
     def _idle(self, t: float, rem: float) -> float:
@@ -838,7 +533,7 @@ class SimulatedHuman:
             a_open, a_held = self.style.open_aperture_m, self._held_aperture
             a0, a1 = (a_open, a_held) if ph is Phase.GRASP else (a_held, a_open)
             self._hand.aperture = float(a0 + (a1 - a0) * min_jerk(frac))
-        if self._dwell_left > _EPS_T:
+        if self._dwell_left > EPS_T:
             return used
         end = now + used
         block, cell = self._pair if self._pair is not None else (-1, -1)
@@ -862,273 +557,6 @@ class SimulatedHuman:
         return used
 
 
+
+
 _MOVING = frozenset({Phase.REACH, Phase.CARRY, Phase.RETURN, Phase.WITHDRAW})
-
-
-# ------------------------------------------------------------------------------------------------
-# The reaching hand of Exp. 1 / the spring-profile experiments
-
-
-class ReachPhase(StrEnum):
-    """What a :class:`ReachingHuman` is doing."""
-
-    IDLE = "idle"            # parked at the rest pose, about to reach
-    REACH = "reach"          # moving in to the reach point
-    DWELL = "dwell"          # holding at the reach point
-    RETURN = "return"        # back out to the ready point at the table edge
-    PAUSE = "pause"          # at the ready point, before the next reach
-    WITHDRAW = "withdraw"    # to the rest pose
-    RESTING = "resting"      # parked out of view
-    FINISHED = "finished"
-
-
-class ReachingHuman:
-    """A hand that repeatedly reaches in toward a point and withdraws (paper V-A, V-B).
-
-    Geometry: ``target`` (3,) is the point reached for (e.g. a robot's tool near the grid
-    centre, or anything the world sets with :meth:`set_target`), ``anchor`` (3,) where the person
-    stands; ``u`` is the xy direction from the target toward the anchor. The *ready point* is
-    ``target + ready_distance_m·u`` (the table edge, 0.30 m) at height
-    ``max(target_z, table_z + 0.10)``; the *rest pose* ``rest_offset_m`` (0.35 m) further along
-    ``u`` at ``table_z + rest_height_m`` (0.15 m), out of view.
-
-    Cycle: from the rest pose (or the ready point), a min-jerk reach to the *reach point*
-    ``p = target + reach_distance_m·ê + j`` where ``ê`` is the unit vector from the target toward
-    the ready point (the hand stops ``reach_distance_m`` short along its approach; 0: the grasp
-    point would touch the target if it stayed put) and ``j`` a random offset uniform in a disc of
-    radius ``jitter_m`` perpendicular to ``ê`` (0 by default); a dwell drawn from
-    ``style.dwell_s``; a return to the ready point; a pause drawn from ``style.dwell_s``; and
-    again. The rest schedule of the style counts reaches: after reach ``n`` with
-    ``style.rest_due_after(n)`` (or the rest interval elapsed) the hand withdraws to the rest
-    pose (event ``rest_start`` on arrival), stays for a duration drawn from
-    ``style.rest_duration_s`` (``rest_end``) and reaches again. After ``n_reaches`` reaches (None:
-    forever) it withdraws for good (``finished``). Events: ``reach_start`` / ``reach_end``
-    (``{"n", "distance_m"}``: grasp point to target at arrival), ``rest_start``, ``rest_end``,
-    ``finished``. Same read-only interface as :class:`SimulatedHuman` (``holding`` is always -1).
-    """
-
-    def __init__(
-        self,
-        human_id: int,
-        target: Any,
-        anchor: Any,
-        style: HumanStyle,
-        rng: np.random.Generator,
-        *,
-        reach_distance_m: float = 0.0,
-        jitter_m: float = 0.0,
-        n_reaches: int | None = None,
-        ready_distance_m: float = 0.30,
-        rest_offset_m: float = 0.35,
-        rest_height_m: float = 0.15,
-        table_z: float = 0.0,
-        right_hand: bool = True,
-        t0: float = 0.0,
-    ) -> None:
-        self.id = check_int("human_id", human_id, minimum=0)
-        self.agent_id = f"human/{self.id}"
-        self.style = _check_style(style)
-        self.rng = _check_rng(rng)
-        self._target = as_vector("target", target, 3)
-        self.anchor = as_vector("anchor", anchor, 3)
-        self.reach_distance_m = check_positive("reach_distance_m", reach_distance_m,
-                                               allow_zero=True)
-        self.jitter_m = check_positive("jitter_m", jitter_m, allow_zero=True)
-        self.n_reaches = None if n_reaches is None else check_int("n_reaches", n_reaches,
-                                                                  minimum=1)
-        ready_distance_m = check_positive("ready_distance_m", ready_distance_m)
-        rest_offset_m = check_positive("rest_offset_m", rest_offset_m)
-        rest_height_m = check_positive("rest_height_m", rest_height_m)
-        self.table_z = check_finite("table_z", table_z)
-        u = _unit_xy(self.anchor - self._target, "anchor", anchor)
-        self.ready_point = self._target + ready_distance_m * u
-        self.ready_point[2] = max(float(self._target[2]), self.table_z + 0.10)
-        self.rest_pose = self._target + (ready_distance_m + rest_offset_m) * u
-        self.rest_pose[2] = self.table_z + rest_height_m
-        r_anchor = float(np.hypot(*(self.anchor - self._target)[:2]))
-        shoulder = self._target + (max(r_anchor, ready_distance_m + rest_offset_m)
-                                   + SHOULDER_BACK_M) * u
-        shoulder[2] = self.table_z
-        self._hand = _HandState(self.rest_pose, shoulder, style.open_aperture_m, right_hand)
-        self._t = check_finite("t0", t0)
-        self._phase = ReachPhase.IDLE
-        self._motion: MinJerkMotion | None = None
-        self._dwell_left = 0.0
-        self._after_withdraw = ReachPhase.RESTING
-        self._reaches = 0
-        self._rests = 0
-        self._active_since = self._t
-        self._next_interval = self._draw_interval()
-        self.events: list[Event] = []  # (origin HUMAN)
-
-    # ---------------------------------------------------------------- interface
-    @property
-    def t(self) -> float:
-        return self._t
-
-    @property
-    def phase(self) -> ReachPhase:
-        return self._phase
-
-    @property
-    def target(self) -> np.ndarray:
-        return self._target.copy()
-
-    def set_target(self, target: Any) -> None:
-        """Reach for ``target`` from the next reach on (the motion under way is kept)."""
-        self._target = as_vector("target", target, 3)
-
-    @property
-    def keypoints(self) -> np.ndarray:
-        return self._hand.keypoints()
-
-    @property
-    def grasp_point(self) -> np.ndarray:
-        return self._hand.pos.copy()
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return self._hand.vel.copy()
-
-    @property
-    def visible(self) -> bool:
-        return float(np.linalg.norm(self._hand.pos - self.rest_pose)) > _PARK_TOL_M
-
-    @property
-    def holding(self) -> int:
-        return -1
-
-    @property
-    def finished(self) -> bool:
-        return self._phase is ReachPhase.FINISHED
-
-    @property
-    def reaches(self) -> int:
-        return self._reaches
-
-    @property
-    def rests(self) -> int:
-        return self._rests
-
-    # ---------------------------------------------------------------- behaviour
-    def _draw_interval(self) -> float:
-        r = self.style.rest_interval_s
-        return math.inf if r is None else float(self.rng.uniform(r[0], r[1]))
-
-    def _draw(self, lo_hi: tuple[float, float]) -> float:
-        return float(self.rng.uniform(lo_hi[0], lo_hi[1]))
-
-    def reach_point(self) -> np.ndarray:
-        """Where the next reach would stop without jitter: ``target + reach_distance_m·ê``."""
-        d = self.ready_point - self._target
-        n = float(np.linalg.norm(d))
-        e = d / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
-        return self._target + self.reach_distance_m * e
-
-    def _jittered_reach_point(self) -> np.ndarray:
-        p = self.reach_point()
-        if self.jitter_m <= 0.0:
-            return p
-        e = self.ready_point - self._target
-        e = e / max(float(np.linalg.norm(e)), 1e-9)
-        a = np.cross(e, [0.0, 0.0, 1.0])
-        if float(np.linalg.norm(a)) < 1e-6:
-            a = np.array([1.0, 0.0, 0.0])
-        a /= np.linalg.norm(a)
-        b = np.cross(e, a)
-        r = self.jitter_m * math.sqrt(float(self.rng.uniform()))
-        phi = float(self.rng.uniform(0.0, 2.0 * math.pi))
-        return p + r * (math.cos(phi) * a + math.sin(phi) * b)
-
-    def _go(self, phase: ReachPhase, target: np.ndarray) -> None:
-        self._phase = phase
-        self._motion = MinJerkMotion(self._hand.pos, target, self.style.peak_speed_mps)
-
-    def _wait(self, phase: ReachPhase, duration: float) -> None:
-        self._phase = phase
-        self._motion = None
-        self._dwell_left = duration
-
-    def step(self, t: float, dt: float) -> None:
-        """Advance from ``t`` to ``t + dt`` (see :mod:`dvmc.human.participant`)."""
-        t, dt = _check_step(t, dt, self._t)
-        now, rem = t, dt
-        for _ in range(_MAX_TRANSITIONS):
-            if rem <= _EPS_T:
-                break
-            used = self._advance(now, rem)
-            now += used
-            rem -= used
-        moving = self._motion is not None and not self._motion.done
-        self._hand.vel = self._motion.velocity() if moving else np.zeros(3)
-        self._hand.touch()
-        self._t = t + dt
-
-    def _advance(self, now: float, rem: float) -> float:
-        ph = self._phase
-        if ph is ReachPhase.FINISHED:
-            return rem
-        if ph is ReachPhase.IDLE:
-            self._start_reach(now)
-            return 0.0
-        if self._motion is not None:
-            used = self._motion.advance(rem)
-            self._hand.pos = self._motion.position
-            if self._motion.done:
-                self._motion = None
-                self._end_motion(now + used)
-            return used
-        used = min(rem, self._dwell_left)
-        self._dwell_left -= used
-        if self._dwell_left <= _EPS_T:
-            self._end_wait(now + used)
-        return used
-
-    def _start_reach(self, now: float) -> None:
-        self._event(now, EventKind.REACH_START, {"n": self._reaches + 1})
-        self._go(ReachPhase.REACH, self._jittered_reach_point())
-
-    def _event(self, t: float, kind: EventKind, info: dict | None = None) -> None:
-        self.events.append(Event(t, self.agent_id, kind, info or {}, Origin.HUMAN))
-
-    def _end_motion(self, now: float) -> None:
-        ph = self._phase
-        if ph is ReachPhase.REACH:
-            self._reaches += 1
-            d = float(np.linalg.norm(self._hand.pos - self._target))
-            self._event(now, EventKind.REACH_END, {"n": self._reaches, "distance_m": d})
-            self._wait(ReachPhase.DWELL, self._draw(self.style.dwell_s))
-        elif ph is ReachPhase.RETURN:
-            self._wait(ReachPhase.PAUSE, self._draw(self.style.dwell_s))
-        elif ph is ReachPhase.WITHDRAW:
-            self._hand.pos = self.rest_pose.copy()
-            if self._after_withdraw is ReachPhase.FINISHED:
-                self._phase = ReachPhase.FINISHED
-                self._motion = None
-                self._event(now, EventKind.FINISHED, {"reaches": self._reaches})
-            else:
-                self._rests += 1
-                dur = self._draw(self.style.rest_duration_s)
-                self._event(now, EventKind.REST_START,
-                            {"duration_s": dur, "reaches": self._reaches})
-                self._wait(ReachPhase.RESTING, dur)
-
-    def _end_wait(self, now: float) -> None:
-        ph = self._phase
-        if ph is ReachPhase.DWELL:
-            n = self._reaches
-            if self.n_reaches is not None and n >= self.n_reaches:
-                self._after_withdraw = ReachPhase.FINISHED
-                self._go(ReachPhase.WITHDRAW, self.rest_pose)
-            elif self.style.rest_due_after(n) or now - self._active_since >= self._next_interval:
-                self._after_withdraw = ReachPhase.RESTING
-                self._go(ReachPhase.WITHDRAW, self.rest_pose)
-            else:
-                self._go(ReachPhase.RETURN, self.ready_point)
-        elif ph is ReachPhase.PAUSE:
-            self._start_reach(now)
-        elif ph is ReachPhase.RESTING:
-            self._event(now, EventKind.REST_END, {"reaches": self._reaches})
-            self._active_since = now
-            self._next_interval = self._draw_interval()
-            self._start_reach(now)

@@ -21,7 +21,8 @@ from dvmc.errors import ConfigError, check_finite, check_port, writable_dir
 log = logging.getLogger(__name__)
 
 
-def _scenario_args(p: argparse.ArgumentParser) -> None:
+def scenario_args(p: argparse.ArgumentParser) -> None:
+    """The scenario options every command that builds a scenario takes (``dvmc run`` too)."""
     p.add_argument("scenario_file", nargs="?", help="scenario TOML (see dvmc.sim.scenario)")
     p.add_argument("--robots", type=int, default=2,
                    help="number of UR5s, 1-4 on the paper's table, up to 64 on a line "
@@ -68,34 +69,38 @@ def _runtime_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
 
 
+def _process_command(sub: Any, name: str, help_: str, *, world: bool) -> argparse.ArgumentParser:
+    """A subcommand that runs one process of a distributed run (``agent``, ``world``): the
+    scenario, Zenoh and runtime options, and ``--late``."""
+    p = sub.add_parser(name, help=help_)
+    scenario_args(p)
+    _zenoh_args(p, world=world)
+    _runtime_args(p)
+    p.add_argument("--late", type=int, action="append", default=[], metavar="ID",
+                   help="robot that joins later: do not wait for it at the start")
+    return p
+
+
 def add_runtime_commands(sub: Any) -> None:
     """Add ``agent``, ``world`` and ``launch`` to the ``dvmc`` subparsers ``sub``."""
-    a = sub.add_parser("agent", help="run one robot's controller as its own process (Zenoh)")
+    a = _process_command(sub, "agent", "run one robot's controller as its own process (Zenoh)",
+                         world=False)
     a.add_argument("--robot", type=int, required=True, help="robot id")
-    _scenario_args(a)
-    _zenoh_args(a, world=False)
-    _runtime_args(a)
     a.add_argument("--world-timeout", type=float, default=5.0,
                    help="exit after hearing nothing from the world this long [s]")
-    a.add_argument("--late", type=int, action="append", default=[], metavar="ID",
-                   help="robot that joins later: do not wait for it at the start")
     a.set_defaults(func=cmd_agent)
 
-    w = sub.add_parser("world", help="run the simulated workcell as its own process (Zenoh)")
-    _scenario_args(w)
-    _zenoh_args(w, world=True)
-    _runtime_args(w)
+    w = _process_command(sub, "world", "run the simulated workcell as its own process (Zenoh)",
+                         world=True)
     w.add_argument("--cycle-timeout-ms", type=float, default=50.0,
                    help="lockstep: wait at most this long for a cycle's targets [ms]")
-    w.add_argument("--late", type=int, action="append", default=[], metavar="ID",
-                   help="robot that joins later: do not wait for it at the start")
     w.add_argument("--await-launcher", action="store_true", help=argparse.SUPPRESS)
     w.add_argument("--view-port", type=int, default=None, metavar="P",
                    help="show the world live in the browser (viser) on this port")
     w.set_defaults(func=cmd_world)
 
     ln = sub.add_parser("launch", help="the world and one process per agent, to the end")
-    _scenario_args(ln)
+    scenario_args(ln)
     ln.add_argument("--out", default="results/launch", help="output folder")
     ln.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"))
     ln.add_argument("--kill-agent", type=int, action="append", default=[], metavar="ID",
@@ -143,7 +148,7 @@ def add_runtime_commands(sub: Any) -> None:
 
     from dvmc.runtime.hardware_cli import add_hardware_commands
 
-    add_hardware_commands(sub, _scenario_args)  # dvmc fake-ur / bridge
+    add_hardware_commands(sub, scenario_args)  # dvmc fake-ur / bridge
 
 
 # ---------------------------------------------------------------------------- helpers

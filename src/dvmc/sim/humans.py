@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
-from dvmc.human import BRISK, CAUTIOUS, ReachingHuman, RecordedHand, SimulatedHuman
+from dvmc.human import (
+    BRISK,
+    CAUTIOUS,
+    HandSource,
+    ReachingHuman,
+    RecordedHand,
+    SimulatedHuman,
+)
 from dvmc.sim.scenario import HumanSpec, Scenario
 
 STYLES = {"brisk": BRISK, "cautious": CAUTIOUS}
@@ -21,8 +27,9 @@ def human_style(spec: HumanSpec):
 
 
 def make_human(spec: HumanSpec, scenario: Scenario, assignment: dict, rng: np.random.Generator,
-               transport) -> Any:
-    """A hand source with ``step(t, dt)``, ``keypoints``, ``visible``, ``holding``, ..."""
+               transport) -> HandSource:
+    """The hand source (:class:`dvmc.human.HandSource`) of ``spec``: a recording, a reaching
+    hand or a participant doing the task."""
     if spec.kind == "recorded":
         return RecordedHand.load(spec.recording, human_id=spec.id)
     if spec.kind == "reaching":

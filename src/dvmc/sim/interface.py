@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 if TYPE_CHECKING:
+    from dvmc.human import HandSource
     from dvmc.sim.scenario import Scenario
     from dvmc.sim.world import RunResult, World
 
@@ -57,7 +58,7 @@ class WorldBackend(Protocol):
     dt: float
     arms: dict[int, Arm]
     drivers: dict[int, Any]
-    humans: dict[int, Any]
+    humans: dict[int, HandSource]
     block_pos: np.ndarray     # (B, 3) block centres [m]
     block_cell: np.ndarray    # (B,) cell of each placed block, -1 if not placed
     n_placed: int

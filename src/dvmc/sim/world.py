@@ -62,7 +62,7 @@ from dvmc.capsules import (  # noqa: F401 (segment_distances re-exported)
 from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError
 from dvmc.events import Event, EventKind, Origin
-from dvmc.human import HandPerception
+from dvmc.human import HandPerception, HandSource
 from dvmc.interest import InterestParams, candidate_sets, reach_bound
 from dvmc.kernels import GROUPS
 from dvmc.messages import (
@@ -430,7 +430,7 @@ class World:
         self._claims = self._world_ep.subscribe(Claim.TOPIC)
 
         # humans (never controlled: the world only moves them and lets the camera see them)
-        self.humans: dict[int, Any] = {}
+        self.humans: dict[int, HandSource] = {}
         self.perception: dict[int, HandPerception] = {}
         assignment = build_assignment(scenario) if scenario.humans else {}
         for h in scenario.humans:
@@ -604,7 +604,7 @@ class World:
         if "resting" not in states.values() and all(
                 getattr(d, "remote", False) for d in self.drivers.values()):
             return False  # every remote agent silent: a stalled machine, not proof of death
-        return all(bool(getattr(self.humans[h], "finished", True)) for h in self._task_humans)
+        return all(self.humans[h].finished for h in self._task_humans)
 
     def step(self) -> None:
         """One control cycle: every arm follows its agent's ``q_d``; humans move and are seen."""

@@ -1,0 +1,167 @@
+"""How a simulated participant moves, hesitates and rests: :class:`HumanStyle` and its presets
+:data:`CAUTIOUS` and :data:`BRISK`; the speed limits of the paper's SSM assumption."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dvmc.errors import ConfigError, check_int, check_positive
+from dvmc.human.hand import APERTURE_MAX, APERTURE_MIN
+
+log = logging.getLogger(__name__)
+
+SSM_HUMAN_SPEED_MPS = 0.8
+"""The paper's Speed and Separation Monitoring assumption on the human hand speed (V-B)."""
+MAX_HAND_SPEED_MPS = 2.0
+"""Largest accepted peak speed (ISO 13855 hand approach speed is 2.0 m/s)."""
+
+
+def _range(field: str, value: Any, *, positive: bool) -> tuple[float, float]:
+    try:
+        lo, hi = value
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(field, value, "must be a pair (low, high)") from exc
+    lo = check_positive(f"{field}[0]", lo, allow_zero=not positive)
+    hi = check_positive(f"{field}[1]", hi, allow_zero=not positive)
+    if hi < lo:
+        raise ConfigError(field, value, "must have low <= high")
+    return (lo, hi)
+
+
+@dataclass(frozen=True)
+class HumanStyle:
+    """How a participant moves, hesitates and rests.
+
+    ``peak_speed_mps``: peak speed of every hand motion (min-jerk, ``T = 1.875·D/v``); the paper
+    assumes ``v_h = 0.8 m/s`` for SSM (V-B), so ≤ 0.8 is the intended range (up to 2.0 accepted,
+    with a warning above 0.8).
+
+    Hesitation (adaptation rule of :class:`SimulatedHuman`): with ``d`` the distance from the
+    spot the hand is heading for (the block during the reach, the cell during the carry) to the
+    nearest robot body point, the hand's progress rate is
+
+        r = 0                          if d < wait_margin_m            (wait: hand holds still)
+        r = (d - wait_margin_m)/slow_band_m   if d < wait_margin_m + slow_band_m   (slow down)
+        r = 1                          otherwise
+
+    After waiting ``patience_s`` in total on one approach the person goes anyway at rate
+    ``bold_rate`` (the robots avoid hands); ``math.inf`` waits forever.
+
+    Body rule (above the hesitation rule, never overridden by patience): the hand does not move
+    into a robot. With ``g(x)`` the smallest surface gap between the hand's keypoints (1 cm
+    spheres) at grasp point ``x`` and the link capsules of every robot
+    (:mod:`dvmc.capsules`, from the robots' latest published body points), a step along the
+    leg direction ``ê`` is held back (rate 0) when the point ``lookahead_m`` ahead is too close
+    and closer than now: ``g(x + lookahead_m·ê) < body_margin_m`` and ``g(x + lookahead_m·ê) <
+    g(x)``. A hand can always move away from an arm, never toward one that is within the
+    margin: it waits for the arm (which avoids hands) to move. After ``patience_s`` held back by
+    an arm the person goes around it: the hand backs off ``backoff_m`` (up and back toward the
+    person, event ``back_off``) and then takes the rest of its path again from there.
+
+    ``grasp_time_s`` / ``release_time_s``: dwell at the block / cell (the fingers close / open).
+    ``approach_height_m``: the hand comes down onto blocks and cells vertically from this height.
+    ``open_aperture_m``: thumb-index distance of the open hand.
+
+    Rest schedule: the person rests (withdraws to the rest pose, out of view, and later comes
+    back) after placement ``n`` when ``rest_every`` is set, ``n ≥ first_rest_after`` and
+    ``(n - first_rest_after) % rest_every == 0`` — with the defaults (2, 1): after placements
+    1, 3, 5, 7…, i.e. 4 rests in a run of 8 placements — and also, if ``rest_interval_s`` is set,
+    when the time since the last rest (or the start) exceeds an interval drawn uniformly from
+    that range (checked between placements). Rests are never taken while holding a claim, and
+    not after the last placement. Each rest lasts a duration drawn uniformly from
+    ``rest_duration_s``. For :class:`ReachingHuman` the count is of reaches instead of
+    placements, and ``dwell_s`` is the range of the time spent at the reach point and between
+    reaches.
+    """
+
+    name: str = "default"
+    peak_speed_mps: float = 0.8
+    wait_margin_m: float = 0.10
+    slow_band_m: float = 0.06
+    patience_s: float = 5.0
+    bold_rate: float = 0.5
+    grasp_time_s: float = 0.4
+    release_time_s: float = 0.3
+    approach_height_m: float = 0.08
+    open_aperture_m: float = 0.07
+    rest_every: int | None = 2
+    first_rest_after: int = 1
+    rest_interval_s: tuple[float, float] | None = None
+    rest_duration_s: tuple[float, float] = (2.0, 4.0)
+    dwell_s: tuple[float, float] = (0.3, 1.0)
+    body_margin_m: float = 0.05
+    lookahead_m: float = 0.03
+    backoff_m: float = 0.10
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError("name", self.name, "must be a non-empty string")
+        v = check_positive("peak_speed_mps", self.peak_speed_mps)
+        if v > MAX_HAND_SPEED_MPS:
+            raise ConfigError("peak_speed_mps", self.peak_speed_mps,
+                              f"must be <= {MAX_HAND_SPEED_MPS} m/s")
+        if v > SSM_HUMAN_SPEED_MPS:
+            log.warning("style %s: peak hand speed %.2f m/s exceeds the SSM assumption %.1f m/s",
+                        self.name, v, SSM_HUMAN_SPEED_MPS)
+        check_positive("wait_margin_m", self.wait_margin_m, allow_zero=True)
+        check_positive("slow_band_m", self.slow_band_m, allow_zero=True)
+        p = self.patience_s
+        if (isinstance(p, bool) or not isinstance(p, int | float | np.floating | np.integer)
+                or math.isnan(p) or p <= 0):
+            raise ConfigError("patience_s", p, "must be a number > 0 (math.inf: wait forever)")
+        b = check_positive("bold_rate", self.bold_rate)
+        if b > 1.0:
+            raise ConfigError("bold_rate", self.bold_rate, "must be <= 1")
+        check_positive("grasp_time_s", self.grasp_time_s, allow_zero=True)
+        check_positive("release_time_s", self.release_time_s, allow_zero=True)
+        check_positive("approach_height_m", self.approach_height_m)
+        a = check_positive("open_aperture_m", self.open_aperture_m)
+        if not APERTURE_MIN <= a <= APERTURE_MAX:
+            raise ConfigError("open_aperture_m", self.open_aperture_m,
+                              f"must be in [{APERTURE_MIN}, {APERTURE_MAX}] m")
+        if self.rest_every is not None:
+            check_int("rest_every", self.rest_every, minimum=1)
+        check_int("first_rest_after", self.first_rest_after, minimum=1)
+        if self.rest_interval_s is not None:
+            object.__setattr__(self, "rest_interval_s",
+                               _range("rest_interval_s", self.rest_interval_s, positive=True))
+        object.__setattr__(self, "rest_duration_s",
+                           _range("rest_duration_s", self.rest_duration_s, positive=False))
+        object.__setattr__(self, "dwell_s", _range("dwell_s", self.dwell_s, positive=False))
+        check_positive("body_margin_m", self.body_margin_m, allow_zero=True)
+        check_positive("lookahead_m", self.lookahead_m)
+        check_positive("backoff_m", self.backoff_m)
+
+    def rest_due_after(self, n: int) -> bool:
+        """True if the count schedule asks for a rest after the ``n``-th placement (or reach)."""
+        k = self.rest_every
+        return k is not None and n >= self.first_rest_after and (n - self.first_rest_after) % k == 0
+
+    def progress_rate(self, distance: float) -> float:
+        """The hesitation rate ``r(d)`` of the class docstring (before patience)."""
+        m, b = self.wait_margin_m, self.slow_band_m
+        if distance < m:
+            return 0.0
+        if b > 0.0 and distance < m + b:
+            return (distance - m) / b
+        return 1.0
+
+
+CAUTIOUS = HumanStyle(
+    name="cautious", peak_speed_mps=0.45, wait_margin_m=0.15, slow_band_m=0.10, patience_s=8.0,
+    bold_rate=0.4, grasp_time_s=0.6, release_time_s=0.5, rest_duration_s=(3.0, 6.0),
+    dwell_s=(0.5, 1.5), body_margin_m=0.08,
+)
+"""A participant who moves slowly (0.45 m/s) and keeps well clear of the robots."""
+
+BRISK = HumanStyle(
+    name="brisk", peak_speed_mps=0.8, wait_margin_m=0.06, slow_band_m=0.04, patience_s=2.5,
+    bold_rate=0.7, grasp_time_s=0.3, release_time_s=0.25, rest_duration_s=(1.5, 3.0),
+    dwell_s=(0.2, 0.6), body_margin_m=0.04,
+)
+"""A participant at the SSM speed (0.8 m/s) who lets robots come close before waiting."""
