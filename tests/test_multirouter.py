@@ -1,6 +1,7 @@
 """``dvmc launch --routers K``: the agents split over K Zenoh routers (Zenoh's router mode,
 standing for K hosts), every process a client of its own router; and the neighbour-list
-subscriptions over Zenoh (dvmc.interest).
+subscriptions over Zenoh (dvmc.interest). The launched run is issue 12 §4: eight agents on the
+line layout over two routers, the task completing as in-process.
 
 Every launched run is bounded (``communicate`` with a deadline, ``--timeout``) and its process
 group is killed in a ``finally``; ports are free loopback ports picked at run time.
@@ -9,6 +10,7 @@ group is killed in a ``finally``; ports are free loopback ports picked at run ti
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import os
 import signal
@@ -52,6 +54,26 @@ cells = [14]
 """
 
 
+#: eight robots on the line layout (four stations, ``dvmc.task.workcell``), one block each (a
+#: short task: every block placed by ~15 s of simulated time in-process; the run ends 6 s after
+#: the last placement, no progress). Robots 1-4 are router 0's, 5-8 router 1's. Robots 4 and 5
+#: stand on the two sides of that boundary and each takes a *transfer* block from the other's
+#: station (45: station 2's −x ring into station 1's grid; 21: station 1's +x ring into station
+#: 2's), so they reach into each other's space: their states and their negotiation rounds must
+#: cross from router to router. The others place a block of their own ring into their own grid.
+SCENARIO8 = """\
+seed = 3
+[run]
+max_time_s = 40.0
+no_progress_timeout_s = 6.0
+[layout]
+kind = "line"
+""" + "".join(f"[[robot]]\nid = {r}\nblocks = [{b}]\ncells = [{c}]\n" for r, b, c in (
+    (1, 1, 5), (2, 9, 10), (3, 17, 21), (4, 45, 23),
+    (5, 21, 36), (6, 41, 42), (7, 49, 53), (8, 57, 58)))
+GROUPS = ([1, 2, 3, 4], [5, 6, 7, 8])
+
+
 def _dvmc(*args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-m", "dvmc.cli", *args], stdout=subprocess.PIPE,
@@ -87,12 +109,13 @@ def _pid_gone(pid: int) -> bool:
 
 @pytest.fixture(scope="module")
 def routed(tmp_path_factory):
-    """The short task launched over 2 routers, and the same scenario in-process."""
+    """The eight-robot task launched over 2 routers (bounded in wall-clock time, its process
+    group killed in any case), and the same scenario in-process."""
     base = tmp_path_factory.mktemp("routers")
-    scen = base / "four.toml"
-    scen.write_text(SCENARIO)
+    scen = base / "eight.toml"
+    scen.write_text(SCENARIO8)
     out = base / "launch"
-    p = _dvmc("launch", str(scen), "--routers", "2", "--out", str(out),
+    p = _dvmc("launch", str(scen), "--routers", "2", "--mode", "lockstep", "--out", str(out),
               "--cycle-timeout-ms", "5000", "--timeout", str(LAUNCH_TIMEOUT_S - 30))
     try:
         log, _ = p.communicate(timeout=LAUNCH_TIMEOUT_S)
@@ -106,27 +129,51 @@ def routed(tmp_path_factory):
     return launched, ran, out
 
 
-def test_routers_split_the_agents_and_the_task_completes_as_in_process(routed):
-    launched, ran, _ = routed
+def _negotiation_rounds(out: Path) -> dict[tuple[str, int], tuple[set[int], set[int]]]:
+    """The launched run's negotiation rounds from ``events.csv``: (start time, round) ->
+    (participants, ids of the agents that logged the round)."""
+    rounds: dict[tuple[str, int], tuple[set[int], set[int]]] = {}
+    with open(out / "events.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            if row["kind"] != "agent_negotiation":
+                continue
+            info = json.loads(row["details"])
+            parts, seen = rounds.setdefault((f"{info['t']:.4f}", info["round"]), (set(), set()))
+            parts.update(info["participants"])
+            seen.add(int(row["source"].split("/")[1]))
+    return rounds
+
+
+def test_eight_agents_over_two_routers_complete_the_task_as_in_process(routed):
+    launched, ran, out = routed
     rt = launched["runtime"]
-    assert rt["zenoh_mode"] == "client"
+    assert rt["zenoh_mode"] == "client" and rt["mode"] == "lockstep"
     assert [(r["router"], r["robots"], r["world"]) for r in rt["routers"]] == [
-        (0, ["robot/1", "robot/2"], True), (1, ["robot/3", "robot/4"], False)]
+        (0, [f"robot/{i}" for i in GROUPS[0]], True),
+        (1, [f"robot/{i}" for i in GROUPS[1]], False)]
     assert len({r["endpoint"] for r in rt["routers"]}) == 2
     for s in (launched, ran):
-        assert s["blocks_placed"] == 4, s["deadlock_reason"]
+        assert s["robots"] == 8 and s["blocks_placed"] == 8, s["deadlock_reason"]
         assert s["collisions"] == 0 and s["double_takes"] == 0
+        assert sum(s["contacts"].values()) == 0, s["contacts"]
     # the same blocks in the same cells as in-process
     assert launched["placements"] == ran["placements"]
-    for name in ("robot/1", "robot/2", "robot/3", "robot/4"):
+    assert len(launched["placements"]) == 8
+    for rid in (*GROUPS[0], *GROUPS[1]):
+        name = f"robot/{rid}"
         a = rt["agents"][name]
         assert a["report"] == "received" and a["exit_reason"] == "stop"
-        # robots on the other router were heard (their states crossed router to router)
         assert a["received_by_topic"]["state/robot"] > 0
         assert launched["agents"][name]["finished"] is True
         # the same neighbour rule in both transports
         assert (launched["agents"][name]["traffic"]["candidates"]
                 == ran["agents"][name]["traffic"]["candidates"])
+    # the boundary's robots negotiated with each other across the routers: a round among robots
+    # of both groups, logged by agents of both groups (their bids crossed router to router)
+    across = [parts for parts, seen in _negotiation_rounds(out).values()
+              if parts & set(GROUPS[0]) and parts & set(GROUPS[1])
+              and seen & set(GROUPS[0]) and seen & set(GROUPS[1])]
+    assert across, "no negotiation round spanned the two routers"
 
 
 def test_routers_are_started_and_stopped_by_launch(routed):
