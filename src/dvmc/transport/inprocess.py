@@ -41,6 +41,7 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import attrgetter
 
 import numpy as np
 
@@ -50,13 +51,14 @@ from dvmc.messages import Message
 from dvmc.transport.base import (
     TransportError,
     check_message,
-    topic_matches,
     validate_prefix,
     validate_topic,
 )
 from dvmc.transport.codec import decode, encode
 
 __all__ = ["BusStats", "InProcessBus", "InProcessEndpoint", "InProcessSubscription"]
+
+_creation_order = attrgetter("_order")
 
 logger = logging.getLogger(__name__)
 
@@ -75,7 +77,7 @@ class BusStats:
 class InProcessSubscription:
     """Queue of the messages received under one prefix. Created by an endpoint's ``subscribe``."""
 
-    __slots__ = ("_endpoint", "_prefix", "_prefixes", "_queue", "_closed", "_category")
+    __slots__ = ("_endpoint", "_prefix", "_prefixes", "_queue", "_closed", "_category", "_order")
 
     def __init__(self, endpoint: InProcessEndpoint, prefix: str,
                  more: tuple[str, ...] = ()) -> None:
@@ -86,11 +88,7 @@ class InProcessSubscription:
         self._queue: list[Message] = []
         self._closed = False
         self._category = topic_category(prefix)
-
-    def _matches(self, topic: str) -> bool:
-        if len(self._prefixes) == 1:
-            return topic_matches(self._prefix, topic)
-        return any(topic_matches(p, topic) for p in self._prefixes)
+        self._order = 0   # creation rank on the bus (set by the bus): the order of delivery
 
     @property
     def prefix(self) -> str:
@@ -265,6 +263,10 @@ class InProcessBus:
 
         self._endpoints: dict[str, InProcessEndpoint] = {}
         self._subscriptions: dict[InProcessSubscription, None] = {}  # ordered set
+        #: prefix -> the open subscriptions receiving under it (ordered sets): a new topic's
+        #: routes are the subscriptions under its "/"-ancestors, not a scan of every one
+        self._by_prefix: dict[str, dict[InProcessSubscription, None]] = {}
+        self._n_subscriptions = 0
         self._routes: dict[str, tuple[InProcessSubscription, ...]] = {}
         #: every prefix that receives a cached topic ("" and each "/"-ancestor) -> those topics,
         #: so a new or closed subscription updates only the routes it matches
@@ -369,13 +371,7 @@ class InProcessBus:
             msg = decode(encode(msg))
         routes = self._routes.get(topic)
         if routes is None:
-            routes = tuple(s for s in self._subscriptions if s._matches(topic))
-            self._routes[topic] = routes
-            under = self._under
-            under.setdefault("", []).append(topic)
-            parts = topic.split("/")
-            for k in range(1, len(parts) + 1):
-                under.setdefault("/".join(parts[:k]), []).append(topic)
+            routes = self._route(topic)
         self._published += 1
         if self._immediate:
             n = 0
@@ -420,10 +416,33 @@ class InProcessBus:
                 self._seq += 1
                 heapq.heappush(self._pending, (due, self._seq, sub, msg))
 
+    def _route(self, topic: str) -> tuple[InProcessSubscription, ...]:
+        """Cache and return the subscriptions receiving ``topic``, in creation order: those
+        whose prefix is ``""`` or a ``/``-ancestor of the topic (or the topic itself), which is
+        exactly :func:`~dvmc.transport.base.topic_matches` -- looked up per ancestor, so the
+        cost does not grow with the number of subscriptions on the bus."""
+        parts = topic.split("/")
+        ancestors = ["", *("/".join(parts[:k]) for k in range(1, len(parts) + 1))]
+        found: dict[InProcessSubscription, None] = {}
+        by_prefix = self._by_prefix
+        under = self._under
+        for a in ancestors:
+            subs = by_prefix.get(a)
+            if subs:
+                found.update(subs)
+            under.setdefault(a, []).append(topic)
+        routes = tuple(sorted(found, key=_creation_order)) if len(found) > 1 else tuple(found)
+        self._routes[topic] = routes
+        return routes
+
     def _add_subscription(self, endpoint: InProcessEndpoint, prefix: str,
                           more: tuple[str, ...] = ()) -> InProcessSubscription:
         sub = InProcessSubscription(endpoint, prefix, more)
+        sub._order = self._n_subscriptions
+        self._n_subscriptions += 1
         self._subscriptions[sub] = None
+        for p in sub._prefixes:
+            self._by_prefix.setdefault(p, {})[sub] = None
         # only the cached routes of topics under the new prefix change (agents re-subscribe
         # while they move, dvmc.interest): the newest subscription goes last, as in a rebuild
         routes = self._routes
@@ -445,6 +464,12 @@ class InProcessBus:
     def _remove_subscription(self, sub: InProcessSubscription) -> None:
         if self._subscriptions.pop(sub, 0) is not None:  # pragma: no cover - idempotent close
             return
+        for p in sub._prefixes:
+            subs = self._by_prefix.get(p)
+            if subs is not None:
+                subs.pop(sub, None)
+                if not subs:
+                    del self._by_prefix[p]
         routes = self._routes
         for topic in self._topics_under(sub):
             routes[topic] = tuple(s for s in routes[topic] if s is not sub)
