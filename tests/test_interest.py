@@ -157,6 +157,30 @@ def test_feed_without_candidates_hears_everyone():
 
 
 
+def test_slow_tier_waits_for_the_evaluation_drain_and_loses_nothing():
+    """drain_states(slow=False) (the agent's cycles between two evaluations) drains the near
+    robots only; the next drain_states() returns every slow-tier state received meanwhile, in
+    order, and counts them as slow."""
+    bus = InProcessBus()
+    rx, tx2, tx3 = bus.endpoint("robot/1"), bus.endpoint("robot/2"), bus.endpoint("robot/3")
+    params = InterestParams(slow_period=2, eval_period=1, hysteresis_m=0.1)
+    feed = NeighbourFeed(rx, 1, [2, 3], params, 0.002)
+    own = _state(1, 0, 0.0).points
+    known = {2: _state(2, 0, 0.2).points, 3: _state(3, 0, 3.0).points}
+    feed.update(own, known)                     # 3 is far: demoted, its slow tier opened
+    assert feed.near == (2,)
+    tx3.publish(f"{SLOW_TOPIC}/3", _state(3, 1, 3.0))
+    feed.drain_states()                         # the slow tier delivered: hand-over complete
+    for k in range(2, 6):
+        tx2.publish(f"{FULL_TOPIC}/2", _state(2, k, 0.2))
+        tx3.publish(f"{FULL_TOPIC}/3", _state(3, k, 3.0))   # not subscribed any more
+        tx3.publish(f"{SLOW_TOPIC}/3", _state(3, k, 3.0))
+        got, n_slow = feed.drain_states(slow=False)
+        assert [(m.robot_id, m.seq) for m in got] == [(2, k)] and n_slow == 0
+    got, n_slow = feed.drain_states()
+    assert [(m.robot_id, m.seq) for m in got] == [(3, k) for k in range(2, 6)] and n_slow == 4
+
+
 def test_point_set_gap_matches_the_difference_form_on_random_sets():
     rng = np.random.default_rng(7)
     for _ in range(50):

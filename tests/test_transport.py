@@ -629,6 +629,45 @@ def test_prefix_subscription_receives_matching_topics_only() -> None:
     assert robots.drain() == [] and one.drain() == [] and everything.drain() == []
 
 
+def test_routes_are_every_matching_open_subscription_in_creation_order() -> None:
+    """The bus looks a new topic's subscriptions up by its "/"-ancestors: the same set, in the
+    same order (creation order: the order of delivery and of the seeded draws), as a scan of
+    every open subscription with topic_matches, through subscribes, subscribe_many and closes
+    before and after the topics are first published."""
+    from dvmc.transport.base import topic_matches
+
+    rng = np.random.default_rng(3)
+    bus = InProcessBus()
+    eps = [bus.endpoint(f"robot/{i}") for i in range(4)]
+    prefixes = ["", "state", "state/robot", "state/robot/1", "state/robot/12", "state/slow/1",
+                "claim", "negotiation/bid/1", "state/robo"]
+    topics = ["state/robot/1", "state/robot/12", "state/robot/2", "state/slow/1", "claim",
+              "negotiation/bid/1", "negotiation/release/1", "state/robot"]
+    open_subs: list = []
+    for step in range(300):
+        r = rng.random()
+        ep = eps[int(rng.integers(len(eps)))]
+        if r < 0.35:
+            open_subs.append(ep.subscribe(prefixes[int(rng.integers(len(prefixes)))]))
+        elif r < 0.5:
+            picks = rng.choice(len(prefixes), size=3, replace=False)
+            open_subs.append(ep.subscribe_many([prefixes[int(k)] for k in picks]))
+        elif r < 0.7 and open_subs:
+            open_subs.pop(int(rng.integers(len(open_subs)))).close()
+        else:
+            topic = topics[int(rng.integers(len(topics)))]
+            ep.publish(topic, _robot_state(1, seq=step))
+        for topic in topics:
+            want = [sb for sb in open_subs
+                    if any(topic_matches(p, topic) for p in sb._prefixes)]
+            got = bus._routes.get(topic)
+            if got is not None:
+                assert list(got) == sorted(want, key=lambda sb: sb._order), (step, topic)
+    fresh = "state/robot/1/x"
+    assert list(bus._route(fresh)) == [sb for sb in open_subs
+                                       if any(topic_matches(p, fresh) for p in sb._prefixes)]
+
+
 def test_drain_returns_each_message_once_in_publish_order_across_publishers() -> None:
     bus = InProcessBus()
     eps = [bus.endpoint(f"robot/{i}") for i in range(3)]

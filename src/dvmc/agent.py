@@ -308,6 +308,9 @@ class RobotAgent:
         self.last: ControlOutput | None = None
         self._foreign = np.zeros((0, 3))
         self._foreign_dirty = True
+        #: the neighbours whose points are in the mechanism (foreign_points), in the order they
+        #: were first heard; None: to be rebuilt (a new neighbour, or the near set changed)
+        self._in_field: list[_Neighbour] | None = None
         self._goal_was_active = True
         self._mode = (True, True)
         self._holding = -1
@@ -350,6 +353,7 @@ class RobotAgent:
         nb = self.neighbours.get(msg.robot_id)
         if nb is None:
             self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, f"robot/{msg.robot_id}")
+            self._in_field = None
         elif msg.seq <= nb.state.seq:
             return False  # late or duplicated: keep the newest
         nb.state = msg
@@ -367,7 +371,8 @@ class RobotAgent:
     def _drain(self, t: float) -> tuple[list[NegotiationBid | PriorityRelease], bool]:
         changed = False
         rx = self.received
-        states, n_slow = self.feed.drain_states()
+        # the slow tier only on the cycles that re-evaluate the near set (NeighbourFeed)
+        states, n_slow = self.feed.drain_states(self.cycle % self._eval_period == 0)
         rx["state/robot"] += len(states) - n_slow
         rx["state/slow"] += n_slow
         for msg in states:
@@ -840,11 +845,15 @@ class RobotAgent:
         list), or the robots the feed listens to at full rate (``feed.near``: a robot farther
         than ``D_on`` applies no spring above the threshold, :mod:`dvmc.interest`)."""
         if self._foreign_dirty:
-            if not self.feed.selective:
-                pts = [nb.state.points for nb in self.neighbours.values()]
-            else:
-                near = self.feed.near_set
-                pts = [nb.state.points for j, nb in self.neighbours.items() if j in near]
+            field = self._in_field
+            if field is None:   # rebuilt only when the near set or the neighbours change
+                if not self.feed.selective:
+                    field = list(self.neighbours.values())
+                else:
+                    near = self.feed.near_set
+                    field = [nb for j, nb in self.neighbours.items() if j in near]
+                self._in_field = field
+            pts = [nb.state.points for nb in field]
             if len(pts) == 1:
                 self._foreign = pts[0]  # read-only already: no copy needed
             else:
@@ -961,6 +970,7 @@ class RobotAgent:
             if self.neighbours and self.feed.update(
                     self.last.points, {j: nb.state.points for j, nb in self.neighbours.items()}):
                 self._foreign_dirty = True
+                self._in_field = None
             if self.hand_radius_m is not None:
                 self._classify_hands(self.last.points)
         if cycle % self._supervisor_period == 0 or neg_msgs:

@@ -193,13 +193,26 @@ def candidate_sets(
 def point_set_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest distance between the points ``a`` (P, 3) and each set of ``b`` (C, Q, 3): (C,).
 
-    ``|p − q|² = |p|² + |q|² − 2 p·q`` with one matrix product (P × C·Q), clipped at 0 against
-    rounding (the difference form agrees to 1e-9 m: ``tests/test_interest.py``)."""
+    ``gap_c = min_{p, k} ‖a_p − b_{c,k}‖`` over the P × Q pairs of each set, in the difference
+    form, by the compiled :func:`dvmc.kernels.point_set_gaps_kernel` (one pass, no temporary
+    arrays; ``tests/test_interest.py`` checks it against numpy's difference form)."""
+    from dvmc.kernels import point_set_gaps_kernel   # (numba: not at import, see _gaps_kernel)
+
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
     c, q = b.shape[0], b.shape[1]
-    flat = b.reshape(c * q, 3)
-    d2 = (np.einsum("pk,pk->p", a, a)[:, None] + np.einsum("qk,qk->q", flat, flat)[None, :]
-          - 2.0 * (a @ flat.T))
-    return np.sqrt(np.maximum(d2.reshape(a.shape[0], c, q).min(axis=(0, 2)), 0.0))
+    out = np.empty(c)
+    point_set_gaps_kernel(a, b.reshape(c * q, 3), q, out)
+    return out
+
+
+def _gaps_kernel() -> Any:
+    """:func:`dvmc.kernels.point_set_gaps_kernel`, imported when a feed is built: this module is
+    imported by the transports (:func:`topic_category`), also in processes without numba
+    (the perception venv)."""
+    from dvmc.kernels import point_set_gaps_kernel
+
+    return point_set_gaps_kernel
 
 
 def topic_category(prefix: str) -> str:
@@ -247,13 +260,16 @@ class NeighbourFeed:
         #: (subscription, slow tier?) of the candidates on one tier, and the candidates in a
         #: hand-over (both tiers); rebuilt (None) whenever a tier is opened or closed
         self._flat: list[tuple[Any, bool]] | None = None
+        self._flat_full: list[Any] = []   # the full-tier ones of _flat
         self._handover: list[int] = []
         self._all: Any = None
         self._neg: list[Any] = []
+        self._kernel: Any = None
         if not self.selective:
             self._all = transport.subscribe(FULL_TOPIC)
             self._neg = [transport.subscribe("negotiation")]
             return
+        self._kernel = _gaps_kernel()
         for j in self.candidates:  # near until its position is known
             self._subs[j] = {"full": transport.subscribe(f"{FULL_TOPIC}/{j}")}
             self._near.add(j)
@@ -277,23 +293,40 @@ class NeighbourFeed:
         """The set behind :attr:`near` (read-only use; not a copy)."""
         return self._near
 
-    def drain_states(self) -> tuple[list[Any], int]:
+    def drain_states(self, slow: bool = True) -> tuple[list[Any], int]:
         """Every state received since the last drain, by candidate, and how many of them came
-        on the slow tier. Completes hand-overs whose new tier has delivered."""
+        on the slow tier. Completes hand-overs whose new tier has delivered.
+
+        ``slow=False`` leaves the queues of the candidates on the slow tier alone (they are
+        drained, with everything they received meanwhile, by the next call with ``slow=True``;
+        candidates in a hand-over are always drained). :class:`dvmc.agent.RobotAgent` drains the
+        slow tier only on the cycles it re-evaluates the near set: a slow-tier robot's points
+        are in no spring (they are farther than ``D_on``), so what its states decide — the
+        promotion of eq. (2) — sees the same newest state as with a drain every cycle, and the
+        staleness and lease checks (0.5 s and more) hear it at most ``eval_period − 1`` cycles
+        later, against a slow period of ``slow_period`` cycles. The drains of the far robots,
+        the most numerous at large N, then cost once per evaluation instead of every cycle."""
         if not self.selective:
             return self._all.drain(), 0
         if self._flat is None:
             self._flat = [(sub, tier == "slow") for tiers in self._subs.values()
                           if len(tiers) == 1 for tier, sub in tiers.items()]
+            self._flat_full = [sub for sub, is_slow in self._flat if not is_slow]
             self._handover = [j for j, tiers in self._subs.items() if len(tiers) > 1]
         out: list[Any] = []
         n_slow = 0
-        for sub, slow in self._flat:
-            got = sub.drain()
-            if got:
-                out += got
-                if slow:
-                    n_slow += len(got)
+        if slow:
+            for sub, is_slow in self._flat:
+                got = sub.drain()
+                if got:
+                    out += got
+                    if is_slow:
+                        n_slow += len(got)
+        else:
+            for sub in self._flat_full:
+                got = sub.drain()
+                if got:
+                    out += got
         for j in self._handover:
             tiers = self._subs[j]
             new = "full" if j in self._near else "slow"
@@ -323,27 +356,41 @@ class NeighbourFeed:
         ids = [j for j in self.candidates if j in known]
         if not ids:
             return False
+        sets = [known[j] for j in ids]
+        q = len(sets[0])
+        pts = sets[0] if len(sets) == 1 else np.concatenate(sets)   # (C·q, 3)
+        if pts.shape != (len(ids) * q, 3):
+            raise ConfigError("known", [np.shape(x) for x in sets],
+                              "every candidate's points must be shaped (Q, 3) alike")
+        gaps = np.empty(len(ids))
+        self._kernel(np.asarray(own_points, dtype=float), pts, q, gaps)
+        near, d_on, d_off = self._near, self.d_on, self.d_off
         changed = False
-        gaps = point_set_gap(np.asarray(own_points, dtype=float),
-                             np.stack([known[j] for j in ids]))
         for j, g in zip(ids, gaps.tolist(), strict=True):
-            tiers = self._subs[j]
-            if j in self._near:
-                if g > self.d_off:
-                    self._near.discard(j)
-                    self.demotions += 1
+            if j in near:
+                if g > d_off:
+                    self._switch(j, near=False)
                     changed = True
-                    if "slow" not in tiers:
-                        tiers["slow"] = self.transport.subscribe(f"{SLOW_TOPIC}/{j}")
-                        self._flat = None
-            elif g <= self.d_on:
-                self._near.add(j)
-                self.promotions += 1
+            elif g <= d_on:
+                self._switch(j, near=True)
                 changed = True
-                if "full" not in tiers:
-                    tiers["full"] = self.transport.subscribe(f"{FULL_TOPIC}/{j}")
-                    self._flat = None
         return changed
+
+    def _switch(self, j: int, near: bool) -> None:
+        """Promote (``near``) or demote candidate ``j``: open the other tier's subscription
+        (make-before-break: the old one is closed by :meth:`drain_states`)."""
+        tiers = self._subs[j]
+        if near:
+            self._near.add(j)
+            self.promotions += 1
+            tier, topic = "full", FULL_TOPIC
+        else:
+            self._near.discard(j)
+            self.demotions += 1
+            tier, topic = "slow", SLOW_TOPIC
+        if tier not in tiers:
+            tiers[tier] = self.transport.subscribe(f"{topic}/{j}")
+            self._flat = None
 
     def summary(self) -> dict[str, Any]:
         return {"candidates": list(self.candidates), "near_at_end": list(self.near),

@@ -550,6 +550,27 @@ def capsule_gaps(a0, a1, ra, b0, b1, rb, gaps):
             gaps[i, j] = _segment_distance(a0[i], a1[i], b0[j], b1[j]) - ra[i] - rb[j]
 
 
+@njit(types.void(_R2, _R2, types.int64, _W1), cache=True)
+def point_set_gaps_kernel(A, B, q, out):
+    """``out[c] = min_{p, k} ‖A_p − B_{c·q+k}‖`` for ``c < len(out)``: the smallest distance
+    between the points ``A`` (P, 3) and each of the consecutive sets of ``q`` points of ``B``
+    (C·q, 3), in the difference form (exact to rounding; :func:`dvmc.interest.point_set_gap`).
+    An empty set (``q = 0``) has gap ``inf``."""
+    n_a = A.shape[0]
+    for c in range(out.shape[0]):
+        best = np.inf
+        for k in range(c * q, (c + 1) * q):
+            bx, by, bz = B[k, 0], B[k, 1], B[k, 2]
+            for p in range(n_a):
+                dx = A[p, 0] - bx
+                dy = A[p, 1] - by
+                dz = A[p, 2] - bz
+                d2 = dx * dx + dy * dy + dz * dz
+                if d2 < best:
+                    best = d2
+        out[c] = math.sqrt(best)
+
+
 _I1 = types.Array(types.int64, 1, "A", readonly=True)
 
 
