@@ -196,7 +196,7 @@ def point_set_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ``gap_c = min_{p, k} ‖a_p − b_{c,k}‖`` over the P × Q pairs of each set, in the difference
     form, by the compiled :func:`dvmc.kernels.point_set_gaps_kernel` (one pass, no temporary
     arrays; ``tests/test_interest.py`` checks it against numpy's difference form)."""
-    from dvmc.kernels import point_set_gaps_kernel   # (numba: not at import, see _gaps_kernel)
+    from dvmc.kernels import point_set_gaps_kernel  # numba: not at import (see _gaps_kernel)
 
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
