@@ -97,6 +97,7 @@ from dvmc import neighbourhood as nbh
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
 from dvmc.errors import ConfigError, MessageError, check_positive
 from dvmc.events import Event, EventKind, Origin
+from dvmc.ids import AgentId
 from dvmc.interest import SLOW_TOPIC, InterestParams, NeighbourFeed
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
@@ -209,15 +210,15 @@ class AgentConfig:
         check_positive("hand_stale_growth", self.hand_stale_growth, allow_zero=True)
 
     @property
-    def agent_id(self) -> str:
-        return f"robot/{self.robot_id}"
+    def agent_id(self) -> AgentId:
+        return AgentId.robot(self.robot_id)
 
 
 @dataclass
 class _Neighbour:
     state: RobotState
     t_heard: float
-    agent_id: str = ""
+    agent_id: AgentId
 
 
 @dataclass
@@ -354,7 +355,7 @@ class RobotAgent:
             return False
         nb = self.neighbours.get(msg.robot_id)
         if nb is None:
-            self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, f"robot/{msg.robot_id}")
+            self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, AgentId.robot(msg.robot_id))
             self._in_field = None
         elif msg.seq <= nb.state.seq:
             return False  # late or duplicated: keep the newest
@@ -436,8 +437,8 @@ class RobotAgent:
                 del self.heard[agent]
                 # a block the silent robot last reported holding is still in its gripper: no one
                 # else can take it, so it is marked used (not freed) in this agent's book
-                nb = self.neighbours.get(int(agent.split("/")[1])) if agent.startswith(
-                    "robot/") else None
+                aid = AgentId.parse(agent)
+                nb = self.neighbours.get(aid.num) if aid is not None and aid.is_robot else None
                 if nb is not None and nb.state.holding >= 0:
                     self.book.ingest(Claim(agent, nb.state.t, ClaimKind.BLOCK,
                                            nb.state.holding, ClaimAction.DONE))
@@ -696,7 +697,7 @@ class RobotAgent:
                     self._finish(t)
             return
         if not seq.holding:
-            if seq.step >= 7:  # already released (placed): only the last rise is stuck
+            if seq.step >= STEP_RETREAT:  # released (placed): only the last rise is stuck
                 self.log_event(t, EventKind.GAVE_UP, info | {"block": None})
                 return
             info |= {"block": pair.block, "cell": None}

@@ -40,7 +40,7 @@ CAP0 = CAPSULES[:, 0].copy()
 CAP1 = CAPSULES[:, 1].copy()
 TOOL_POINT = 11
 """Index of the tool centre point among the 12 body points (the one home of this number;
-:data:`dvmc.kernels.TOOL_INDEX` and :data:`dvmc.robot.TOOL_INDEX` are this)."""
+:data:`dvmc.robot.TOOL_INDEX` is this)."""
 HAND_KEYPOINT_RADIUS_M = 0.01
 """A hand keypoint is a 1 cm sphere for contacts and body distances."""
 TABLE_TOLERANCE_M = 1e-3

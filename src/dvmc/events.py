@@ -124,9 +124,10 @@ _PREFIXED = tuple(o for o in Origin if o is not Origin.WORLD)
 
 @dataclass(frozen=True, slots=True)
 class Event:
-    """One event: at time ``t`` [s], ``kind`` happened to ``source`` (``robot/<id>``,
-    ``human/<id>``, ``world``, ``perception/<id>``), with details ``info``, logged by
-    ``origin``. The fields are in the order of the ``events.csv`` columns."""
+    """One event: at time ``t`` [s], ``kind`` happened to ``source`` (an agent's
+    :class:`~dvmc.ids.AgentId` ``robot/<id>`` / ``human/<id>``, or ``world``,
+    ``perception/<id>``), with details ``info``, logged by ``origin``. The fields are in the
+    order of the ``events.csv`` columns."""
 
     t: float
     source: str

@@ -56,7 +56,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, types
 
-from dvmc.capsules import N_BODY_POINTS, TOOL_POINT
+from dvmc.capsules import N_BODY_POINTS
 
 # Every kernel is compiled once, eagerly, for one signature: inputs as read-only arrays of any
 # layout (a writable or a read-only message array converts to it without a copy), outputs as
@@ -72,10 +72,9 @@ _F = types.float64
 _B = types.boolean
 _I = types.int64
 
-#: number of body points per robot and the tool centre point's index among them, defined once in
-#: :mod:`dvmc.capsules` (numpy only); :mod:`dvmc.robot` re-exports them
+#: number of body points per robot, defined once in :mod:`dvmc.capsules` (numpy only, like the
+#: tool centre point's index TOOL_POINT); :mod:`dvmc.robot` re-exports both
 N_POINTS = N_BODY_POINTS
-TOOL_INDEX = TOOL_POINT
 
 GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "human_damper",
           "table")

@@ -45,6 +45,7 @@ import numpy as np
 
 from dvmc.capsules import N_BODY_POINTS, N_HAND_KEYPOINTS  # noqa: F401 (re-exported)
 from dvmc.errors import MessageError
+from dvmc.ids import AGENT_ID_PATTERN
 
 SCHEMA_VERSION = 1
 
@@ -312,7 +313,7 @@ class GripperState:
 
 #: what a participant of a run may be called: the world, the launcher's observer session,
 #: a robot's agent ``robot/<id>``, the world-side session of a task human ``human/<id>``
-PARTICIPANT_NAME = re.compile(r"(world|launch|(robot|human)/(0|[1-9][0-9]{0,8}))")
+PARTICIPANT_NAME = re.compile(rf"(world|launch|{AGENT_ID_PATTERN})")
 
 
 @dataclass(frozen=True, slots=True)

@@ -43,6 +43,7 @@ from matplotlib.patches import Patch, Rectangle
 from dvmc.components import GaussianSpring
 from dvmc.errors import ConfigError, DvmcError, check_finite, check_int, check_positive
 from dvmc.events import Event, EventKind, Origin, read_events
+from dvmc.ids import AgentId
 from dvmc.negotiation import RHO_THRESHOLD_N
 from dvmc.task import Layout
 
@@ -123,7 +124,8 @@ class RunData:
 
     def robot_index(self, robot: Any) -> int:
         """Index of a robot given its id (``1``, ``"1"``, ``"robot/1"``) or, failing that, index."""
-        key = str(robot).removeprefix("robot/")
+        aid = AgentId.parse(robot)
+        key = str(aid.num) if aid is not None and aid.is_robot else str(robot)
         for i, rid in enumerate(self.robot_ids):
             if str(rid) == key:
                 return i
@@ -133,7 +135,8 @@ class RunData:
 
     def source_index(self, source: str) -> int | None:
         """Robot index of an event source ``robot/<id>``, ``None`` if it is not a robot."""
-        if not source.startswith("robot/"):
+        aid = AgentId.parse(source)
+        if aid is None or not aid.is_robot:
             return None
         try:
             return self.robot_index(source)

@@ -43,8 +43,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from dvmc.capsules import TOOL_POINT
 from dvmc.errors import ConfigError, DvmcError, as_points, as_vector, check_finite, check_positive
-from dvmc.kernels import N_POINTS, TOOL_INDEX, integrate_kernel, points_kernel, servo_kernel
+from dvmc.kernels import N_POINTS, integrate_kernel, points_kernel, servo_kernel
+
+#: the tool centre point's body-point index (:data:`dvmc.capsules.TOOL_POINT`)
+TOOL_INDEX = TOOL_POINT
 
 NQ = 6
 _URDF_REL = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"

@@ -13,6 +13,8 @@ hand perception        2000     the human id (camera noise)
 transport faults       3000     the endpoint's index (delay, loss; multi-process runtime)
 agent faults           4000     appended after the robot id (multi-process runtime)
 layout jitter          7919     — (randomised trials move every block by up to ±jitter_m)
+campaign draw          4242     ``default_rng([seed, trial, 4242])``: a trial's configuration
+campaign faults        4243     ``default_rng([seed, trial, 4243])``: a trial's injected fault
 =====================  =======  ==========================================================
 
 The negotiation's draw is seeded with ``[seed, round id]`` (:func:`dvmc.negotiation.decide`):
@@ -29,6 +31,8 @@ HAND_PERCEPTION = 2000
 TRANSPORT_FAULTS = 3000
 AGENT_FAULTS = 4000
 LAYOUT_JITTER = 7919
+CAMPAIGN_DRAW = 4242
+CAMPAIGN_FAULTS = 4243
 
 
 def stream(seed: int, salt: int, k: int = 0) -> np.random.Generator:

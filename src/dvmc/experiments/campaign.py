@@ -61,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from dvmc import seeds
 from dvmc.errors import ConfigError, DvmcError, check_finite, check_int, short
 from dvmc.experiments.engine import Engine, run_trials
 
@@ -68,8 +69,8 @@ SCENARIOS = ("A", "B", "checkerboard")
 MAX_ROBOTS = 4
 MAX_HUMANS = 4
 MAX_TRIALS = 1_000_000
-DRAW_SALT = 4242
-FAULT_SALT = 4243
+DRAW_SALT = seeds.CAMPAIGN_DRAW
+FAULT_SALT = seeds.CAMPAIGN_FAULTS
 FAULTS = ("freeze",)
 #: ``--faults freeze``: the freeze time is uniform in [FREEZE_FROM_S, min(0.5 max_time,
 #: FREEZE_WORK_S / robots)] (module doc)

@@ -18,11 +18,12 @@
 
 Every hand source (:class:`HandSource`: the two participants and :class:`RecordedHand`) offers
 ``step(t, dt)`` (afterwards describing time ``t + dt``) and the properties ``keypoints``
-(21, 3), ``grasp_point``, ``velocity``, ``visible``, ``holding``, ``finished``, ``agent_id``,
-``events`` (:class:`dvmc.events.Event`, origin ``HUMAN``). This layer imports
-only :mod:`dvmc.task`, :mod:`dvmc.messages`, :mod:`dvmc.events`, :mod:`dvmc.errors`, the
-capsule model (:mod:`dvmc.capsules`, :mod:`dvmc.kernels`: a person keeps the hand off the
-robots' links), numpy and the standard library: humans are seen, never controlled.
+(21, 3), ``grasp_point``, ``velocity``, ``visible``, ``holding``, ``finished``, ``agent_id``
+(a :class:`dvmc.ids.AgentId`), ``events`` (:class:`dvmc.events.Event`, origin ``HUMAN``). This
+layer imports only :mod:`dvmc.task`, :mod:`dvmc.messages`, :mod:`dvmc.events`,
+:mod:`dvmc.ids`, :mod:`dvmc.errors`, the capsule model (:mod:`dvmc.capsules`,
+:mod:`dvmc.kernels`: a person keeps the hand off the robots' links), numpy and the standard
+library: humans are seen, never controlled.
 """
 
 from dvmc.human.hand import (

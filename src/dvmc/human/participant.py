@@ -46,7 +46,7 @@ from dvmc.human.source import (
 )
 from dvmc.human.style import HumanStyle
 from dvmc.kernels import capsule_gaps
-from dvmc.messages import Claim, ClaimAction, ClaimKind, RobotState
+from dvmc.messages import N_HAND_KEYPOINTS, Claim, ClaimAction, ClaimKind, RobotState
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, TaskSelector
 
 log = logging.getLogger(__name__)
@@ -221,7 +221,7 @@ class SimulatedHuman(SimulatedHand):
         self._seg0 = np.zeros((0, 3))      # link capsules of every robot: ends and radii
         self._seg1 = np.zeros((0, 3))
         self._seg_r = np.zeros(0)
-        self._kp_r = np.full(21, HAND_KEYPOINT_RADIUS_M)
+        self._kp_r = np.full(N_HAND_KEYPOINTS, HAND_KEYPOINT_RADIUS_M)
         self._blocked_s = 0.0
         self._body_blocked = False
 

@@ -52,6 +52,7 @@ import numpy as np
 from dvmc.errors import ConfigError, check_finite, check_int, check_keys, check_positive
 from dvmc.events import Event, EventKind, Origin
 from dvmc.human.hand import INDEX_TIP, THUMB_TIP
+from dvmc.ids import AgentId
 from dvmc.messages import N_HAND_KEYPOINTS
 
 log = logging.getLogger(__name__)
@@ -141,7 +142,7 @@ class RecordedHand:
         self._kp_now: np.ndarray | None = None
         self._last_seen = self._vk[0].copy()
         self._vel = np.zeros(3)
-        self.agent_id = f"human/{self.human_id}"
+        self.agent_id = AgentId.human(self.human_id)
         self.events: list[Event] = []  # (origin HUMAN)
 
     # ---------------------------------------------------------------- recording

@@ -35,6 +35,7 @@ from dvmc.errors import ConfigError, check_finite, check_int, check_positive
 from dvmc.events import Event, EventKind, Origin
 from dvmc.human.hand import hand_shape, place_hand
 from dvmc.human.style import HumanStyle
+from dvmc.ids import AgentId
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +55,7 @@ MAX_TRANSITIONS = 32
 class HandSource(Protocol):
     """What the world (:mod:`dvmc.sim`) and the runtime see of a hand: the module doc."""
 
-    agent_id: str
+    agent_id: AgentId
     events: list[Event]
 
     def step(self, t: float, dt: float) -> None: ...
@@ -165,7 +166,7 @@ class SimulatedHand:
 
     def __init__(self, human_id: int, style: HumanStyle, rng: np.random.Generator) -> None:
         self.id = check_int("human_id", human_id, minimum=0)
-        self.agent_id = f"human/{self.id}"
+        self.agent_id = AgentId.human(self.id)
         self.style = check_style(style)
         self.rng = check_rng(rng)
         self.events: list[Event] = []  # (origin HUMAN)

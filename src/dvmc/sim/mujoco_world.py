@@ -69,8 +69,10 @@ from typing import Any
 import numpy as np
 
 from dvmc.agent import GRIPPER_EMPTY_MARGIN_M
+from dvmc.capsules import TOOL_POINT
 from dvmc.errors import DvmcError
 from dvmc.events import Event, EventKind
+from dvmc.ids import HUMAN_CODE_OFFSET
 from dvmc.messages import GripperState, Status
 from dvmc.metrics import BodySafety, Contact
 from dvmc.sim.mujoco_model import LINK_NAMES as _LINKS
@@ -360,7 +362,7 @@ class MujocoWorld(World):
                 self._finger_ref[rid] = float(self.data.qpos[self.wc.robots[rid].finger_qpos[0]])
                 self._fingers_moving = True
             elif not closed and self._finger_cmd[rid] != 0.0 and (
-                    self._phys_points[rid][11][2] > self._table_z + WIDE_ABOVE_M):
+                    self._phys_points[rid][TOOL_POINT][2] > self._table_z + WIDE_ABOVE_M):
                 self._finger_cmd[rid] = 0.0   # clear of the blocks: open wide for the next pick
                 self._fingers_moving = True
 
@@ -379,7 +381,8 @@ class MujocoWorld(World):
             elif self._gripped[now] == rid:
                 self.events.append(Event(self.t, who, EventKind.GRASPED, {"block": int(now)}))
             else:
-                miss = float(np.linalg.norm(self.block_pos[now] - self._phys_points[rid][11]))
+                tool = self._phys_points[rid][TOOL_POINT]
+                miss = float(np.linalg.norm(self.block_pos[now] - tool))
                 self.events.append(Event(self.t, who, EventKind.GRASP_MISSED,
                                          {"block": int(now), "miss_m": round(miss, 4)}))
 
@@ -500,7 +503,7 @@ class MujocoWorld(World):
             self._off_table |= off
         self.block_held_by = np.where(self._gripped >= 0, self._gripped,
                                       np.where(self._human_held >= 0,
-                                               -1000 - self._human_held, -1))
+                                               -HUMAN_CODE_OFFSET - self._human_held, -1))
 
     def placement_errors(self) -> np.ndarray:
         """(B,) xy distance [m] of each block in a cell to that cell's centre (NaN: none)."""

@@ -99,6 +99,7 @@ from dvmc.errors import (
     check_keys,
 )
 from dvmc.human import task_rest_pose
+from dvmc.ids import AgentId
 from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
 from dvmc.sim.mujoco_params import MujocoParams
@@ -249,8 +250,8 @@ class RobotSpec:
     hold: tuple[float, float, float] | None = None  # no task: hold the tool here (Sec. V-A)
 
     @property
-    def agent_id(self) -> str:
-        return f"robot/{self.id}"
+    def agent_id(self) -> AgentId:
+        return AgentId.robot(self.id)
 
 
 HUMAN_DISTANCE_M = 0.6
@@ -293,8 +294,8 @@ class HumanSpec:
     reaches: int | None = None     # reaching hand: stop (withdrawn) after this many reaches
 
     @property
-    def agent_id(self) -> str:
-        return f"human/{self.id}"
+    def agent_id(self) -> AgentId:
+        return AgentId.human(self.id)
 
 
 @dataclass(frozen=True)

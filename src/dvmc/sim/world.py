@@ -63,6 +63,7 @@ from dvmc.controller import ControllerParams
 from dvmc.errors import ConfigError
 from dvmc.events import Event, EventKind, Origin
 from dvmc.human import HandPerception, HandSource
+from dvmc.ids import AgentId
 from dvmc.interest import InterestParams, candidate_sets, reach_bound
 from dvmc.kernels import GROUPS
 from dvmc.messages import (
@@ -91,7 +92,6 @@ from dvmc.transport import InProcessBus
 
 log = logging.getLogger(__name__)
 
-TOOL = TOOL_POINT  # the tool centre point's body-point index
 #: a robot silent (or frozen) this long counts as dead for the end of a run: the agents' lease
 DEAD_AFTER_S = 2.0
 #: ... and, for an agent in another process, this long in wall-clock time (module doc)
@@ -252,6 +252,7 @@ class InProcessDriver:
     remote = False
 
     def __init__(self, agent: RobotAgent) -> None:
+        self.agent_id = agent.agent_id
         self.agent = agent
         self.frozen_at: float | None = None
         self._hold: np.ndarray | None = None
@@ -321,7 +322,7 @@ class RemoteDriver:
         self.t_heard = -math.inf
         self.state: RobotState | None = None
         self.silent = False
-        self.agent_id = f"robot/{robot_id}"
+        self.agent_id = AgentId.robot(robot_id)
         self.events: list[Event] = []  # the driver's own (origin AGENT, as the agent's)
 
     def command(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray | None:
@@ -395,7 +396,7 @@ class World:
         lay = scenario.layout
         self.layout = lay
         self.block_pos = lay.blocks.copy()
-        self.block_held_by = np.full(lay.n_blocks, -1)     # robot id, or -(human id) - 1000
+        self.block_held_by = np.full(lay.n_blocks, -1)     # holder's AgentId.code, -1: none
         self.block_cell = np.full(lay.n_blocks, -1)
         self.cell_filled_by = np.full(lay.n_cells, -1)
         self.models: dict[int, UR5Model] = {}
@@ -405,7 +406,7 @@ class World:
         self.collisions: list[CollisionEvent] = []
         self.double_takes = 0
         self.n_placed = 0
-        self._last_holding: dict[str, int] = {}
+        self._last_holding: dict[AgentId, int] = {}
         # remote agents: ``dvmc launch`` kills the agent process instead
         self._freeze_at = {} if remote_agents else {f.robot: f.at_s for f in scenario.freezes}
         self._freeze_report = {f.robot: f.report for f in scenario.freezes}
@@ -444,6 +445,8 @@ class World:
             self._last_holding[h.agent_id] = -1
         self.s_p = protective_separation_distance(**scenario.ssm).total
         self._tracked: dict[int, np.ndarray] = {}  # each hand's latest published observation
+        #: every agent by the number that stands for it in block_held_by (AgentId.code)
+        self._by_code = {a.code: a for a in self._last_holding}
 
         self._data = {i: m.create_data() for i, m in self.models.items()}
         self._phys_points: dict[int, np.ndarray] = {}
@@ -470,11 +473,12 @@ class World:
             drv = self.drivers[rid]
             if isinstance(drv, RemoteDriver):
                 drv.state = msg
-            self._holding_change(f"robot/{rid}", msg.holding, self._phys_points[rid][11])
-        for hid, h in self.humans.items():
-            self._holding_change(f"human/{hid}", h.holding, h.grasp_point)
+            self._holding_change(self.drivers[rid].agent_id, msg.holding,
+                                 self._phys_points[rid][TOOL_POINT])
+        for h in self.humans.values():
+            self._holding_change(h.agent_id, h.holding, h.grasp_point)
 
-    def _holding_change(self, who: str, now: int, tool: np.ndarray) -> None:
+    def _holding_change(self, who: AgentId, now: int, tool: np.ndarray) -> None:
         prev = self._last_holding[who]
         if now == prev:
             return
@@ -484,16 +488,13 @@ class World:
             self._grasp(who, now, tool)
         self._last_holding[who] = now
 
-    def _holder_code(self, who: str) -> int:
-        kind, num = who.split("/")
-        return int(num) if kind == "robot" else -1000 - int(num)
-
     def _holder_point(self, code: int) -> np.ndarray:
-        if code >= 0:
-            return self._phys_points[code][11]
-        return self.humans[-1000 - code].grasp_point
+        who = self._by_code[code]
+        if who.is_robot:
+            return self._phys_points[who.num][TOOL_POINT]
+        return self.humans[who.num].grasp_point
 
-    def _grasp(self, who: str, b: int, tool: np.ndarray) -> None:
+    def _grasp(self, who: AgentId, b: int, tool: np.ndarray) -> None:
         if not 0 <= b < self.layout.n_blocks:
             self.events.append(Event(self.t, who, EventKind.GRASP_UNKNOWN_BLOCK,
                                      {"block": int(b)}))
@@ -507,11 +508,11 @@ class World:
             self.events.append(Event(self.t, who, EventKind.GRASP_MISSED,
                                      {"block": int(b), "miss_m": float(np.linalg.norm(off))}))
             return
-        self.block_held_by[b] = self._holder_code(who)
+        self.block_held_by[b] = who.code
         self.events.append(Event(self.t, who, EventKind.GRASPED, {"block": int(b)}))
 
-    def _release(self, who: str, b: int, tool: np.ndarray) -> None:
-        if not 0 <= b < self.layout.n_blocks or self.block_held_by[b] != self._holder_code(who):
+    def _release(self, who: AgentId, b: int, tool: np.ndarray) -> None:
+        if not 0 <= b < self.layout.n_blocks or self.block_held_by[b] != who.code:
             return
         self.block_held_by[b] = -1
         half = self.layout.block_size / 2
@@ -714,15 +715,12 @@ class World:
             d_min_rh_m=safety.d_min_rh_m, t_below_sp_s=safety.t_below_sp_s, s_p_m=self.s_p,
             safety=safety, world=self.name, world_info=self.world_info(),
             no_work_left=no_work, frozen=dict(self.frozen),
-            held_at_end={int(b): self._holder_name(int(self.block_held_by[b]))
+            held_at_end={int(b): self._by_code[int(self.block_held_by[b])]
                          for b in np.flatnonzero(self.block_held_by != -1)},
         )
         if no_work:
             res.deadlock_reason = reason
         return settle(res, build_assignment(sc))
-
-    def _holder_name(self, code: int) -> str:
-        return f"robot/{code}" if code >= 0 else f"human/{-1000 - code}"
 
     def safety(self, series: dict[str, np.ndarray]) -> BodySafety:
         """The run's safety figures from its recorded series (:func:`safety_of_series`)."""
@@ -777,7 +775,7 @@ class _Recorder:
         nan3 = np.full(3, np.nan)
         for rid, drv in w.drivers.items():
             v = drv.view()
-            tools.append(w._phys_points[rid][TOOL])
+            tools.append(w._phys_points[rid][TOOL_POINT])
             pts.append(w._phys_points[rid])
             qs.append(w.arms[rid].q.copy())
             goals.append(nan3 if v["goal"] is None else v["goal"])
