@@ -98,14 +98,3 @@ def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     q = b0 + t[..., None] * d2
     return np.linalg.norm(p - q, axis=-1)
 
-
-def points_to_links_gap(points: np.ndarray, keypoints: np.ndarray,
-                        keypoint_radius: float = HAND_KEYPOINT_RADIUS_M) -> float:
-    """Smallest surface gap between the link capsules of one arm's body points ``points``
-    (12, 3) and spheres of radius ``keypoint_radius`` at ``keypoints`` (K, 3) [m] (inf if K = 0)."""
-    kp = np.asarray(keypoints, dtype=float).reshape(-1, 3)
-    if not len(kp):
-        return float("inf")
-    a0, a1 = link_segments(points)
-    d = segment_distances(a0[:, None], a1[:, None], kp[None], kp[None])
-    return float((d - CAPSULE_RADII[:, None] - keypoint_radius).min())

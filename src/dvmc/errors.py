@@ -83,13 +83,6 @@ def check_positive(field: str, value: Any, *, allow_zero: bool = False) -> float
     return v
 
 
-def check_negative(field: str, value: Any) -> float:
-    v = check_finite(field, value)
-    if v >= 0:
-        raise ConfigError(field, value, "must be < 0 (repulsive)")
-    return v
-
-
 def check_int(field: str, value: Any, *, minimum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise ConfigError(field, value, "must be an integer")

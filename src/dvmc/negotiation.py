@@ -495,10 +495,6 @@ class LocalNegotiator(Negotiator):
     def yielding(self) -> bool:
         return self._yield_to is not None and self.holder != self.id
 
-    @property
-    def rounds_open(self) -> tuple[int, ...]:
-        return tuple(sorted(self._open))
-
     def _near(self, a: np.ndarray, b: np.ndarray) -> bool:
         return float(np.linalg.norm(np.asarray(a) - np.asarray(b))) <= self.params.local_radius_m
 

@@ -79,10 +79,6 @@ class HandPerception:
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
 
-    def capture_time(self, k: int) -> float:
-        """``t_k = k / rate_hz``."""
-        return check_int("k", k, minimum=0) / self.rate_hz
-
     def update(self, t: float, human_id: int, keypoints: Any | None,
                visible: bool) -> list[HandObservation]:
         """Capture (if a capture is due and the hand is visible) and return the observations of

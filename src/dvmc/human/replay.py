@@ -51,7 +51,7 @@ import numpy as np
 
 from dvmc.errors import ConfigError, check_finite, check_int, check_keys, check_positive
 from dvmc.events import Event, EventKind, Origin
-from dvmc.human.hand import INDEX_TIP, THUMB_TIP
+from dvmc.human.hand import grasp_point_of
 from dvmc.ids import AgentId
 from dvmc.messages import N_HAND_KEYPOINTS
 
@@ -135,7 +135,7 @@ class RecordedHand:
         self._vi = np.flatnonzero(valid)
         self._vt = ta[self._vi]
         self._vk = kp[self._vi]
-        self._vg = 0.5 * (self._vk[:, THUMB_TIP] + self._vk[:, INDEX_TIP])
+        self._vg = grasp_point_of(self._vk)
         gaps = np.diff(self._vi) > 1
         self._long = gaps & (np.diff(self._vt) > self.max_gap_s)  # interval j: vt[j]..vt[j+1]
         self._t = -math.inf
@@ -244,7 +244,7 @@ class RecordedHand:
     @property
     def grasp_point(self) -> np.ndarray:
         k = self.keypoints
-        return 0.5 * (k[THUMB_TIP] + k[INDEX_TIP])
+        return grasp_point_of(k)
 
     @property
     def velocity(self) -> np.ndarray:
