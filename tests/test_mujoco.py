@@ -7,8 +7,14 @@ CPU budget: two full two-robot tasks in MuJoCo (scenarios A and B, ~53 s simulat
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import os
+import signal
+import subprocess
+import sys
+from importlib import resources
 
 import mujoco
 import numpy as np
@@ -169,6 +175,69 @@ def test_every_block_ends_in_its_cell_on_more_seeds(scen, seed):
     assert kinds.count("placed") == 16 and "dropped" not in kinds
 
 
+def _check_every_block_in_its_cell(w, res, s) -> None:
+    """Every block within 1 cm of the centre of the cell it was placed in, from MuJoCo's body
+    poses (not the world's bookkeeping); no robot-robot contact; nothing lost or off the table."""
+    assert s["world"] == "mujoco"
+    assert not s["deadlocked"], s["deadlock_reason"]
+    pos = w.data.xpos[w.wc.block_bodies]
+    cells = w.layout.grid.cell_of(pos)
+    assert sorted(cells.tolist()) == list(range(16)), cells
+    err = np.hypot(*(pos[:, :2] - w.layout.cell_centers()[cells, :2]).T)
+    assert err.max() < 0.01, np.round(err * 1000, 1)
+    assert np.abs(pos[:, 2] - w.layout.cell_centers()[cells, 2]).max() < 0.005
+    assert all(cells[b] == c for b, c in res.placements.items())
+    assert s["contacts"]["robot_robot"] == 0 and s["collisions"] == 0
+    assert s["mujoco"]["blocks_off_table"] == 0 and s["mujoco"]["blocks_lost"] == 0
+    kinds = [e[2] for e in res.events]
+    assert kinds.count("placed") == 16 and "dropped" not in kinds
+
+
+#: four robots on the paper's table (README, "The MuJoCo world", more robots): B 0, and A 1,
+#: which lost two blocks before the carry floor (a yielding robot's held block, pushed down to
+#: 4 cm, swept a block off the ring; the block then knocked was missed at its pick)
+FOUR_ROBOTS = [("B", 0), ("A", 1)]
+
+
+@pytest.mark.parametrize(("scen", "seed"), FOUR_ROBOTS)
+def test_four_robots_place_every_block_in_mujoco(scen, seed):
+    """Four UR5s share the grid in MuJoCo: every block ends in its cell within 1 cm (MuJoCo body
+    poses), no robot-robot contact, nothing lost; the carry floor held every carried block above
+    the blocks on the table (no held block ever lower than one block size + its half)."""
+    sc = _mujoco(default_scenario(robots=4, scenario=scen, seed=seed))
+    w = make_world(sc)
+    top = 1.5 * w.layout.block_size + w.agents[1].config.task.carry_margin_m  # 0.06 m
+    highest: dict[tuple[int, int], float] = {}   # (robot, sequence) -> highest held block
+    lowest_after: list[float] = []   # the held block's centre once it had been above `top`
+    last_step: dict[tuple[int, int], int] = {}
+    read = w._read_blocks
+
+    def watch() -> None:  # held blocks in the lift and transfer (not the place descent)
+        read()
+        for rid, agent in w.agents.items():
+            seq, b = agent.sequence, agent.holding
+            if b < 0 or w._gripped_l[b] != rid or seq is None:
+                continue
+            z = float(w.block_pos[b, 2]) - w._table_z
+            key = (rid, id(seq))
+            if seq.step < last_step.get(key, 0):
+                highest[key] = z  # backed off a place descent: the block starts low again
+            last_step[key] = seq.step
+            if seq.step not in (3, 4):
+                continue
+            highest[key] = max(highest.get(key, z), z)
+            if highest[key] > top:
+                lowest_after.append(z)
+
+    w._read_blocks = watch
+    res = w.run()
+    _check_every_block_in_its_cell(w, res, summary_dict(res))
+    # once above the floor's top, no held block came down to the other blocks' tops (its
+    # bottom at 3 cm: centre 4.5 cm) before its place descent
+    assert len(highest) >= 16 and lowest_after
+    assert min(lowest_after) > w.layout.block_size * 1.5, min(lowest_after)
+
+
 @pytest.mark.parametrize("scen", ["A", "B"])
 def test_kinematic_and_mujoco_worlds_agree(runs, scen):
     """Same seed: same outcome (complete, no contact) and completion times within
@@ -278,3 +347,54 @@ def test_scenario_world_key_and_the_flag_override():
     assert sc.world == "mujoco" and sc.mujoco.finger_friction == 0.8
     assert isinstance(make_world(sc, world="kinematic"), World)
     assert not isinstance(make_world(sc, world="kinematic"), MujocoWorld)
+
+
+# ------------------------------------------------------------------------------ distributed
+
+#: the bound of the launched MuJoCo run (wall clock; ~20-50 s on a loaded 2-core machine)
+LAUNCH_TIMEOUT_S = 240.0
+
+
+def test_launch_with_the_mujoco_world_completes_the_task(tmp_path):
+    """``dvmc launch --world mujoco``: the world process simulates MuJoCo, each agent is its own
+    process over Zenoh (lockstep). The paper's conflict task (two blocks carried across each
+    other's path) completes: both blocks in their cells within 1 cm, grasped by the pads'
+    friction (the world's ``grasped`` events), no robot-robot contact, every process exited
+    cleanly. Bounded: a deadline on the launch, its process group killed in a ``finally``."""
+    out = tmp_path / "launch"
+    conflict = resources.files("dvmc") / "configs" / "conflict.toml"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    p = subprocess.Popen(
+        [sys.executable, "-m", "dvmc.cli", "launch", str(conflict), "--world", "mujoco",
+         "--out", str(out), "--timeout", str(LAUNCH_TIMEOUT_S - 30)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, env=env)
+    try:
+        log, _ = p.communicate(timeout=LAUNCH_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"dvmc launch --world mujoco did not finish within {LAUNCH_TIMEOUT_S} s")
+    finally:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(p.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(timeout=10)
+    assert p.returncode == 0, log.decode(errors="replace")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["world"] == "mujoco"
+    assert s["runtime"]["mode"] == "lockstep"
+    assert not s["deadlocked"], s["deadlock_reason"]
+    assert s["blocks_placed"] == s["blocks_total"] == 2
+    assert s["placements"] == {"0": 15, "1": 12}
+    mj = s["mujoco"]
+    assert mj["blocks_lost"] == 0 and mj["blocks_off_table"] == 0
+    assert mj["placement_error_max_m"] < 0.01
+    assert s["contacts"]["robot_robot"] == 0 and s["collisions"] == 0
+    for proc in s["runtime"]["processes"]:
+        assert proc["end"] == "exited" and proc["returncode"] == 0, proc
+    import csv
+
+    with open(out / "events.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    grasped = sorted(json.loads(r["details"])["block"] for r in rows
+                     if r["kind"] == "grasped" and r["source"].startswith("robot/"))
+    placed = sorted(json.loads(r["details"])["block"] for r in rows if r["kind"] == "placed")
+    assert grasped == [0, 1] and placed == [0, 1]

@@ -124,6 +124,9 @@ log = logging.getLogger(__name__)
 
 MAX_STALE_SHIFT_M = 0.15
 GRIPPER_EMPTY_MARGIN_M = 0.01  # a closed gripper this much narrower than a block holds nothing
+#: the carry floor trails the tool by this much [m]: 3 σ of the table barrier (σ = 5 mm), where
+#: its force is 150 N · 4 e^-7.5 = 0.3 N
+CARRY_FLOOR_BELOW_M = 0.015
 _NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
@@ -151,6 +154,11 @@ class TaskParams:
     #: leaving a block it set down, a yield does not suspend the goal until the tool is this far
     #: above the place position (block top 1.5 cm above it, jaws 0.6 cm below the tool, margin)
     lift_clear_m: float = 0.04
+    #: the held block's floor: once lifted, the tool's table barrier follows it up to
+    #: ``table + 1.5·block_size + carry_margin_m`` (the held block's bottom ``carry_margin_m``
+    #: above the tops of the blocks standing on the table) and keeps it there until the place
+    #: descent; None: only ``holding_table_lift``
+    carry_margin_m: float | None = 0.015
     #: goal speed [m/s] of the descents to the grasp and place positions (None: the
     #: controller's goal_speed, 0.4): slower, so the tool does not overshoot and ring with the
     #: open jaws around the block (they push it) or the held block on the table (it slides in
@@ -161,6 +169,8 @@ class TaskParams:
         for name in ("approach_height", "reach_tolerance_m", "settle_speed_mps",
                      "lift_clear_m"):
             check_positive(name, getattr(self, name))
+        if self.carry_margin_m is not None:
+            check_positive("carry_margin_m", self.carry_margin_m, allow_zero=True)
         for name in ("grasp_time_s", "release_time_s", "holding_table_lift", "settle_time_s",
                      "grip_time_s"):
             check_positive(name, getattr(self, name), allow_zero=True)
@@ -312,6 +322,7 @@ class RobotAgent:
         self._mode = (True, True)
         self._holding = -1
         self._z_tool: float | None = None
+        self._carry_z: float | None = None   # the held block's floor, raised as the tool rises
         self._prioritised = False
         self._dt = config.dt
         self._supervisor_period = config.supervisor_period
@@ -938,7 +949,21 @@ class RobotAgent:
         # block off the table before the gripper opens
         if holding >= 0 and (self.sequence is None
                              or self.sequence.step not in (STEP_PLACE_DESCENT, STEP_RELEASE)):
-            self._z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
+            task = self.config.task
+            z_table = self.config.controller.table_z
+            self._z_tool = z_table + task.holding_table_lift
+            if task.carry_margin_m is not None:
+                # the carry floor: CARRY_FLOOR_BELOW_M under the highest tool height since the
+                # grasp (a barrier force of < 0.5 N there: it follows the lift, never pushes
+                # up), at most 1.5 block sizes + the margin above the table
+                top = z_table + 1.5 * self.layout.block_size + task.carry_margin_m
+                z = float(tool[2]) - CARRY_FLOOR_BELOW_M
+                if self._carry_z is not None:
+                    z = max(z, self._carry_z)
+                self._carry_z = min(z, top)
+                self._z_tool = max(self._z_tool, self._carry_z)
+        else:
+            self._carry_z = None
         self.status = self.current_status()
         self._prioritised = self.negotiator is not None and self.negotiator.prioritised
 
