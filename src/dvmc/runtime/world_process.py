@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from dvmc import seeds
+from dvmc.events import Event, EventKind, Origin
 from dvmc.messages import (
     Claim,
     ClockTick,
@@ -126,9 +127,10 @@ class LockstepDriver(RemoteDriver):
                 self.live = True
                 self.misses = 0
                 self.silent = False
-                kind = "controller_back" if self.ever_live else "controller_joined"
+                kind = (EventKind.CONTROLLER_BACK if self.ever_live
+                        else EventKind.CONTROLLER_JOINED)
                 self.ever_live = True
-                self.events.append((t, kind, {"robot": self.id}))
+                self.log_event(t, kind, {"robot": self.id})
                 log.info("world: robot %d %s at t=%.3f s", self.id, kind.split("_")[1], t)
         elif self.fresh:
             self.misses = 0
@@ -138,8 +140,8 @@ class LockstepDriver(RemoteDriver):
             if self.misses >= self.miss_limit:
                 self.live = False
                 self.silent = True
-                self.events.append((t, "controller_silent", {"robot": self.id,
-                                                             "missed_cycles": self.misses}))
+                self.log_event(t, EventKind.CONTROLLER_SILENT,
+                               {"robot": self.id, "missed_cycles": self.misses})
                 log.warning("world: robot %d missed %d cycles at t=%.3f s: its arm holds its "
                             "last target; no longer waiting for it", self.id, self.misses, t)
         self._got_new = False
@@ -181,6 +183,7 @@ class WorldProcess:
     ) -> None:
         self.scenario = scenario
         self.view_port = view_port  # live 3D view (dvmc.sim.live) on this port
+        self._live_view: dict[str, Any] | None = None  # its url and counts, for the summary
         self.zcfg = zenoh_cfg
         self.opts = options or RuntimeOptions()
         self.faults = faults or FaultConfig(seed=scenario.seed)
@@ -415,6 +418,7 @@ class WorldProcess:
             live = LiveViewerProcess(self.view_port, replay_after=False)
             tap = WorldTap(world, live.send)
             live.send(tap.header())
+            self._live_view = {"url": live.url, "rate_hz": round(1.0 / tap.period, 3)}
             log.info("world: live view at %s", live.url)
         if self.lockstep:
             for rid in list(world.drivers):
@@ -455,6 +459,8 @@ class WorldProcess:
         self._stats.stop()
         if live is not None:
             st = live.end(None)
+            assert self._live_view is not None
+            self._live_view.update({k: st.get(k) for k in ("frames_shown", "display_hz")})
             log.info("world: live view showed %s frames (%s Hz)", st.get("frames_shown"),
                      st.get("display_hz"))
             live.close()
@@ -495,8 +501,8 @@ class WorldProcess:
                 rep = reps[-1]  # the latest life of this robot
                 info = {**rep.get("info", {}), **info}
                 for r in reps:
-                    for t, kind, ev in r.get("events", []):
-                        res.events.append((float(t), key, f"agent_{kind}", ev))
+                    res.events.extend(Event.from_entry(e, key, Origin.AGENT)
+                                      for e in r.get("events", []))
                 agents_rt[key] = {**rep.get("stats", {}),
                                   "report": "received" if rep.get("final") else "partial",
                                   "lives": len(reps)}
@@ -509,7 +515,7 @@ class WorldProcess:
             else:
                 agents_rt[key] = {"report": "missing"}
             res.agents_info[key] = info
-        res.events.sort(key=lambda e: e[0])
+        res.events.sort(key=lambda e: e.t)
         settle(res, build_assignment(self.scenario))  # with the agents' events (give-ups) now
         write_outputs(res, self.out)
         summary = summary_dict(res)
@@ -546,6 +552,8 @@ class WorldProcess:
             "world": world_stats,
             "agents": agents_rt,
         }
+        if self._live_view is not None:
+            summary["runtime"]["live_view"] = self._live_view
         write_json_atomic(self.out / "summary.json", summary)
         return summary
 
