@@ -158,21 +158,9 @@ MORE_SEEDS = [("A", 4), ("B", 1), pytest.param("A", 3, marks=pytest.mark.xfail(
 def test_every_block_ends_in_its_cell_on_more_seeds(scen, seed):
     """Every block within 1 cm of the centre of the cell it was placed in, from MuJoCo's body
     poses, on seeds that failed before; no robot-robot contact, nothing lost or off the table."""
-    sc = _mujoco(default_scenario(robots=2, scenario=scen, seed=seed))
-    w = make_world(sc)
+    w = make_world(_mujoco(default_scenario(robots=2, scenario=scen, seed=seed)))
     res = w.run()
-    s = summary_dict(res)
-    assert not s["deadlocked"], s["deadlock_reason"]
-    pos = w.data.xpos[w.wc.block_bodies]
-    cells = w.layout.grid.cell_of(pos)
-    assert sorted(cells.tolist()) == list(range(16)), cells
-    err = np.hypot(*(pos[:, :2] - w.layout.cell_centers()[cells, :2]).T)
-    assert err.max() < 0.01, np.round(err * 1000, 1)
-    assert all(cells[b] == c for b, c in res.placements.items())
-    assert s["contacts"]["robot_robot"] == 0 and s["collisions"] == 0
-    assert s["mujoco"]["blocks_off_table"] == 0 and s["mujoco"]["blocks_lost"] == 0
-    kinds = [e.label for e in res.events]
-    assert kinds.count("placed") == 16 and "dropped" not in kinds
+    _check_every_block_in_its_cell(w, res, summary_dict(res))
 
 
 def _check_every_block_in_its_cell(w, res, s) -> None:
@@ -189,7 +177,7 @@ def _check_every_block_in_its_cell(w, res, s) -> None:
     assert all(cells[b] == c for b, c in res.placements.items())
     assert s["contacts"]["robot_robot"] == 0 and s["collisions"] == 0
     assert s["mujoco"]["blocks_off_table"] == 0 and s["mujoco"]["blocks_lost"] == 0
-    kinds = [e[2] for e in res.events]
+    kinds = [e.label for e in res.events]
     assert kinds.count("placed") == 16 and "dropped" not in kinds
 
 

@@ -636,6 +636,7 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "task.settle_time_s": (0.0, 5.0, "s"),
     "task.grip_time_s": (0.0, 10.0, "s"),
     "task.lift_clear_m": (1e-3, 0.5, "m"),
+    "task.carry_margin_m": (0.0, 0.2, "m"),
     "task.descent_speed_mps": (1e-3, 5.0, "m/s"),
     "negotiation.rho_threshold": (1e-3, 1e4, "N"),
     "negotiation.stall_hold_s": (0.0, 60.0, "s"),
