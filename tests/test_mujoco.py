@@ -145,13 +145,11 @@ def test_two_robots_place_all_blocks_in_mujoco(runs, scen):
     assert "grasp_missed" not in kinds and "slipped" not in kinds
 
 
-#: seeds beyond seed 0 that failed before the agents waited for their tool to come to rest and
-#: lifted clear before yielding (README, "The MuJoCo world": A 4 ended with a block 22 mm off
-#: its cell, B 1 with a block dragged out of its cell and the run stuck at 15/16); A 3 still
-#: fails (a robot yielding mid-descent drags its block with the open jaws, then loses it):
-#: strict xfail, so a fix shows
-MORE_SEEDS = [("A", 4), ("B", 1), pytest.param("A", 3, marks=pytest.mark.xfail(
-    strict=True, reason="known gap: block dragged during a yield in the descent"))]
+#: seeds beyond seed 0 that failed before: A 4 ended with a block 22 mm off its cell and B 1
+#: with a block dragged out of its cell (fixed by the agents waiting for their tool to come to
+#: rest and lifting clear before yielding); A 3 lost a block that a robot yielding mid-descent
+#: dragged with its open jaws (fixed by backing such a descent off, rising before yielding)
+MORE_SEEDS = [("A", 4), ("B", 1), ("A", 3)]
 
 
 @pytest.mark.parametrize(("scen", "seed"), MORE_SEEDS)

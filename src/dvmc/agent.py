@@ -114,10 +114,13 @@ from dvmc.negotiation import OwnInfo
 from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
 from dvmc.task.sequence import (
+    STEP_APPROACH,
     STEP_DESCEND,
+    STEP_GRASP,
     STEP_PLACE_DESCENT,
     STEP_RELEASE,
     STEP_RETREAT,
+    STEP_TRANSFER,
     WP_CELL,
 )
 
@@ -325,6 +328,7 @@ class RobotAgent:
         self._holding = -1
         self._z_tool: float | None = None
         self._carry_z: float | None = None   # the held block's floor, raised as the tool rises
+        self._rise_to: float | None = None   # a yield backed a descent off: rise to this first
         self._prioritised = False
         self._dt = config.dt
         self._supervisor_period = config.supervisor_period
@@ -609,6 +613,7 @@ class RobotAgent:
             grip_time_s=p.grip_time_s,
         )
         self._carried = None
+        self._rise_to = None
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
         self.log_event(t, EventKind.PAIR, {"block": b, "cell": c} | (
@@ -630,6 +635,7 @@ class RobotAgent:
                                           settle_time_s=p.settle_time_s,
                                           grip_time_s=p.grip_time_s)
         self._carried = None
+        self._rise_to = None
         self._putting_back = 2 if park else 1
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
@@ -776,6 +782,38 @@ class RobotAgent:
             return False
         place = seq.waypoints[WP_CELL]
         return float(tool[2]) < float(place[2]) + self.config.task.lift_clear_m
+
+    def _entering_block(self, t: float, tool: np.ndarray) -> bool:
+        """A yield low in a descent: True while the open jaws (or the held block) are still
+        within ``lift_clear_m`` above the grasp (place) position in the descent to it, or in
+        its dwell before the gripper is commanded. The first time, the descent is backed off
+        (the target goes back above the block, the cell): the robot rises vertically, its
+        avoidance springs on, up to ``lift_clear_m`` above that position, then yields. Pushed
+        sideways with the jaws at block height, a yielding robot dragged the block (seen in
+        MuJoCo, 2 robots A 3; the kinematic world has no block contact to show it)."""
+        seq = self.sequence
+        if seq is None:
+            self._rise_to = None
+            return False
+        if self._rise_to is not None:
+            if seq.step in (STEP_APPROACH, STEP_TRANSFER) and float(tool[2]) < self._rise_to:
+                return True
+            self._rise_to = None
+            return False
+        low = seq.step in (STEP_DESCEND, STEP_PLACE_DESCENT) or (
+            seq.step in (STEP_GRASP, STEP_RELEASE) and not seq.commanded)
+        if not low:
+            return False
+        z = float(seq.target[2]) + self.config.task.lift_clear_m
+        if float(tool[2]) >= z:
+            return False
+        step = seq.step
+        if not seq.back_off():
+            return False
+        self._rise_to = z
+        self.ctrl.set_target(seq.target, t)
+        self.log_event(t, EventKind.BACKED_OFF, {"step": step, "reason": "yield"})
+        return True
 
     def current_status(self) -> Status:
         if self.finished:
@@ -936,6 +974,8 @@ class RobotAgent:
             goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
             if not goal_active and self._leaving_block(tool):
                 goal_active = True  # lift the open jaws clear of the block before yielding
+            elif not goal_active and self._entering_block(t, tool):
+                goal_active = True  # ... and out of a descent, before yielding
             if goal_active and not self._goal_was_active:
                 seq = self.sequence
                 if (seq is not None and math.dist(tool[:2].tolist(), seq.target[:2].tolist())
