@@ -156,8 +156,14 @@ class TaskParams:
     settle_time_s: float = 0.05
     grip_time_s: float = 0.3
     #: leaving a block it set down, a yield does not suspend the goal until the tool is this far
-    #: above the place position (block top 1.5 cm above it, jaws 0.6 cm below the tool, margin)
+    #: above the place position (block top 1.5 cm above it, jaws 0.6 cm below the tool, margin);
+    #: with ``descent_yield_rise``, a yield low in a descent backs it off and rises this far
+    #: above its position first
     lift_clear_m: float = 0.04
+    #: a yield within ``lift_clear_m`` above the grasp (place) position in its descent backs the
+    #: descent off and rises before yielding (README, "The MuJoCo world"); off by default: it
+    #: changed kinematic runs of tests/test_deadrobot.py and tests/test_teams.py
+    descent_yield_rise: bool = False
     #: the held block's floor: once lifted, the tool's table barrier follows it up to
     #: ``table + 1.5·block_size + carry_margin_m`` (the held block's bottom ``carry_margin_m``
     #: above the tops of the blocks standing on the table) and keeps it there until the place
@@ -175,6 +181,9 @@ class TaskParams:
             check_positive(name, getattr(self, name))
         if self.carry_margin_m is not None:
             check_positive("carry_margin_m", self.carry_margin_m, allow_zero=True)
+        if not isinstance(self.descent_yield_rise, bool):
+            raise ConfigError("descent_yield_rise", self.descent_yield_rise,
+                              "must be true or false")
         for name in ("grasp_time_s", "release_time_s", "holding_table_lift", "settle_time_s",
                      "grip_time_s"):
             check_positive(name, getattr(self, name), allow_zero=True)
@@ -983,7 +992,8 @@ class RobotAgent:
             goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
             if not goal_active and self._leaving_block(tool):
                 goal_active = True  # lift the open jaws clear of the block before yielding
-            elif not goal_active and self._entering_block(t, tool):
+            elif (not goal_active and self.config.task.descent_yield_rise
+                  and self._entering_block(t, tool)):
                 goal_active = True  # ... and out of a descent, before yielding
             if goal_active and not self._goal_was_active:
                 seq = self.sequence

@@ -664,7 +664,8 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "human.reach_distance_m": (0.0, 1.0, "m"),
 }
 #: keys that must be true or false
-BOOLEANS = ("robot.damper", "robot.avoids_robots", "negotiation.enabled")
+BOOLEANS = ("robot.damper", "robot.avoids_robots", "negotiation.enabled",
+            "task.descent_yield_rise")
 
 
 def check_ranges(data: dict[str, Any]) -> None:
