@@ -97,6 +97,7 @@ from dvmc import neighbourhood as nbh
 from dvmc.controller import ControllerParams, ControlOutput, Observation, VMController
 from dvmc.errors import ConfigError, MessageError, check_positive
 from dvmc.events import Event, EventKind, Origin
+from dvmc.ids import AgentId
 from dvmc.interest import SLOW_TOPIC, InterestParams, NeighbourFeed
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
@@ -114,10 +115,13 @@ from dvmc.negotiation import OwnInfo
 from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PairState, PickPlaceSequence, TaskSelector
 from dvmc.task.sequence import (
+    STEP_APPROACH,
     STEP_DESCEND,
+    STEP_GRASP,
     STEP_PLACE_DESCENT,
     STEP_RELEASE,
     STEP_RETREAT,
+    STEP_TRANSFER,
     WP_CELL,
 )
 
@@ -125,6 +129,9 @@ log = logging.getLogger(__name__)
 
 MAX_STALE_SHIFT_M = 0.15
 GRIPPER_EMPTY_MARGIN_M = 0.01  # a closed gripper this much narrower than a block holds nothing
+#: the carry floor trails the tool by this much [m]: 3 σ of the table barrier (σ = 5 mm), where
+#: its force is 150 N · 4 e^-7.5 = 0.3 N
+CARRY_FLOOR_BELOW_M = 0.015
 _NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
@@ -150,8 +157,19 @@ class TaskParams:
     settle_time_s: float = 0.05
     grip_time_s: float = 0.3
     #: leaving a block it set down, a yield does not suspend the goal until the tool is this far
-    #: above the place position (block top 1.5 cm above it, jaws 0.6 cm below the tool, margin)
+    #: above the place position (block top 1.5 cm above it, jaws 0.6 cm below the tool, margin);
+    #: with ``descent_yield_rise``, a yield low in a descent backs it off and rises this far
+    #: above its position first
     lift_clear_m: float = 0.04
+    #: a yield within ``lift_clear_m`` above the grasp (place) position in its descent backs the
+    #: descent off and rises before yielding (README, "The MuJoCo world"); off by default: it
+    #: changed kinematic runs of tests/test_deadrobot.py and tests/test_teams.py
+    descent_yield_rise: bool = False
+    #: the held block's floor: once lifted, the tool's table barrier follows it up to
+    #: ``table + 1.5·block_size + carry_margin_m`` (the held block's bottom ``carry_margin_m``
+    #: above the tops of the blocks standing on the table) and keeps it there until the place
+    #: descent; None: only ``holding_table_lift``
+    carry_margin_m: float | None = 0.015
     #: goal speed [m/s] of the descents to the grasp and place positions (None: the
     #: controller's goal_speed, 0.4): slower, so the tool does not overshoot and ring with the
     #: open jaws around the block (they push it) or the held block on the table (it slides in
@@ -162,6 +180,11 @@ class TaskParams:
         for name in ("approach_height", "reach_tolerance_m", "settle_speed_mps",
                      "lift_clear_m"):
             check_positive(name, getattr(self, name))
+        if self.carry_margin_m is not None:
+            check_positive("carry_margin_m", self.carry_margin_m, allow_zero=True)
+        if not isinstance(self.descent_yield_rise, bool):
+            raise ConfigError("descent_yield_rise", self.descent_yield_rise,
+                              "must be true or false")
         for name in ("grasp_time_s", "release_time_s", "holding_table_lift", "settle_time_s",
                      "grip_time_s"):
             check_positive(name, getattr(self, name), allow_zero=True)
@@ -209,15 +232,15 @@ class AgentConfig:
         check_positive("hand_stale_growth", self.hand_stale_growth, allow_zero=True)
 
     @property
-    def agent_id(self) -> str:
-        return f"robot/{self.robot_id}"
+    def agent_id(self) -> AgentId:
+        return AgentId.robot(self.robot_id)
 
 
 @dataclass
 class _Neighbour:
     state: RobotState
     t_heard: float
-    agent_id: str = ""
+    agent_id: AgentId
 
 
 @dataclass
@@ -317,6 +340,8 @@ class RobotAgent:
         self._mode = (True, True)
         self._holding = -1
         self._z_tool: float | None = None
+        self._carry_z: float | None = None   # the held block's floor, raised as the tool rises
+        self._rise_to: float | None = None   # a yield backed a descent off: rise to this first
         self._prioritised = False
         self._dt = config.dt
         self._supervisor_period = config.supervisor_period
@@ -354,7 +379,7 @@ class RobotAgent:
             return False
         nb = self.neighbours.get(msg.robot_id)
         if nb is None:
-            self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, f"robot/{msg.robot_id}")
+            self.neighbours[msg.robot_id] = nb = _Neighbour(msg, t, AgentId.robot(msg.robot_id))
             self._in_field = None
         elif msg.seq <= nb.state.seq:
             return False  # late or duplicated: keep the newest
@@ -436,8 +461,8 @@ class RobotAgent:
                 del self.heard[agent]
                 # a block the silent robot last reported holding is still in its gripper: no one
                 # else can take it, so it is marked used (not freed) in this agent's book
-                nb = self.neighbours.get(int(agent.split("/")[1])) if agent.startswith(
-                    "robot/") else None
+                aid = AgentId.parse(agent)
+                nb = self.neighbours.get(aid.num) if aid is not None and aid.is_robot else None
                 if nb is not None and nb.state.holding >= 0:
                     self.book.ingest(Claim(agent, nb.state.t, ClaimKind.BLOCK,
                                            nb.state.holding, ClaimAction.DONE))
@@ -603,6 +628,7 @@ class RobotAgent:
             grip_time_s=p.grip_time_s,
         )
         self._carried = None
+        self._rise_to = None
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
         self.log_event(t, EventKind.PAIR, {"block": b, "cell": c} | (
@@ -624,6 +650,7 @@ class RobotAgent:
                                           settle_time_s=p.settle_time_s,
                                           grip_time_s=p.grip_time_s)
         self._carried = None
+        self._rise_to = None
         self._putting_back = 2 if park else 1
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
@@ -696,7 +723,7 @@ class RobotAgent:
                     self._finish(t)
             return
         if not seq.holding:
-            if seq.step >= 7:  # already released (placed): only the last rise is stuck
+            if seq.step >= STEP_RETREAT:  # released (placed): only the last rise is stuck
                 self.log_event(t, EventKind.GAVE_UP, info | {"block": None})
                 return
             info |= {"block": pair.block, "cell": None}
@@ -770,6 +797,38 @@ class RobotAgent:
             return False
         place = seq.waypoints[WP_CELL]
         return float(tool[2]) < float(place[2]) + self.config.task.lift_clear_m
+
+    def _entering_block(self, t: float, tool: np.ndarray) -> bool:
+        """A yield low in a descent: True while the open jaws (or the held block) are still
+        within ``lift_clear_m`` above the grasp (place) position in the descent to it, or in
+        its dwell before the gripper is commanded. The first time, the descent is backed off
+        (the target goes back above the block, the cell): the robot rises vertically, its
+        avoidance springs on, up to ``lift_clear_m`` above that position, then yields. Pushed
+        sideways with the jaws at block height, a yielding robot dragged the block (seen in
+        MuJoCo, 2 robots A 3; the kinematic world has no block contact to show it)."""
+        seq = self.sequence
+        if seq is None:
+            self._rise_to = None
+            return False
+        if self._rise_to is not None:
+            if seq.step in (STEP_APPROACH, STEP_TRANSFER) and float(tool[2]) < self._rise_to:
+                return True
+            self._rise_to = None
+            return False
+        low = seq.step in (STEP_DESCEND, STEP_PLACE_DESCENT) or (
+            seq.step in (STEP_GRASP, STEP_RELEASE) and not seq.commanded)
+        if not low:
+            return False
+        z = float(seq.target[2]) + self.config.task.lift_clear_m
+        if float(tool[2]) >= z:
+            return False
+        step = seq.step
+        if not seq.back_off():
+            return False
+        self._rise_to = z
+        self.ctrl.set_target(seq.target, t)
+        self.log_event(t, EventKind.BACKED_OFF, {"step": step, "reason": "yield"})
+        return True
 
     def current_status(self) -> Status:
         if self.finished:
@@ -934,6 +993,9 @@ class RobotAgent:
             goal_active, avoid_active = self._negotiate(t, tool, neg_msgs)
             if not goal_active and self._leaving_block(tool):
                 goal_active = True  # lift the open jaws clear of the block before yielding
+            elif (not goal_active and self.config.task.descent_yield_rise
+                  and self._entering_block(t, tool)):
+                goal_active = True  # ... and out of a descent, before yielding
             if goal_active and not self._goal_was_active:
                 seq = self.sequence
                 if (seq is not None and math.dist(tool[:2].tolist(), seq.target[:2].tolist())
@@ -952,7 +1014,21 @@ class RobotAgent:
         # block off the table before the gripper opens
         if holding >= 0 and (self.sequence is None
                              or self.sequence.step not in (STEP_PLACE_DESCENT, STEP_RELEASE)):
-            self._z_tool = self.config.controller.table_z + self.config.task.holding_table_lift
+            task = self.config.task
+            z_table = self.config.controller.table_z
+            self._z_tool = z_table + task.holding_table_lift
+            if task.carry_margin_m is not None:
+                # the carry floor: CARRY_FLOOR_BELOW_M under the highest tool height since the
+                # grasp (a barrier force of < 0.5 N there: it follows the lift, never pushes
+                # up), at most 1.5 block sizes + the margin above the table
+                top = z_table + 1.5 * self.layout.block_size + task.carry_margin_m
+                z = float(tool[2]) - CARRY_FLOOR_BELOW_M
+                if self._carry_z is not None:
+                    z = max(z, self._carry_z)
+                self._carry_z = min(z, top)
+                self._z_tool = max(self._z_tool, self._carry_z)
+        else:
+            self._carry_z = None
         self.status = self.current_status()
         self._prioritised = self.negotiator is not None and self.negotiator.prioritised
 

@@ -99,6 +99,7 @@ from dvmc.errors import (
     check_keys,
 )
 from dvmc.human import task_rest_pose
+from dvmc.ids import AgentId
 from dvmc.negotiation import NegotiationParams
 from dvmc.robot import Q_HOME, UR5Model
 from dvmc.sim.mujoco_params import MujocoParams
@@ -249,8 +250,8 @@ class RobotSpec:
     hold: tuple[float, float, float] | None = None  # no task: hold the tool here (Sec. V-A)
 
     @property
-    def agent_id(self) -> str:
-        return f"robot/{self.id}"
+    def agent_id(self) -> AgentId:
+        return AgentId.robot(self.id)
 
 
 HUMAN_DISTANCE_M = 0.6
@@ -293,8 +294,8 @@ class HumanSpec:
     reaches: int | None = None     # reaching hand: stop (withdrawn) after this many reaches
 
     @property
-    def agent_id(self) -> str:
-        return f"human/{self.id}"
+    def agent_id(self) -> AgentId:
+        return AgentId.human(self.id)
 
 
 @dataclass(frozen=True)
@@ -636,6 +637,7 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "task.settle_time_s": (0.0, 5.0, "s"),
     "task.grip_time_s": (0.0, 10.0, "s"),
     "task.lift_clear_m": (1e-3, 0.5, "m"),
+    "task.carry_margin_m": (0.0, 0.2, "m"),
     "task.descent_speed_mps": (1e-3, 5.0, "m/s"),
     "negotiation.rho_threshold": (1e-3, 1e4, "N"),
     "negotiation.stall_hold_s": (0.0, 60.0, "s"),
@@ -663,7 +665,8 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "human.reach_distance_m": (0.0, 1.0, "m"),
 }
 #: keys that must be true or false
-BOOLEANS = ("robot.damper", "robot.avoids_robots", "negotiation.enabled")
+BOOLEANS = ("robot.damper", "robot.avoids_robots", "negotiation.enabled",
+            "task.descent_yield_rise")
 
 
 def check_ranges(data: dict[str, Any]) -> None:
