@@ -443,7 +443,8 @@ def test_two_robot_task_completes_on_two_fake_controllers(fake, tmp_path):
         # the gripper was opened at the start, closed once (at the grasp) and opened once (at
         # the release); the object-detected readings told the agent it held its block
         assert arm["gripper"]["commands"] == 3 and arm["gripper"]["closed"] is False
-        assert not any(e[2] == "block_lost" for e in agent["events"])
+        kinds = [kind for _t, kind, _info in agent["events"]]
+        assert "grasped" in kinds and "block_lost" not in kinds, kinds
     # both controllers were stopped cleanly: servoStop, then the script ended
     for f in (tmp_path / f"fake-{h}.log" for h in hosts):
         log = f.read_text()

@@ -20,6 +20,7 @@ import argparse
 import logging
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -110,13 +111,18 @@ def _live_viewer(args: argparse.Namespace):
 def _hold_viewer(live, out: Path) -> None:
     """Serve the replay of ``out`` from the live viewer until Ctrl-C."""
     print(f"replay of {out} at {live.url}  (Ctrl-C to stop)", flush=True)
+    _until_ctrl_c(lambda: live.proc.poll() is None, live.close)
+
+
+def _until_ctrl_c(alive: Callable[[], bool], close: Callable[[], None]) -> None:
+    """Sleep while ``alive()`` (a server serving), until Ctrl-C; then ``close()``."""
     try:
-        while live.proc.poll() is None:
+        while alive():
             time.sleep(1.0)
     except KeyboardInterrupt:
         pass
     finally:
-        live.close()
+        close()
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -227,13 +233,7 @@ def _serve_replay(run_dir: str | Path, port: int, label: str, **kw: Any) -> None
 
     srv = viewer.serve_replay(run_dir, port=port, **kw)
     print(f"{label} {run_dir} at {srv.url}  (Ctrl-C to stop)", flush=True)
-    try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        srv.close()
+    _until_ctrl_c(lambda: True, srv.close)
 
 
 def cmd_launch(args: argparse.Namespace) -> int:

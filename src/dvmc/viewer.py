@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from dvmc import errors
+from dvmc.capsules import TOOL_POINT
 from dvmc.errors import ConfigError, DvmcError
 from dvmc.events import EventKind, read_events
 
@@ -524,7 +525,7 @@ class WorkcellScene:
                     h.wxyz = _wxyz(pose[:3, :3])
                     if tuple(h.color) != col:
                         h.color = col
-                tool = f.points[r, 11]
+                tool = f.points[r, TOOL_POINT]
                 ok_goal = bool(np.all(np.isfinite(f.goal[r])))
                 self.goals[r].visible = lay.goals and ok_goal
                 if ok_goal:
@@ -566,7 +567,7 @@ class WorkcellScene:
     def _arrows(self, f: Frame) -> tuple[np.ndarray, np.ndarray]:
         segs, cols = [], []
         for r in range(len(self.kin)):
-            tool = f.points[r, 11]
+            tool = f.points[r, TOOL_POINT]
             for g, name in enumerate(self.info.force_groups):
                 v = f.forces[r, g]
                 n = float(np.linalg.norm(v))
