@@ -1,6 +1,6 @@
 """Interest management (dvmc.interest): the reach bound, candidate sets, the two-tier feed and
-its make-before-break hand-over, on the in-process bus (the Zenoh side is in
-tests/test_multirouter.py)."""
+its switching without hand-over (the slow tier always subscribed), on the in-process bus (the
+Zenoh side is in tests/test_multirouter.py)."""
 
 from __future__ import annotations
 
@@ -109,7 +109,7 @@ def _state(rid: int, seq: int, x: float) -> RobotState:
     return RobotState(rid, seq * 0.002, seq, pts, pts[11], Status.IDLE, -1, False)
 
 
-def test_feed_switches_tiers_make_before_break():
+def test_feed_switches_tiers_and_never_leaves_a_candidate_unheard():
     """Robot 2 walks away from robot 1 and back: robot 1 demotes it to the slow tier and
     promotes it again; at no cycle is robot 2 unheard for longer than one slow period, and
     while it is near every one of its states arrives."""
@@ -142,9 +142,10 @@ def test_feed_switches_tiers_make_before_break():
     # near (after the first cycles and the promotion's first delivery): every state heard
     assert sum(heard_near) >= len(heard_near) - 2
     assert feed.near == (2, 3)  # 3 was never heard: still near
-    # after the hand-over only one tier is subscribed: 2 full, 3 full
-    assert sorted(s.prefix for s in sub_ep._subscriptions if s.prefix.startswith("state")) == [
-        f"{FULL_TOPIC}/2", f"{FULL_TOPIC}/3"]
+    # full rate for the near ones (2, 3), the slow tier for every candidate in one queue
+    subs = [s for s in sub_ep._subscriptions if s.prefix.startswith("state")]
+    assert sorted(s._prefixes for s in subs) == [
+        (f"{FULL_TOPIC}/2",), (f"{FULL_TOPIC}/3",), (f"{SLOW_TOPIC}/2", f"{SLOW_TOPIC}/3")]
 
 
 def test_feed_without_candidates_hears_everyone():
@@ -167,10 +168,8 @@ def test_slow_tier_waits_for_the_evaluation_drain_and_loses_nothing():
     feed = NeighbourFeed(rx, 1, [2, 3], params, 0.002)
     own = _state(1, 0, 0.0).points
     known = {2: _state(2, 0, 0.2).points, 3: _state(3, 0, 3.0).points}
-    feed.update(own, known)                     # 3 is far: demoted, its slow tier opened
+    feed.update(own, known)                     # 3 is far: demoted, its full rate closed
     assert feed.near == (2,)
-    tx3.publish(f"{SLOW_TOPIC}/3", _state(3, 1, 3.0))
-    feed.drain_states()                         # the slow tier delivered: hand-over complete
     for k in range(2, 6):
         tx2.publish(f"{FULL_TOPIC}/2", _state(2, k, 0.2))
         tx3.publish(f"{FULL_TOPIC}/3", _state(3, k, 3.0))   # not subscribed any more

@@ -16,9 +16,9 @@ N). It subscribes by *neighbour list*, in two tiers:
    with ``b`` the base position and ``R`` the reach bound of :func:`reach_bound` (no body
    point is farther than ``R`` from its base in any joint configuration). A robot that is not
    a candidate never comes within ``m`` of robot ``i``: it is never listened to. Candidates
-   are subscribed to on ``negotiation/bid/<j>`` and ``negotiation/release/<j>`` for the whole
-   run (a negotiation round involves robots stalled against each other, hence within ``m``),
-   and on exactly one of the two state tiers:
+   are subscribed to on ``negotiation/bid/<j>`` and ``negotiation/release/<j>`` and on the
+   slow ``state/slow/<j>`` for the whole run (a negotiation round involves robots stalled
+   against each other, hence within ``m``), and in addition, while near:
 2. **Near** (dynamic): on the full-rate ``state/robot/<j>`` while the smallest distance between
    ``i``'s body points and ``j``'s last known ones is at most ::
 
@@ -26,7 +26,7 @@ N). It subscribes by *neighbour list*, in two tiers:
 
    (``T_slow = slow_period·dt``: the age of a slow-tier state; ``T_eval``: the evaluation
    period; ``T_lat``: delivery and subscription-declaration allowance; ``v_max``: a bound on
-   the speed of any body point; 2: both robots move), else on the slow ``state/slow/<j>``.
+   the speed of any body point; 2: both robots move), else on the slow tier only.
    A near robot is demoted only beyond ``D_on + hysteresis``. A robot not heard from yet is
    near (at the start everyone is near until positions are known).
 
@@ -44,18 +44,22 @@ Why a neighbour list and not key expressions by floor region: the arms have fixe
 arm spans (several publications per state, or duplicates), while one key per robot keeps the
 existing ``state/robot/<id>`` stream, the TLS access control by key and the codec unchanged.
 The slow tier is what a region scheme would need anyway to decide when to re-declare, and it
-bounds how stale a far robot's points in the avoidance springs are. Switching tiers is
-make-before-break (:class:`NeighbourFeed`). The selection happens in the agent
+bounds how stale a far robot's last known points are. Switching needs no hand-over: the slow
+tier is always subscribed, so a candidate is never unheard (:class:`NeighbourFeed`). The slow
+tier is drained once per evaluation, the full-rate tier of the near robots every cycle, so an
+agent's per-cycle work on its subscriptions does not grow with its number of candidates. The
+selection happens in the agent
 (:class:`dvmc.agent.RobotAgent` drains a :class:`NeighbourFeed`), so the in-process bus and
 Zenoh see the same neighbours by the same rule.
 
-Traffic per agent: ``n_near / dt + (n_cand − n_near) / (slow_period·dt)`` states per second,
+Traffic per agent: ``n_near / dt + n_cand / (slow_period·dt)`` states per second,
 flat in N as long as the density of robots is (``n_cand`` is bounded by the geometry of (1),
 ``n_near`` by the robots whose arms reach into each other's space).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -202,7 +206,7 @@ def point_set_gap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, dtype=float)
     c, q = b.shape[0], b.shape[1]
     out = np.empty(c)
-    point_set_gaps_kernel(a, b.reshape(c * q, 3), q, out)
+    point_set_gaps_kernel(a, b.reshape(c * q, 3), q, math.inf, out)
     return out
 
 
@@ -226,18 +230,21 @@ def topic_category(prefix: str) -> str:
 
 class NeighbourFeed:
     """An agent's subscriptions to the other robots (module docstring): the negotiation topics
-    of every candidate for the whole run, and for each candidate *one* state tier — full rate
-    while near, slow otherwise — switched by :meth:`update`.
+    and the slow state tier of every candidate for the whole run, and the full-rate tier of
+    the near ones, opened and closed by :meth:`update`.
 
-    Switching is make-before-break: the new tier's subscription is opened first and the old
-    one closed only once the new one has delivered a message (a subscription's declaration
-    reaches a remote publisher asynchronously), so a candidate is never unheard; during the
-    hand-over both tiers deliver (duplicates, dropped by the agent by sequence number).
+    Switching needs no hand-over: the slow tier is subscribed throughout, so a promoted
+    candidate is heard on it until its new full-rate subscription delivers (a subscription's
+    declaration reaches a remote publisher asynchronously), and a demoted one is already heard
+    on it when its full-rate subscription is closed — a candidate is never unheard for longer
+    than a slow period. A near robot's slow-tier states are duplicates of full-rate ones
+    (dropped by the agent by sequence number).
 
     ``transport`` is any object with ``subscribe(prefix)`` returning subscriptions with
-    ``drain()`` and ``close()`` (in-process and Zenoh alike). With ``candidates=None`` or
-    ``params.enabled`` false it subscribes to every robot at full rate (``state/robot``,
-    ``negotiation``), the behaviour without interest management.
+    ``drain()`` and ``close()`` (in-process and Zenoh alike); with ``subscribe_many`` (the
+    in-process bus) the slow tier and the negotiation topics are one queue each. With
+    ``candidates=None`` or ``params.enabled`` false it subscribes to every robot at full rate
+    (``state/robot``, ``negotiation``), the behaviour without interest management.
     """
 
     def __init__(
@@ -255,13 +262,10 @@ class NeighbourFeed:
         self.promotions = 0
         self.demotions = 0
         self._near: set[int] = set()
-        # candidate -> {"full": sub, "slow": sub}: the tier(s) subscribed now
-        self._subs: dict[int, dict[str, Any]] = {}
-        #: (subscription, slow tier?) of the candidates on one tier, and the candidates in a
-        #: hand-over (both tiers); rebuilt (None) whenever a tier is opened or closed
-        self._flat: list[tuple[Any, bool]] | None = None
-        self._flat_full: list[Any] = []   # the full-tier ones of _flat
-        self._handover: list[int] = []
+        #: near candidate -> its full-rate subscription, and those subscriptions as a list
+        self._full: dict[int, Any] = {}
+        self._full_subs: list[Any] = []
+        self._slow: list[Any] = []
         self._all: Any = None
         self._neg: list[Any] = []
         self._kernel: Any = None
@@ -271,17 +275,23 @@ class NeighbourFeed:
             return
         self._kernel = _gaps_kernel()
         for j in self.candidates:  # near until its position is known
-            self._subs[j] = {"full": transport.subscribe(f"{FULL_TOPIC}/{j}")}
+            self._full[j] = transport.subscribe(f"{FULL_TOPIC}/{j}")
             self._near.add(j)
+        self._full_subs = list(self._full.values())
+        self._slow = self._queues(transport, [f"{SLOW_TOPIC}/{j}" for j in self.candidates])
         neg = (self.candidates if negotiation_candidates is None
                else tuple(sorted(set(negotiation_candidates) - {own_id})))
         self.negotiation_candidates = neg
-        topics = [f"{root}/{j}" for j in neg for root in NEGOTIATION_TOPICS]
+        self._neg = self._queues(
+            transport, [f"{root}/{j}" for j in neg for root in NEGOTIATION_TOPICS])
+
+    @staticmethod
+    def _queues(transport: Any, topics: list[str]) -> list[Any]:
+        """One queue for ``topics`` if the transport has ``subscribe_many``, else one each."""
         many = getattr(transport, "subscribe_many", None)
-        if many is not None and topics:   # one queue for every sparse negotiation topic
-            self._neg = [many(topics)]
-        else:
-            self._neg = [transport.subscribe(t) for t in topics]
+        if many is not None and topics:
+            return [many(topics)]
+        return [transport.subscribe(t) for t in topics]
 
     @property
     def near(self) -> tuple[int, ...]:
@@ -294,51 +304,30 @@ class NeighbourFeed:
         return self._near
 
     def drain_states(self, slow: bool = True) -> tuple[list[Any], int]:
-        """Every state received since the last drain, by candidate, and how many of them came
-        on the slow tier. Completes hand-overs whose new tier has delivered.
+        """Every state received since the last drain — the near robots' full-rate ones, then
+        the slow tier's — and how many came on the slow tier.
 
-        ``slow=False`` leaves the queues of the candidates on the slow tier alone (they are
-        drained, with everything they received meanwhile, by the next call with ``slow=True``;
-        candidates in a hand-over are always drained). :class:`dvmc.agent.RobotAgent` drains the
-        slow tier only on the cycles it re-evaluates the near set: a slow-tier robot's points
-        are in no spring (they are farther than ``D_on``), so what its states decide — the
-        promotion of eq. (2) — sees the same newest state as with a drain every cycle, and the
-        staleness and lease checks (0.5 s and more) hear it at most ``eval_period − 1`` cycles
-        later, against a slow period of ``slow_period`` cycles. The drains of the far robots,
-        the most numerous at large N, then cost once per evaluation instead of every cycle."""
+        ``slow=False`` leaves the slow tier's queue alone (drained, with everything it received
+        meanwhile, by the next call with ``slow=True``). :class:`dvmc.agent.RobotAgent` drains
+        the slow tier only on the cycles it re-evaluates the near set: a far robot's points are
+        in no spring (they are farther than ``D_on``), so what its states decide — the promotion
+        of eq. (2) — sees the same newest state as with a drain every cycle, and the staleness
+        and lease checks (0.5 s and more) hear it at most ``eval_period − 1`` cycles later,
+        against a slow period of ``slow_period`` cycles."""
         if not self.selective:
             return self._all.drain(), 0
-        if self._flat is None:
-            self._flat = [(sub, tier == "slow") for tiers in self._subs.values()
-                          if len(tiers) == 1 for tier, sub in tiers.items()]
-            self._flat_full = [sub for sub, is_slow in self._flat if not is_slow]
-            self._handover = [j for j, tiers in self._subs.items() if len(tiers) > 1]
         out: list[Any] = []
+        for sub in self._full_subs:
+            got = sub.drain()
+            if got:
+                out += got
         n_slow = 0
         if slow:
-            for sub, is_slow in self._flat:
+            for sub in self._slow:
                 got = sub.drain()
                 if got:
                     out += got
-                    if is_slow:
-                        n_slow += len(got)
-        else:
-            for sub in self._flat_full:
-                got = sub.drain()
-                if got:
-                    out += got
-        for j in self._handover:
-            tiers = self._subs[j]
-            new = "full" if j in self._near else "slow"
-            old = "slow" if new == "full" else "full"
-            got_old = tiers[old].drain()
-            got_new = tiers[new].drain()
-            n_slow += len(got_old) if old == "slow" else len(got_new)
-            out += got_old
-            out += got_new
-            if got_new:  # the new tier is established: break the old one
-                tiers.pop(old).close()
-                self._flat = None
+                    n_slow += len(got)
         return out, n_slow
 
     def drain_negotiation(self) -> list[Any]:
@@ -363,8 +352,9 @@ class NeighbourFeed:
             raise ConfigError("known", [np.shape(x) for x in sets],
                               "every candidate's points must be shaped (Q, 3) alike")
         gaps = np.empty(len(ids))
-        self._kernel(np.asarray(own_points, dtype=float), pts, q, gaps)
-        near, d_on, d_off = self._near, self.d_on, self.d_off
+        d_on, d_off = self.d_on, self.d_off
+        self._kernel(np.asarray(own_points, dtype=float), pts, q, d_off, gaps)
+        near = self._near
         changed = False
         for j, g in zip(ids, gaps.tolist(), strict=True):
             if j in near:
@@ -377,20 +367,17 @@ class NeighbourFeed:
         return changed
 
     def _switch(self, j: int, near: bool) -> None:
-        """Promote (``near``) or demote candidate ``j``: open the other tier's subscription
-        (make-before-break: the old one is closed by :meth:`drain_states`)."""
-        tiers = self._subs[j]
+        """Promote (``near``: open its full-rate subscription) or demote (close it; the slow
+        tier keeps delivering) candidate ``j``."""
         if near:
             self._near.add(j)
             self.promotions += 1
-            tier, topic = "full", FULL_TOPIC
+            self._full[j] = self.transport.subscribe(f"{FULL_TOPIC}/{j}")
         else:
             self._near.discard(j)
             self.demotions += 1
-            tier, topic = "slow", SLOW_TOPIC
-        if tier not in tiers:
-            tiers[tier] = self.transport.subscribe(f"{topic}/{j}")
-            self._flat = None
+            self._full.pop(j).close()
+        self._full_subs = list(self._full.values())
 
     def summary(self) -> dict[str, Any]:
         return {"candidates": list(self.candidates), "near_at_end": list(self.near),

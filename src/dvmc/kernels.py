@@ -550,16 +550,49 @@ def capsule_gaps(a0, a1, ra, b0, b1, rb, gaps):
             gaps[i, j] = _segment_distance(a0[i], a1[i], b0[j], b1[j]) - ra[i] - rb[j]
 
 
-@njit(types.void(_R2, _R2, types.int64, _W1), cache=True)
-def point_set_gaps_kernel(A, B, q, out):
+@njit(types.void(_R2, _R2, types.int64, _F, _W1), cache=True)
+def point_set_gaps_kernel(A, B, q, cutoff, out):
     """``out[c] = min_{p, k} ‖A_p − B_{c·q+k}‖`` for ``c < len(out)``: the smallest distance
     between the points ``A`` (P, 3) and each of the consecutive sets of ``q`` points of ``B``
     (C·q, 3), in the difference form (exact to rounding; :func:`dvmc.interest.point_set_gap`).
-    An empty set (``q = 0``) has gap ``inf``."""
+
+    A set whose bounding sphere (centre: its mean point ``m``, radius ``r = max ‖b − m‖``) lies
+    farther than ``cutoff`` from ``A``'s gets, instead of its exact gap, the lower bound
+    ``‖m_A − m_B‖ − r_A − r_B > cutoff`` (triangle inequality: every pair is at least that far
+    apart), without the P × q pair loop; ``cutoff = inf`` gives every gap exactly. An empty set
+    (``q = 0``) has gap ``inf``."""
     n_a = A.shape[0]
+    ax = ay = az = 0.0
+    for p in range(n_a):
+        ax += A[p, 0]
+        ay += A[p, 1]
+        az += A[p, 2]
+    ax, ay, az = ax / max(n_a, 1), ay / max(n_a, 1), az / max(n_a, 1)
+    ra2 = 0.0
+    for p in range(n_a):
+        dx, dy, dz = A[p, 0] - ax, A[p, 1] - ay, A[p, 2] - az
+        ra2 = max(ra2, dx * dx + dy * dy + dz * dz)
+    ra = math.sqrt(ra2)
     for c in range(out.shape[0]):
+        k0, k1 = c * q, (c + 1) * q
+        if cutoff < np.inf and q > 0:
+            mx = my = mz = 0.0
+            for k in range(k0, k1):
+                mx += B[k, 0]
+                my += B[k, 1]
+                mz += B[k, 2]
+            mx, my, mz = mx / q, my / q, mz / q
+            rb2 = 0.0
+            for k in range(k0, k1):
+                dx, dy, dz = B[k, 0] - mx, B[k, 1] - my, B[k, 2] - mz
+                rb2 = max(rb2, dx * dx + dy * dy + dz * dz)
+            dx, dy, dz = mx - ax, my - ay, mz - az
+            lower = math.sqrt(dx * dx + dy * dy + dz * dz) - ra - math.sqrt(rb2)
+            if lower > cutoff:
+                out[c] = lower
+                continue
         best = np.inf
-        for k in range(c * q, (c + 1) * q):
+        for k in range(k0, k1):
             bx, by, bz = B[k, 0], B[k, 1], B[k, 2]
             for p in range(n_a):
                 dx = A[p, 0] - bx
