@@ -192,6 +192,24 @@ def test_point_set_gap_matches_the_difference_form_on_random_sets():
     assert point_set_gap(a, a[None])[0] == pytest.approx(0.0, abs=1e-7)
 
 
+def test_gap_kernel_cutoff_is_exact_within_and_a_lower_bound_beyond():
+    """With a finite cutoff the kernel gives the exact gap of every set it cannot rule out,
+    and for the others a value above the cutoff that is a lower bound of the exact gap."""
+    from dvmc.kernels import point_set_gaps_kernel
+
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        a = rng.uniform(-0.5, 0.5, (12, 3))
+        b = rng.uniform(-0.5, 0.5, (8, 12, 3)) + rng.uniform(-3, 3, (8, 1, 3))
+        exact = point_set_gap(a, b)
+        cut = float(rng.uniform(0.2, 1.5))
+        got = np.empty(8)
+        point_set_gaps_kernel(a, b.reshape(-1, 3), 12, cut, got)
+        within = exact <= cut
+        assert np.allclose(got[within], exact[within], atol=1e-12)
+        assert (got[~within] > cut).all() and (got[~within] <= exact[~within] + 1e-12).all()
+
+
 def test_subscribe_many_is_one_queue_for_several_prefixes():
     bus = InProcessBus()
     rx, tx = bus.endpoint("robot/1"), bus.endpoint("robot/2")
