@@ -286,13 +286,30 @@ def test_replay_page_opens_from_the_folder_embedded_in_the_report(run_dir, brows
 # ------------------------------------------------------------------ live view
 
 
+def _stdout_until_replay(p) -> list[str]:
+    """The lines ``p`` prints up to and including its "replay of ... (Ctrl-C to stop)" line (a
+    command run with ``--view``); after that line, SIGINT must end it with exit 0."""
+    lines = []
+    for line in p.stdout:
+        lines.append(line)
+        if line.startswith("replay of"):
+            break
+    return lines
+
+
+def _assert_serves_a_page(url: str) -> None:
+    import urllib.request
+
+    with urllib.request.urlopen(url, timeout=60) as r:
+        assert r.status == 200 and b"<html" in r.read(2000).lower()
+
+
 def test_dvmc_run_view_shows_the_run_live_then_serves_its_replay(tmp_path):
     """`dvmc run --view` end to end: the live viewer process comes up, displays frames while
     the world runs, then serves the replay on the same port until Ctrl-C (SIGINT)."""
     import signal
     import subprocess
     import sys
-    import urllib.request
 
     out = tmp_path / "live"
     p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "run", "--robots", "2", "--seed",
@@ -300,19 +317,14 @@ def test_dvmc_run_view_shows_the_run_live_then_serves_its_replay(tmp_path):
                           "--view-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                          text=True)
     try:
-        lines = []
-        for line in p.stdout:
-            lines.append(line)
-            if line.startswith("replay of"):
-                break
+        lines = _stdout_until_replay(p)
         text = "".join(lines)
         assert "live view at http://127.0.0.1:" in text, text
         shown = [ln for ln in lines if ln.startswith("live view:")]
         assert shown and int(shown[0].split()[2]) > 0, text  # frames displayed live
         url = lines[-1].split(" at ")[1].split()[0]
         assert url == text.split("live view at ")[1].split()[0]  # the same server
-        with urllib.request.urlopen(url, timeout=60) as r:
-            assert r.status == 200 and b"<html" in r.read(2000).lower()
+        _assert_serves_a_page(url)
         assert (out / "timeseries.npz").is_file()
         p.send_signal(signal.SIGINT)
         assert p.wait(timeout=60) == 0
@@ -329,7 +341,6 @@ def test_dvmc_launch_view_shows_the_run_live_then_serves_its_replay(tmp_path):
     import signal
     import subprocess
     import sys
-    import urllib.request
 
     out = tmp_path / "launched"
     p = subprocess.Popen([sys.executable, "-m", "dvmc.cli", "launch", "--robots", "2", "--seed",
@@ -337,11 +348,7 @@ def test_dvmc_launch_view_shows_the_run_live_then_serves_its_replay(tmp_path):
                           "0", "--timeout", "240"], stdout=subprocess.PIPE,
                          stderr=subprocess.DEVNULL, text=True, start_new_session=True)
     try:
-        lines = []
-        for line in p.stdout:
-            lines.append(line)
-            if line.startswith("replay of"):
-                break
+        lines = _stdout_until_replay(p)
         text = "".join(lines)
         assert "live view at http://127.0.0.1:" in text, text
         live_url = text.split("live view at ")[1].split()[0]
@@ -352,8 +359,7 @@ def test_dvmc_launch_view_shows_the_run_live_then_serves_its_replay(tmp_path):
         assert f"live view: {lv['frames_shown']} frames shown" in text
         replay_url = lines[-1].split(" at ")[1].split()[0]
         assert replay_url == live_url  # the same port: a connected browser reconnects to it
-        with urllib.request.urlopen(replay_url, timeout=60) as r:
-            assert r.status == 200 and b"<html" in r.read(2000).lower()
+        _assert_serves_a_page(replay_url)
         p.send_signal(signal.SIGINT)
         assert p.wait(timeout=60) == 0
     finally:

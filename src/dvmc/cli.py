@@ -110,13 +110,16 @@ def _live_viewer(args: argparse.Namespace):
 
 def _hold_viewer(live, out: Path) -> None:
     """Serve the replay of ``out`` from the live viewer until Ctrl-C."""
-    print(f"replay of {out} at {live.url}  (Ctrl-C to stop)", flush=True)
-    _until_ctrl_c(lambda: live.proc.poll() is None, live.close)
+    _until_ctrl_c(f"replay of {out} at {live.url}  (Ctrl-C to stop)",
+                  lambda: live.proc.poll() is None, live.close)
 
 
-def _until_ctrl_c(alive: Callable[[], bool], close: Callable[[], None]) -> None:
-    """Sleep while ``alive()`` (a server serving), until Ctrl-C; then ``close()``."""
+def _until_ctrl_c(message: str, alive: Callable[[], bool], close: Callable[[], None]) -> None:
+    """Print ``message``, then sleep while ``alive()`` (a server serving), until Ctrl-C; then
+    ``close()``. The message is printed inside the Ctrl-C handler, so a SIGINT sent the moment
+    it appears (what a script or a test waits for) still ends the command with exit 0."""
     try:
+        print(message, flush=True)
         while alive():
             time.sleep(1.0)
     except KeyboardInterrupt:
@@ -232,8 +235,7 @@ def _serve_replay(run_dir: str | Path, port: int, label: str, **kw: Any) -> None
     from dvmc import viewer
 
     srv = viewer.serve_replay(run_dir, port=port, **kw)
-    print(f"{label} {run_dir} at {srv.url}  (Ctrl-C to stop)", flush=True)
-    _until_ctrl_c(lambda: True, srv.close)
+    _until_ctrl_c(f"{label} {run_dir} at {srv.url}  (Ctrl-C to stop)", lambda: True, srv.close)
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
