@@ -86,3 +86,38 @@ def test_supervisor_every_cycle_or_at_100_hz_gives_the_same_task_outcome() -> No
     assert abs(t1 - t5) < 0.1 * t1
     assert abs(results[1][1] - 1.0) < 1e-3  # every cycle
     assert 0.2 <= results[5][1] < 0.25  # every 5th cycle (plus negotiation messages)
+
+
+def test_periodic_work_is_not_skipped_with_skipped_cycle_numbers() -> None:
+    """A process agent numbers its cycles by the world's ticks (``agent.cycle = tick.step``),
+    which skip under load. Stepped on cycles 0, 3, 6, ... (every third tick), the supervisor
+    (period 5) must still run once per 5 cycles of the count (here at every step that passes a
+    multiple of 5, i.e. 3 in 5 steps), not only when a step lands on a multiple of 5 (1 in 5)."""
+    sc = scenario_from_dict({"robots": 1})
+    bus = InProcessBus()
+    agent = build_agent(sc, 1, bus.endpoint("robot/1"))
+    assert agent._supervisor_period == 5
+    calls = []
+    task = agent._task
+
+    def counted(t, tool):
+        calls.append(agent._prev_cycle)
+        return task(t, tool)
+
+    agent._task = counted
+    q = agent.ctrl.virtual.q.copy()
+    for k in range(0, 300, 3):
+        agent.cycle = k
+        agent.step(k * 0.002, q)
+    # each multiple of 5 in 0..297 is passed by exactly one step: 60 supervisor runs
+    assert len(calls) == 60, len(calls)
+    steps = set(range(0, 300, 3))
+    for m in range(0, 300, 5):
+        first = min(k for k in steps if k >= m)  # the first step at or after each multiple
+        assert first in calls
+    # consecutive cycles: exactly the multiples of 5 (the in-process case is unchanged)
+    calls.clear()
+    for k in range(300, 400):
+        agent.cycle = k
+        agent.step(k * 0.002, q)
+    assert calls == list(range(300, 400, 5))

@@ -274,14 +274,17 @@ def test_weak_grasp_is_noticed_and_the_run_ends_with_the_reason():
 
 def test_a_firm_grasp_keeps_the_block_for_the_same_task():
     """The same two-block task with the default pads places both blocks: the weak-grasp result
-    above comes from the friction, not from the task. (Completion counts all 16 blocks, so this
-    two-block run ends at its time cap.)"""
+    above comes from the friction, not from the task. The task is the two listed blocks, so the
+    run completes (1 s after the second placement), not deadlocked."""
     sc = scenario_from_dict({
         "robots": 1, "world": "mujoco", "seed": 3,
-        "robot": [{"id": 1, "blocks": [13, 14], "cells": [5, 6]}], "run": {"max_time_s": 10.0}})
+        "robot": [{"id": 1, "blocks": [13, 14], "cells": [5, 6]}], "run": {"max_time_s": 20.0}})
     res = make_world(sc).run()
     s = summary_dict(res)
-    assert s["blocks_placed"] == 2 and s["mujoco"]["blocks_lost"] == 0
+    assert s["blocks_placed"] == s["blocks_total"] == 2 and s["blocks_in_layout"] == 16
+    assert not s["deadlocked"] and s["completion_time_s"] is not None
+    assert res.t_end == pytest.approx(s["completion_time_s"] + 1.0, abs=0.01)
+    assert s["mujoco"]["blocks_lost"] == 0
     assert res.placements == {13: 5, 14: 6}
     assert s["mujoco"]["placement_error_max_m"] < 0.01
 

@@ -194,6 +194,48 @@ def test_three_and_four_robots_complete(robots, seed):
     assert sum(counts.values()) > 0
 
 
+# ---------------------------------------------------------------------------- explicit tasks
+def test_an_explicit_task_completes_when_its_listed_blocks_are_placed():
+    """Every robot has an explicit block list covering 3 of the 16 blocks: the run completes 1 s
+    after the third placement (not at the no-progress timeout, flagged deadlocked), and
+    ``blocks_total`` counts the task's blocks; the other 13 stay where they were."""
+    sc = scenario_from_dict({
+        "robots": 2, "seed": 0, "run": {"max_time_s": 80.0, "no_progress_timeout_s": 30.0},
+        "robot": [{"id": 1, "blocks": [0, 1], "cells": [0, 1]},
+                  {"id": 2, "blocks": [15], "cells": [15]}]})
+    assert sc.task_blocks == (0, 1, 15)
+    w = World(sc)
+    start = w.block_pos.copy()
+    res = w.run()
+    s = summary_dict(res)
+    assert s["blocks_placed"] == s["blocks_total"] == 3 and s["blocks_in_layout"] == 16
+    assert not s["deadlocked"] and s["deadlock_reason"] == "", s["deadlock_reason"]
+    assert res.placements == {0: 0, 1: 1, 15: 15}
+    assert res.t_end == pytest.approx(res.completion_time_s + 1.0, abs=0.01)
+    others = [b for b in range(16) if b not in (0, 1, 15)]
+    assert np.allclose(res.series["block_pos"][-1][others], start[others])
+
+
+def test_a_task_shared_with_the_split_still_counts_every_block():
+    """One robot with an explicit list and one on the scenario's split: the task is every
+    block of the layout (the split robot's share is the rest)."""
+    sc = scenario_from_dict({"robots": 2, "robot": [{"id": 1, "blocks": [0], "cells": [0]},
+                                                    {"id": 2}]})
+    assert sc.task_blocks == tuple(range(16))
+
+
+def test_a_run_without_a_task_goes_to_its_cap_and_is_not_deadlocked():
+    """Every robot holds its tool (no task): the run lasts its time cap and reports no
+    deadlock, no completion, 0 blocks to place."""
+    sc = scenario_from_dict({"robots": 1, "robot": [{"id": 1, "hold": [0.0, 0.0, 0.15]}],
+                             "run": {"max_time_s": 3.0, "no_progress_timeout_s": 1.0}})
+    res = World(sc).run()
+    s = summary_dict(res)
+    assert s["blocks_total"] == 0 and s["blocks_placed"] == 0
+    assert not s["deadlocked"] and s["completion_time_s"] is None
+    assert res.t_end == pytest.approx(3.0, abs=0.01)
+
+
 # ---------------------------------------------------------------------------- malformed scenarios
 @pytest.mark.parametrize(
     "data,field",

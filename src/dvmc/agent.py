@@ -326,7 +326,11 @@ class RobotAgent:
         self.finished = False
         #: what this agent did and noticed (:class:`dvmc.events.Event`, origin ``AGENT``)
         self.events: list[Event] = []
+        #: the cycle number of the next ``step`` (a process agent sets it to the world's tick,
+        #: which may skip numbers under load)
         self.cycle = 0
+        self._prev_cycle = -1    # the cycle of the previous step (periodic work: _due)
+        self._eval_due = True
         self.dropped_messages = 0
         #: every message delivered into this agent's subscriptions (states, claims, negotiation,
         #: hands), counted when drained
@@ -399,7 +403,7 @@ class RobotAgent:
         changed = False
         rx = self.received
         # the slow tier only on the cycles that re-evaluate the near set (NeighbourFeed)
-        states, n_slow = self.feed.drain_states(self.cycle % self._eval_period == 0)
+        states, n_slow = self.feed.drain_states(self._eval_due)
         rx["state/robot"] += len(states) - n_slow
         rx["state/slow"] += n_slow
         for msg in states:
@@ -1038,23 +1042,30 @@ class RobotAgent:
         # a sum is non-finite iff some entry is (or it overflows: equally unusable)
         if q_measured.shape != (NQ,) or not math.isfinite(sum(q_measured.tolist())):
             raise ConfigError("q_measured", q_measured, "must be 6 finite joint angles")
+        # Periodic work ("every p-th cycle") is due when a multiple of p was reached since the
+        # previous step: cycle // p > prev // p. With consecutive cycles this is cycle % p == 0;
+        # with cycle numbers that skip (a process agent follows the world's ticks, which a loaded
+        # machine skips), work is never skipped with them.
+        cycle = self.cycle
+        prev = self._prev_cycle if self._prev_cycle < cycle else cycle - 1
+        self._prev_cycle = cycle
+        self._eval_due = eval_due = cycle // self._eval_period > prev // self._eval_period
         neg_msgs, changed = self._drain(t)
         if changed:
             self._foreign_dirty = True
-        cycle = self.cycle
         if self.t_first is None:
             self.t_first = t
         self.t_last = t
-        if cycle % 50 == 0:
+        if cycle // 50 > prev // 50:
             self._expire(t)
-        if cycle % self._eval_period == 0 and self.last is not None:
+        if eval_due and self.last is not None:
             if self.neighbours and self.feed.update(
                     self.last.points, {j: nb.state.points for j, nb in self.neighbours.items()}):
                 self._foreign_dirty = True
                 self._in_field = None
             if self.hand_radius_m is not None:
                 self._classify_hands(self.last.points)
-        if cycle % self._supervisor_period == 0 or neg_msgs:
+        if cycle // self._supervisor_period > prev // self._supervisor_period or neg_msgs:
             self._supervise(t, neg_msgs)
         goal_active, avoid_active = self._mode
         hands, hand_vel = self.hand_arrays(t)
@@ -1064,11 +1075,11 @@ class RobotAgent:
         # output is finite), so nothing non-finite is ever published as a state
         out = self.ctrl.step(obs, t, self._dt)
         self.last = out
-        if cycle % self._state_period == 0:
+        if cycle // self._state_period > prev // self._state_period:
             state = RobotState.unchecked(self.id, float(t), cycle, out.points, out.tool,
                                          self.status, self._holding, self._prioritised)
             self.transport.publish(self._state_topic, state)
-            if self._slow_period and cycle % self._slow_period == 0:
+            if self._slow_period and cycle // self._slow_period > prev // self._slow_period:
                 self.transport.publish(self._slow_topic, state)
         self.cycle += 1
         return out.q_d

@@ -41,7 +41,7 @@ def settle(res: Any, assignment: dict[str, Assignment]) -> Any:
     lay = sc.layout
     placed_blocks = set(res.placements)
     filled_cells = set(res.placements.values())
-    blocks_left = [b for b in range(lay.n_blocks) if b not in placed_blocks]
+    blocks_left = [b for b in sc.task_blocks if b not in placed_blocks]
     cells_left = [c for c in range(lay.n_cells) if c not in filled_cells]
     if not blocks_left:  # the task is done (cells may outnumber blocks)
         res.unreachable = {}

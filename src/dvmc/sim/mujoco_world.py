@@ -308,8 +308,9 @@ class MujocoWorld(World):
         if self.t - self._all_finished_t < 2.0:
             return ""
         lost = ", ".join(f"block {e['block']} ({e['by']}, t={e['t']:.1f} s)" for e in self._lost)
-        return (f"every robot finished with {self.n_placed}/{self.layout.n_blocks} blocks "
-                f"in cells; lost from the gripper: {lost}")
+        total = len(self.scenario.task_blocks)
+        return (f"every robot finished with {self.n_placed}/{total} blocks in cells; lost from "
+                f"the gripper: {lost}")
 
     def safety(self, series: dict[str, np.ndarray]) -> BodySafety:
         """Distances and T_<Sp from the recorded body series (the kinematic world's functions,

@@ -150,7 +150,8 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
     d = {
         "completion_time_s": _r(res.completion_time_s),
         "blocks_placed": res.blocks_placed,
-        "blocks_total": sc.layout.n_blocks,
+        "blocks_total": len(sc.task_blocks),   # the blocks the run had to place
+        "blocks_in_layout": sc.layout.n_blocks,
         "deadlocked": res.deadlocked,
         "deadlock_reason": res.deadlock_reason,
         "collisions": sum(contacts.values()),

@@ -432,6 +432,17 @@ class Scenario:
         return len(self.robots)
 
     @property
+    def task_blocks(self) -> tuple[int, ...]:
+        """The blocks this run has to place: every block of the layout, unless every robot has
+        an explicit task (``[[robot]] blocks``/``cells``, or ``hold``) and no human does the
+        task; then only the listed blocks (the others are scenery: no one claims them). The
+        run completes when these are in cells, and ``blocks_total`` counts them."""
+        if (any(h.kind == "task" for h in self.humans)
+                or any(s.blocks is None for s in self.robots)):
+            return tuple(range(self.layout.n_blocks))
+        return tuple(sorted({b for s in self.robots for b in s.blocks}))
+
+    @property
     def cell_plan(self) -> Workcell:
         """The stations of the workcell (:mod:`dvmc.task.workcell`): ``workcell``, or the
         paper's table built on ``layout``."""

@@ -19,17 +19,18 @@ Frozen robots (``[[freeze]]`` of the scenario, :class:`~dvmc.sim.scenario.Freeze
 arm holds its last joint target. The others see a silent robot, exactly as when its process is
 killed in the multi-process runtime.
 
-End of a run: all blocks placed (then 1 s more); or *no reachable work left* — blocks are left,
-some robot has been frozen or silent for ``DEAD_AFTER_S`` (2 s, the agents' lease; a remote
-agent's silence must also have lasted ``DEAD_AFTER_WALL_S``, 5 s, of wall-clock time: in lockstep
-an agent descheduled on a loaded machine is left behind by the world for seconds of simulated
-time in a fraction of a second, and is not dead; and with agents in other processes at least
-one must be heard resting), and every living robot has been resting (nothing it may take)
-for ``run.idle_end_s`` — then the
-run ends at once and :func:`dvmc.sim.leftovers.settle` lists what was left and why
-(``unreachable``) and decides ``deadlocked`` (false when every leftover is explained by a frozen
-robot); or the no-progress timeout, the time cap or the wall-clock cap (deadlocked, with the
-reason).
+End of a run: all blocks of the task placed (then 1 s more; ``Scenario.task_blocks``: every block,
+or with explicit tasks for every robot only the listed ones; a run without a task, every robot
+holding its tool, goes to its time cap and is not deadlocked); or *no reachable work left* — blocks
+are left, some robot has been frozen or silent for ``DEAD_AFTER_S`` (2 s, the agents' lease; a
+remote agent's silence must also have lasted ``DEAD_AFTER_WALL_S``, 5 s, of wall-clock time: in
+lockstep an agent descheduled on a loaded machine is left behind by the world for seconds of
+simulated time in a fraction of a second, and is not dead; and with agents in other processes at
+least one must be heard resting), and every living robot has been resting (nothing it may take) for
+``run.idle_end_s`` — then the run ends at once and :func:`dvmc.sim.leftovers.settle` lists what was
+left and why (``unreachable``) and decides ``deadlocked`` (false when every leftover is explained
+by a frozen robot); or the no-progress timeout, the time cap or the wall-clock cap (deadlocked,
+with the reason).
 
 Safety is not computed here: at the end of a run every safety figure (tool and whole-body
 distances, T_<Sp, contacts by kind) is :func:`dvmc.metrics.body_safety` of the recorded body
@@ -636,7 +637,7 @@ class World:
         last_progress_t = 0.0
         reason = ""
         completion = None
-        n_blocks = self.layout.n_blocks
+        n_blocks = len(sc.task_blocks)  # (explicit tasks: only the listed blocks)
         end_at = None
         n_placed = 0
         idle_since: float | None = None
@@ -655,12 +656,12 @@ class World:
             if placed > n_placed:
                 n_placed = placed
                 last_progress_t = last_placed_t = self.t
-                if placed == n_blocks and completion is None:
+                if placed >= n_blocks and completion is None:
                     completion = self.t
                     end_at = self.t + 1.0
             if end_at is not None and self.t >= end_at:
                 break
-            if completion is None and k % 50 == 0:  # 10 Hz: is any reachable work left?
+            if completion is None and n_blocks and k % 50 == 0:  # 10 Hz: reachable work left?
                 if self.no_work_left():
                     idle_since = self.t if idle_since is None else idle_since
                     if self.t - idle_since >= run.idle_end_s - 1e-9:
@@ -668,7 +669,7 @@ class World:
                         break
                 else:
                     idle_since = None
-            if self.t - last_progress_t > run.no_progress_timeout_s:
+            if n_blocks and self.t - last_progress_t > run.no_progress_timeout_s:
                 reason = f"no block placed or given up for {run.no_progress_timeout_s:g} s"
                 break
             if progress is not None and k % 500 == 0:
@@ -706,7 +707,9 @@ class World:
         placed = int((self.block_cell >= 0).sum())
         res = RunResult(
             scenario=sc, t_end=self.t, completion_time_s=completion, blocks_placed=placed,
-            deadlocked=completion is None, deadlock_reason=reason if completion is None else "",
+            # (no task -- every robot holds its tool -- runs to its cap and is not deadlocked)
+            deadlocked=completion is None and n_blocks > 0,
+            deadlock_reason=reason if completion is None and n_blocks else "",
             collisions=self.collisions, d_min_rr_m=safety.d_min_rr_m, events=self.events,
             series=series, wall_time_s=wall,
             placements={int(b): int(c) for b, c in enumerate(self.block_cell) if c >= 0},
