@@ -431,3 +431,90 @@ def test_ur5_reaches_goals_over_the_table(ur5: UR5Model, goal) -> None:
     assert tilt < 5.0
     assert lowest_tool > 0.0  # never into the table top (z = 0)
     assert ctrl.goal_settled(t)
+
+
+# --------------------------------------------------------------------------- table stop
+
+
+def _z_gradient(ur5: UR5Model, q: np.ndarray, i: int, eps: float = 1e-6) -> np.ndarray:
+    """∂z_i/∂q of body point ``i`` by central differences."""
+    data = ur5.create_data()
+    g = np.empty(NQ)
+    for k in range(NQ):
+        dq = np.zeros(NQ)
+        dq[k] = eps
+        up, down = ur5.body_points(data, q + dq), ur5.body_points(data, q - dq)
+        g[k] = (up[i, 2] - down[i, 2]) / (2 * eps)
+    return g
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_table_stop_removes_exactly_the_crossing_speed_along_the_finite_difference_row(
+        ur5: UR5Model, seed: int) -> None:
+    """One point watched by the stop (its stop set just below it): after
+    :func:`~dvmc.kernels.table_stop_kernel` its vertical speed (the finite-difference gradient
+    of its height times q̇') is exactly the bound ``min((s - z)/h, 0)`` if it was below it, the
+    change of q̇' is parallel to that gradient (least norm), and nothing changes otherwise."""
+    import pinocchio as pin
+
+    from dvmc.kernels import table_stop_kernel
+
+    rng = np.random.default_rng(seed)
+    ctrl = VMController(ur5, Q_HOME + rng.uniform(-0.5, 0.5, size=NQ))
+    q = ctrl.virtual.q
+    data = ur5.create_data()
+    pin.computeJointJacobians(ur5.model, data, q)
+    poses = tuple(data.oMi[k].homogeneous for k in range(1, 7))
+    P = ur5.body_points(data, q)
+    h = 0.002
+    for i in (3, 4, 7, 9):
+        geo = ctrl._geo.copy()
+        geo[:, 5] = -np.inf
+        geo[i, 5] = P[i, 2] - 0.004      # 4 mm above its stop: it may descend 2 m/s this step
+        grad = _z_gradient(ur5, q, i)
+        bound = -0.004 / h
+        for sign in (-1.0, 1.0):
+            v = rng.normal(size=NQ)
+            a = sign * 4000.0 * grad / (grad @ grad) + rng.normal(size=NQ)  # ± ~8 m/s at the point
+            before = v + h * a
+            a_out = a.copy()
+            changed = table_stop_kernel(*poses, P, geo, 0.0, ur5.joint_axes, v, h, a_out)
+            after = v + h * a_out
+            if grad @ before < bound:
+                assert changed
+                assert grad @ after == pytest.approx(bound, abs=1e-5)
+                d = after - before
+                assert abs(d @ grad) == pytest.approx(np.linalg.norm(d) * np.linalg.norm(grad),
+                                                      rel=1e-6)
+            else:
+                assert not changed and np.array_equal(a_out, a)
+
+
+def test_table_stop_keeps_an_arm_shoved_at_the_table_off_it(ur5: UR5Model) -> None:
+    """Three hands 12 cm above the upper arm, elbow and forearm with springs of 250 N each shove
+    the arm down at speeds the barrier (150 N, σ 5 mm) cannot stop: without the stop its links
+    go deep into the table; with it every link capsule (but the tool's) stays above it."""
+    from dvmc.capsules import CAPSULE_RADII, CAPSULES, TABLE_TOLERANCE_M, TOOL_POINT
+
+    lowest = {}
+    for margin in (None, 0.005):
+        p = ControllerParams(human_avoidance=GaussianSpring(sigma=0.18, f_max=-250.0),
+                             table_stop_margin=margin)
+        ctrl = VMController(ur5, Q_HOME, p)
+        kin = ctrl.virtual.kinematics()
+        hands = np.stack([np.repeat(kin.points[i][None] + [0, 0, 0.12], 21, 0) for i in (3, 4, 6)])
+        low = np.inf
+        for k in range(750):
+            out = ctrl.step(_obs(ctrl, hands=hands), k * DT, DT)
+            P = out.points
+            low = min(low, min(min(P[a, 2], P[b, 2]) - r for (a, b), r in
+                               zip(CAPSULES, CAPSULE_RADII, strict=True) if b != TOOL_POINT))
+        lowest[margin] = low
+    assert lowest[None] < -0.05, lowest          # the shove is real: through the table
+    assert lowest[0.005] > -TABLE_TOLERANCE_M, lowest
+
+
+def test_table_stop_margin_is_checked() -> None:
+    with pytest.raises(ConfigError) as exc:
+        ControllerParams(table_stop_margin=-0.01)
+    assert_config_error(exc, "table_stop_margin", "-0.01")

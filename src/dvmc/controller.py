@@ -35,6 +35,7 @@ import numpy as np
 import pinocchio as pin
 
 from dvmc import kernels as K
+from dvmc.capsules import CAPSULE_RADII, CAPSULES
 from dvmc.components import (
     GaussianSpring,
     MovingGoal,
@@ -69,9 +70,11 @@ from dvmc.kernels import (
     ROW_GROUPS,
     ROW_POINTS,
     SP_SIZE,
+    TABLE_STOP_BIT,
     CycleInputs,
     integrate_kernel,
     mechanism_kernel,
+    table_stop_kernel,
 )
 from dvmc.messages import N_HAND_KEYPOINTS
 from dvmc.robot import N_POINTS, NQ, TOOL_INDEX, UR5Model, VirtualRobotParams, VirtualUR5
@@ -102,6 +105,14 @@ class ControllerParams:
     clearance above the table ``table_clearance`` [m] (0.07: more than the thickest link
     capsule, 0.06 m); ``table_z`` table top height.
 
+    ``table_stop_margin`` [m] (default 0.005; None: off): besides the barrier (a force, which
+    several hands pushing a fast arm can overpower), every body point but the tool has a table
+    stop at the radius of its thickest link capsule (:data:`dvmc.capsules.CAPSULE_RADII`) plus
+    this margin above ``table_z``; a point at or below it cannot move further down
+    (:func:`dvmc.kernels.table_stop_kernel`, an inelastic stop like the joints' hard stops), so
+    no link capsule of the virtual robot reaches the table. It never acts while the barrier
+    holds (the stops lie below the barrier's surface).
+
     Two switches choose between the paper's rule and dvmc's default (``docs/paper-map.md``):
     ``goal_damper_saturates`` (default True: the goal damper's force is capped at the goal
     spring's ``f_max``; the paper's eq. 1 has no cap) and ``rho_over`` (``"groups"``, the
@@ -129,6 +140,7 @@ class ControllerParams:
     virtual: VirtualRobotParams = field(default_factory=VirtualRobotParams)
     goal_damper_saturates: bool = True
     rho_over: str = "groups"
+    table_stop_margin: float | None = 0.005
 
     def __post_init__(self) -> None:
         if not isinstance(self.goal_spring, TanhSpring):
@@ -151,6 +163,8 @@ class ControllerParams:
                 raise ConfigError(f"{name}.stiffness", s.stiffness, "must be < 0 (repulsive)")
         check_positive("table_clearance", self.table_clearance, allow_zero=True)
         check_finite("table_z", self.table_z)
+        if self.table_stop_margin is not None:
+            check_positive("table_stop_margin", self.table_stop_margin, allow_zero=True)
         if not isinstance(self.goal_damper_saturates, bool):
             raise ConfigError("goal_damper_saturates", self.goal_damper_saturates,
                               "must be true or false")
@@ -260,6 +274,24 @@ def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
     return sp
 
 
+def table_stops(p: ControllerParams, point_geometry: np.ndarray) -> np.ndarray:
+    """Per body point (12,) (``point_geometry``: :attr:`dvmc.robot.UR5Model.point_geometry`) the
+    height above ``table_z`` of its table stop: the largest radius
+    of the link capsules it belongs to plus ``p.table_stop_margin`` (``-inf`` for the tool,
+    which grasps at the table, and for every point when the stop is off)."""
+    out = np.full(N_POINTS, -np.inf)
+    if p.table_stop_margin is None:
+        return out
+    for (a, b), r in zip(CAPSULES, CAPSULE_RADII, strict=True):
+        out[a:b + 1] = np.maximum(out[a:b + 1], r + p.table_stop_margin)
+    out[TOOL_INDEX] = -np.inf
+    # points whose height no joint changes (on the base link, or at the shoulder-lift joint's
+    # origin: the shoulder) need no stop
+    joint, offset = point_geometry[:, 0], point_geometry[:, 1:4]
+    out[(joint <= 1) | ((joint == 2) & ~offset.any(axis=1))] = -np.inf
+    return out
+
+
 class VMController:
     """One robot's VMC controller: ``step(obs, t, dt) → ControlOutput`` (``q_d`` for the arm)."""
 
@@ -272,7 +304,9 @@ class VMController:
         # per body point: joint, offset, table clearance (the tool's is 0: it grasps there)
         lift = np.full((N_POINTS, 1), p.table_clearance)
         lift[TOOL_INDEX] = 0.0
-        self._geo = np.column_stack([model.point_geometry, lift])
+        self._geo = np.column_stack([model.point_geometry, lift,
+                                     table_stops(p, model.point_geometry)])
+        self._axes = model.joint_axes
         self._sp = _kernel_params(p, model)
         self._twin = p.virtual.twin_stiffness > 0
         self._pin_model = model.model
@@ -380,7 +414,7 @@ class VMController:
         rho, mask, nearest = mechanism_kernel(*poses, J, vr.q, vr.v, *inputs, self._geo,
                                               self._sp, self._goal_vec, t, out, tau)
         out.setflags(write=False)  # every view handed out below is read-only
-        return out, rho, mask, nearest
+        return out, rho, mask, nearest  # (mask may carry TABLE_STOP_BIT: see step)
 
     def mechanism(
         self, kin, obs: Observation, t: float
@@ -410,20 +444,24 @@ class VMController:
             J = pin.computeJointJacobians(model, data, q)
             o = data.oMi.tolist()
             tau = np.empty(NQ)
-            res = self._run_kernel((o[1].homogeneous, o[2].homogeneous, o[3].homogeneous,
-                                    o[4].homogeneous, o[5].homogeneous, o[6].homogeneous),
-                                   J, args, t + i * h, tau)
+            poses = (o[1].homogeneous, o[2].homogeneous, o[3].homogeneous, o[4].homogeneous,
+                     o[5].homogeneous, o[6].homogeneous)
+            res = self._run_kernel(poses, J, args, t + i * h, tau)
             if not math.isfinite(res[1]):  # before the state is touched
                 self._refuse_non_finite(obs)
             if first is None:
                 first = res
             a = pin.aba(model, data, q, v, tau)
+            if res[2] & TABLE_STOP_BIT:
+                table_stop_kernel(*poses, res[0][ROW_POINTS:ROW_POINTS + N_POINTS], self._geo,
+                                  self._sp[K.SP_TABLE_Z], self._axes, v, h, a)
             q_new, v_new = np.empty(NQ), np.empty(NQ)
             if not integrate_kernel(q, v, a, h, vr.stop_lo, vr.stop_hi, q_new, v_new):
                 raise DvmcError(f"the virtual robot diverged at t={t:.3f} s (q={q.tolist()}, "
                                 f"q̇={v.tolist()}, q̈={a.tolist()}); its state is kept")
             vr.q, vr.v = q_new, v_new
         out, rho, mask, nearest = first
+        mask &= ~TABLE_STOP_BIT
         q_d = vr.q  # a fresh array every step (never changed in place): shared, read-only
         q_d.setflags(write=False)
         self.last = ControlOutput(

@@ -21,7 +21,8 @@ compiled helpers:
 * :func:`_hands_section` — Gaussian springs to the nearest keypoint of each hand, and the
   unilateral saturating damper (eqs. 4a-c, repulsive reading;
   :class:`~dvmc.components.UnilateralSaturatingDamper`) on the tool;
-* :func:`_table_section` — the table barrier (:class:`~dvmc.components.PlaneBarrier`);
+* :func:`_table_section` — the table barrier (:class:`~dvmc.components.PlaneBarrier`), and
+  whether a body point has reached its table stop (:func:`table_stop_kernel`, run after ABA);
 * :func:`_joint_torque` — the virtual robot's joint torque ``τ = Σ_k v_k·F_k + ω_k·M_k``
   (= ``Σ_i J_iᵀ f_i + J_ωᵀ m``), joint damping, limit dead zones, twin spring and the attitude
   moment (:meth:`dvmc.robot.VirtualUR5.total_torque`);
@@ -31,8 +32,9 @@ compiled helpers:
 Inputs (all float64):
 
 ``H1..H6``  the six joint placements ``oMi[1..6]`` as 4×4 homogeneous matrices;
-``geo`` (12, 5) per body point: joint index 1..6, offset in that joint's frame (3), table
-           clearance above ``table_z`` (its effective table height is ``table_z + lift``);
+``geo`` (12, 6) per body point: joint index 1..6, offset in that joint's frame (3), table
+           clearance above ``table_z`` (its effective table height is ``table_z + lift``), and
+           the height above ``table_z`` of its table stop (``-inf``: none; the tool's);
 ``sp`` (SP_SIZE,) the constant parameters, indices ``SP_*`` below;
 ``goal`` (GOAL_SIZE,) the moving goal, indices ``GOAL_*``: start (3), delta = goal - start (3),
            t0, duration T, time law (``LAW_LINEAR`` or ``LAW_MINIMUM_JERK``);
@@ -44,7 +46,8 @@ Outputs: ``out`` (OUT_ROWS, 3) receives body points (rows ``ROW_POINTS``..), poi
 (``ROW_FORCES``..), group forces (``ROW_GROUPS``.., in the order of :data:`GROUPS`) and the moving
 goal's position ``x_g(t)`` (row ``ROW_GOAL``); ``tau_out`` (6,) receives the joint torque, for ABA.
 
-Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was active this cycle,
+Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was active this cycle
+(and bit :data:`TABLE_STOP_BIT` when some body point is at or below its table stop),
 ``nearest`` the distance from the tool to the closest foreign robot point (inf if none).
 """
 
@@ -80,6 +83,8 @@ GROUPS = ("goal", "robot_avoidance", "priority_safety", "human_avoidance", "huma
           "table")
 G_GOAL, G_ROBOT, G_SAFETY, G_HUMAN, G_DAMPER, G_TABLE = range(6)
 N_GROUPS = len(GROUPS)
+TABLE_STOP_BIT = 1 << 20   # in the kernel's mask: a body point is near its table stop
+TABLE_STOP_BAND = 0.02     # [m] a point this close above its stop is watched (≤ 10 m/s at 2 ms)
 ROW_POINTS = 0
 ROW_FORCES = ROW_POINTS + N_POINTS
 ROW_GROUPS = ROW_FORCES + N_POINTS
@@ -343,15 +348,19 @@ def _table_section(P, geo, sp, tool, tool_table_z, F, g):
         F_z = |f_max| ψ(h),  ψ = r exp(½ - r²/2),  r = max(h, 0)/σ + 1,  h = z - z_eff
 
     ``z_eff = table_z + lift_i`` (``tool_table_z`` for the tool unless NaN). Returns whether it
-    acted (beyond 6σ everywhere it is below 1e-6 |f_max| and is skipped) and ``Σ_i |F_z,i|``."""
+    acted (beyond 6σ everywhere it is below 1e-6 |f_max| and is skipped), ``Σ_i |F_z,i|`` and
+    whether some point is within ``TABLE_STOP_BAND`` of its table stop (``z_i - table_z <=
+    geo[i, 5] + TABLE_STOP_BAND``: :func:`table_stop_kernel` must run)."""
     sig_t = sp[SP_TABLE_SIGMA]
     override = not math.isnan(tool_table_z)
     h_min = np.inf
+    stop = False
     for i in range(P.shape[0]):
         z_eff = tool_table_z if (i == tool and override) else sp[SP_TABLE_Z] + geo[i, 4]
         h_min = min(h_min, P[i, 2] - z_eff)
+        stop = stop or P[i, 2] - sp[SP_TABLE_Z] <= geo[i, 5] + TABLE_STOP_BAND
     if h_min >= 6.0 * sig_t:
-        return False, 0.0
+        return False, 0.0, stop
     tot = 0.0
     for i in range(P.shape[0]):
         z_eff = tool_table_z if (i == tool and override) else sp[SP_TABLE_Z] + geo[i, 4]
@@ -360,7 +369,7 @@ def _table_section(P, geo, sp, tool, tool_table_z, F, g):
         F[i, 2] += fz
         g[2] += fz
         tot += abs(fz)
-    return True, tot
+    return True, tot, stop
 
 
 @njit(cache=True)
@@ -464,10 +473,12 @@ def mechanism_kernel(H1, H2, H3, H4, H5, H6, J, q, v, q_meas, Q, hands, hand_vel
                 F[tool, a] += G[G_DAMPER, a]
             mask |= 1 << G_DAMPER
 
-    acted, tot_t = _table_section(P, geo, sp, tool, tool_table_z, F, G[G_TABLE])
+    acted, tot_t, stop = _table_section(P, geo, sp, tool, tool_table_z, F, G[G_TABLE])
     if acted:
         tot += tot_t
         mask |= 1 << G_TABLE
+    if stop:
+        mask |= TABLE_STOP_BIT
 
     _joint_torque(J, H6, P, F, geo, sp, q, v, q_meas, use_twin, tw, tau_out)
     return _rho(G, mask, per_c, tot), mask, nearest
@@ -483,6 +494,68 @@ def servo_kernel(q, q_d, gain, v_max, q_lo, q_hi, dt, q_new, dq):
         qn = min(max(q[k] + v * dt, q_lo[k]), q_hi[k])
         dq[k] = (qn - q[k]) / dt
         q_new[k] = qn
+
+
+@njit(cache=True)
+def _frame(k, H1, H2, H3, H4, H5, H6):
+    if k == 0:
+        return H1
+    if k == 1:
+        return H2
+    if k == 2:
+        return H3
+    if k == 3:
+        return H4
+    if k == 4:
+        return H5
+    return H6
+
+
+@njit(types.boolean(_R2, _R2, _R2, _R2, _R2, _R2, _R2, _R2, _F, _R1, _R1, _F, _W1),
+      cache=True)
+def table_stop_kernel(H1, H2, H3, H4, H5, H6, P, geo, table_z, axes, v, h, a):
+    """The table stop: no body point goes below its stop height ``s_i = table_z + geo[i, 5]``.
+    Joint accelerations ``a`` (6,) are corrected in place so that the next velocity
+    ``q̇' = q̇ + h q̈`` keeps every point within ``TABLE_STOP_BAND`` of its stop from crossing it
+    in this step: with the row ``j_i = ∂z_i/∂q`` (``j_ik = (â_k × (p_i - o_k))_z`` for the
+    joints ``k`` that move point ``i``, ``â_k`` joint ``k``'s axis, column ``axes[k]`` of its
+    placement's rotation, ``o_k`` its origin), the point's vertical speed must be at least
+    ``b_i = min((s_i - z_i)/h, 0)`` (it may descend onto the stop, never below it, and a point
+    already below moves down no further; the barrier lifts it). Where ``j_i·q̇' < b_i``:
+    ``q̇' ← q̇' + ((b_i - j_i·q̇') / |j_i|²) j_i``, the least-norm joint-velocity change — an
+    inelastic stop in Cartesian space, like the joints' hard stops; two Gauss-Seidel sweeps
+    over the points. Returns whether any velocity was changed."""
+    n_pts = P.shape[0]
+    vn = np.empty(6)
+    for k in range(6):
+        vn[k] = v[k] + h * a[k]
+    row = np.zeros(6)
+    changed = False
+    for _sweep in range(2):
+        for i in range(n_pts):
+            gap = P[i, 2] - table_z - geo[i, 5]
+            if gap > TABLE_STOP_BAND:
+                continue
+            b = min(-gap / h, 0.0)
+            nj = int(geo[i, 0])
+            vz = 0.0
+            n2 = 0.0
+            for k in range(nj):
+                H = _frame(k, H1, H2, H3, H4, H5, H6)
+                c = int(axes[k])
+                r = H[0, c] * (P[i, 1] - H[1, 3]) - H[1, c] * (P[i, 0] - H[0, 3])
+                row[k] = r
+                vz += r * vn[k]
+                n2 += r * r
+            if vz < b and n2 > _EPS:
+                s = (b - vz) / n2
+                for k in range(nj):
+                    vn[k] += s * row[k]
+                changed = True
+    if changed:
+        for k in range(6):
+            a[k] = (vn[k] - v[k]) / h
+    return changed
 
 
 @njit(types.boolean(_R1, _R1, _R1, _F, _R1, _R1, _W1, _W1), cache=True)

@@ -193,6 +193,16 @@ class UR5Model:
         self.point_offsets = offsets
         # (12, 4) per point: joint index 1..6 (as float) and offset, the compiled kernels' layout
         self.point_geometry = np.column_stack([joints.astype(float), offsets])
+        # the column of each joint's placement rotation that is its axis (RX 0, RY 1, RZ 2)
+        axes = []
+        for k, jm in enumerate(model.joints[1:NQ + 1]):
+            name = jm.shortname()
+            if name not in ("JointModelRX", "JointModelRY", "JointModelRZ"):
+                raise ConfigError(f"joint[{k + 1}]", name, "must be a revolute joint about a "
+                                  "frame axis (RX, RY or RZ)")
+            axes.append("XYZ".index(name[-1]))
+        self.joint_axes = np.array(axes, dtype=float)
+        self.joint_axes.setflags(write=False)
         # support[i, k] = 1 if joint k moves point i (serial chain: k < joint of point i)
         self.support = (np.arange(NQ)[None, :] < joints[:, None]).astype(float)
         self._support_t = np.ascontiguousarray(self.support.T)
