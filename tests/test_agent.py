@@ -121,3 +121,29 @@ def test_periodic_work_is_not_skipped_with_skipped_cycle_numbers() -> None:
         agent.cycle = k
         agent.step(k * 0.002, q)
     assert calls == list(range(300, 400, 5))
+
+
+def test_a_winner_keeps_avoiding_a_neighbour_that_holds_a_priority_of_its_own() -> None:
+    """Local rounds: a winner drops robot avoidance only toward robots that yield to it. A
+    neighbour within ``local_radius_m`` of the winner's bid yields by the geometric rule -- but
+    not when it holds a priority itself (won another group's round a moment earlier): then both
+    winners keep avoiding each other (two adjacent winners on a 32-robot line touched)."""
+    sc = scenario_from_dict({"robots": 4, "layout": {"kind": "line"}})
+    assert sc.negotiation_params.local_radius_m is not None
+    bus = InProcessBus()
+    agent = build_agent(sc, 1, bus.endpoint("robot/1"))
+    q = agent.ctrl.virtual.q.copy()
+    agent.step(0.0, q)
+    neg = agent.negotiator
+    own_pts = agent.last.points
+    neg.holder, neg.holder_position = agent.id, agent.last.tool.copy()  # robot 1 holds priority
+    other = bus.endpoint("robot/3")
+    pts = own_pts + np.array([0.0, 0.0, 0.02])  # robot 3's body 2 cm from robot 1's
+    verdict = {}
+    for k, prioritised in enumerate((False, True)):
+        other.publish("state/robot/3", RobotState(3, 0.002 * (k + 1), k + 1, pts, pts[-1],
+                                                  Status.MOVING, -1, prioritised))
+        agent.step(0.002 * (k + 1), q)
+        assert neg.yields_to_me(pts[-1])  # within the radius: yields by the geometric rule
+        verdict[prioritised] = agent._unyielding_near(0.002 * (k + 1))
+    assert verdict == {False: False, True: True}

@@ -892,16 +892,21 @@ class RobotAgent:
 
     def _unyielding_near(self, t: float) -> bool:
         """While prioritised: is a living robot that does not yield to this robot's priority
-        (:meth:`dvmc.negotiation.Negotiator.yields_to_me`: its tool beyond ``local_radius_m``
-        of this robot's bid position) within ``frozen_guard_m`` of this robot's body points?
+        within ``frozen_guard_m`` of this robot's body points? A robot does not yield when its
+        tool is beyond ``local_radius_m`` of this robot's bid position
+        (:meth:`dvmc.negotiation.Negotiator.yields_to_me`), or when it holds a priority of its
+        own (its state says ``prioritised``: a round of another group granted it, e.g. one
+        decided a moment before this robot's own; two winners must keep avoiding each other).
         Priority drops robot avoidance only toward robots that yield (module docstring); with
-        the paper's global epochs every robot yields and this is never true."""
+        the paper's global epochs there is one winner, every robot yields and this is never
+        true."""
         neg = self.negotiator
         if neg is None or neg.params.local_radius_m is None or self.last is None:
             return False
         timeout = self.config.neighbour_timeout_s
         others = [nb.state.points for nb in self.neighbours.values()
-                  if t - nb.t_heard <= timeout and not neg.yields_to_me(nb.state.tool)]
+                  if t - nb.t_heard <= timeout
+                  and (nb.state.prioritised or not neg.yields_to_me(nb.state.tool))]
         if not others:
             return False
         gaps = nbh.point_set_gaps(self.last.points, np.stack(others))
