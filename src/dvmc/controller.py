@@ -108,10 +108,12 @@ class ControllerParams:
     ``table_stop_margin`` [m] (default 0.005; None: off): besides the barrier (a force, which
     several hands pushing a fast arm can overpower), every body point but the tool has a table
     stop at the radius of its thickest link capsule (:data:`dvmc.capsules.CAPSULE_RADII`) plus
-    this margin above ``table_z``; a point at or below it cannot move further down
-    (:func:`dvmc.kernels.table_stop_kernel`, an inelastic stop like the joints' hard stops), so
-    no link capsule of the virtual robot reaches the table. It never acts while the barrier
-    holds (the stops lie below the barrier's surface).
+    this margin above ``table_z``; a point within ``dvmc.kernels.TABLE_STOP_BAND`` of it has
+    its downward speed capped so that it lands on the stop at the end of the cycle, and a point
+    below it moves down no further (:func:`dvmc.kernels.table_stop_kernel`, after ABA: an
+    inelastic stop like the joints' hard stops), so no link capsule of the virtual robot
+    reaches the table. It never acts while the barrier holds (the stops lie below the
+    barrier's surface). Not a scenario key: the Python API's switch.
 
     Two switches choose between the paper's rule and dvmc's default (``docs/paper-map.md``):
     ``goal_damper_saturates`` (default True: the goal damper's force is capped at the goal
