@@ -329,7 +329,7 @@ class RobotAgent:
         #: the cycle number of the next ``step`` (a process agent sets it to the world's tick,
         #: which may skip numbers under load)
         self.cycle = 0
-        self._prev_cycle = -1    # the cycle of the previous step (periodic work: _due)
+        self._prev_cycle = -1    # the cycle of the previous step (when periodic work is due)
         self._eval_due = True
         self.dropped_messages = 0
         #: every message delivered into this agent's subscriptions (states, claims, negotiation,
