@@ -47,7 +47,8 @@ Outputs: ``out`` (OUT_ROWS, 3) receives body points (rows ``ROW_POINTS``..), poi
 goal's position ``x_g(t)`` (row ``ROW_GOAL``); ``tau_out`` (6,) receives the joint torque, for ABA.
 
 Returns ``(rho, mask, nearest)``: ``mask`` bit ``g`` set when group ``g`` was active this cycle
-(and bit :data:`TABLE_STOP_BIT` when some body point is at or below its table stop),
+(and bit :data:`TABLE_STOP_BIT` when some body point is within ``TABLE_STOP_BAND`` of its
+table stop: :func:`table_stop_kernel` must run after ABA),
 ``nearest`` the distance from the tool to the closest foreign robot point (inf if none).
 """
 
