@@ -70,6 +70,7 @@ def test_default_parameters_are_the_papers_medium_set() -> None:
         ({"robot_avoidance": TanhSpring(900.0, 40.0)}, "robot_avoidance", "TanhSpring"),
         ({"goal_spring": GaussianSpring(stiffness=900.0, f_max=40.0)}, "goal_spring", None),
         ({"goal_damping": -1.0}, "goal_damping", "-1.0"),
+        ({"brake_damping": NAN}, "brake_damping", "nan"),
         ({"goal_speed": 0.0}, "goal_speed", "0.0"),
         ({"goal_speed": NAN}, "goal_speed", "nan"),
         ({"time_law": "cubic"}, "time_law", "cubic"),

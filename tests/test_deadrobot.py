@@ -53,7 +53,7 @@ def _freeze_time(base, case: str, robot: int) -> float:
     run of the same scenario and seed (a run with a freeze is the baseline bit for bit until the
     freeze): ``early`` half-way to its first grasp; ``holding`` half-way through its second
     carry (grasped .. placed), mid-task; ``prioritised`` half-way through its first priority
-    period (at least 0.4 s) after its first placement; ``late`` at two thirds of the baseline's
+    period (at least 0.4 s) after its first placement with its tool off the grid; ``late`` at two thirds of the baseline's
     completion time."""
     mine = [(t, kind) for t, src, kind, _ in map(Event.row, base.events) if src == f"robot/{robot}"]
     grasps = [t for t, kind in mine if kind == "grasped"]
@@ -66,8 +66,17 @@ def _freeze_time(base, case: str, robot: int) -> float:
     if case == "prioritised":
         s = base.series
         k = list(s["robot_ids"]).index(robot)
+        centre = s["cell_centers"][:, :2].mean(axis=0)
+        half = np.abs(s["cell_centers"][:, :2] - centre).max() * 4 / 3   # the grid's half size
+
+        def off_grid(a: float, b: float) -> bool:
+            tool = s["tool"][np.searchsorted(s["t"], (a + b) / 2), k]
+            return bool((np.abs(tool[:2] - centre) > half).any())
+
+        # a priority period with the tool off the grid: an arm frozen over the grid can leave
+        # the survivors nothing they can reach (README, known gaps), which is not this case
         a, b = next(iv for iv in _intervals(s["t"], s["prioritised"][:, k])
-                    if iv[0] > placed[0] and iv[1] - iv[0] >= 0.4)
+                    if iv[0] > placed[0] and iv[1] - iv[0] >= 0.4 and off_grid(*iv))
         return round((a + b) / 2, 2)
     assert case == "late"
     return round(base.completion_time_s * 2 / 3, 2)

@@ -101,10 +101,11 @@ def test_kernel_modes_match_reference_torque(ur5: UR5Model, mode: str) -> None:
     expect = {"yielding": {"robot_avoidance"}, "prioritised": {"goal", "priority_safety"},
               "nothing_around": {"goal"}}[mode]
     assert set(groups) - {"table"} == expect
-    if mode == "yielding":  # the tool keeps its damper: a force opposing the tool velocity
+    if mode == "yielding":  # the tool keeps a brake: a force opposing the tool velocity
         v_tool = ur5.tool_jacobian(kin) @ v0
-        np.testing.assert_allclose(F_alone[-1, :2], -ctrl.params.goal_damping * v_tool[:2],
-                                   rtol=1e-10)
+        p = ctrl.params
+        assert p.brake_damping < 0.6 * p.goal_damping   # the brake, not the goal damper
+        np.testing.assert_allclose(F_alone[-1, :2], -p.brake_damping * v_tool[:2], rtol=1e-10)
 
 
 def test_capsule_gaps_match_the_numpy_segment_distances() -> None:
@@ -260,7 +261,7 @@ def test_rho_over_individual_components_is_the_papers_sum(ur5: UR5Model, seed: i
 
 
 def test_goal_damper_saturates_only_in_dvmcs_default(ur5: UR5Model) -> None:
-    """Mid-motion at 0.4 m/s the damper term c ẋ_g (89 N s/m × up to 0.75 m/s) exceeds the
+    """Mid-motion at 0.4 m/s the damper term c ẋ_g (177 N s/m × up to 0.75 m/s) exceeds the
     spring's f_max (20 N): dvmc caps it there, the paper's eq. 1 does not."""
     got = {}
     for saturates in (True, False):

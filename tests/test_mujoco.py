@@ -145,27 +145,25 @@ def test_two_robots_place_all_blocks_in_mujoco(runs, scen):
     assert "grasp_missed" not in kinds and "slipped" not in kinds
 
 
-#: seeds beyond seed 0 that failed before: A 4 ended with a block 22 mm off its cell and B 1
-#: with a block dragged out of its cell (fixed by the agents waiting for their tool to come to
-#: rest and lifting clear before yielding); A 3 loses a block that a robot yielding mid-descent
-#: dragged with its open jaws: a strict xfail by default, fixed by ``descent_yield_rise``
-#: (backing such a descent off and rising before yielding; off by default, README)
-MORE_SEEDS = [("A", 4, False), ("B", 1, False), pytest.param("A", 3, False, marks=pytest.mark.xfail(
-    strict=True, reason="known gap: block dragged during a yield in the descent")),
-    ("A", 3, True)]
+#: seeds beyond seed 0 that failed before (README, "The MuJoCo world"): A 4 ended with a block
+#: 22 mm off its cell and B 1 with a block dragged out of its cell (fixed by the agents waiting
+#: for their tool to come to rest and lifting clear before yielding); A 3 lost a block that a
+#: robot yielding mid-descent dragged with its open jaws (fixed by ``descent_yield_rise``,
+#: backing such a descent off and rising before yielding); B 11 had a block pushed 18 mm by the
+#: open jaws of a tool overshooting the end of its descent, and A 12 and B 2 ended 10-11 mm off
+#: (fixed by the goal damper tuned for the virtual UR5's tool mass, ``GOAL_DAMPING_MASS_KG``)
+MORE_SEEDS = [("A", 4), ("B", 1), ("A", 3), ("B", 11)]
 
 
-@pytest.mark.parametrize(("scen", "seed", "yield_rise"), MORE_SEEDS)
-def test_every_block_ends_in_its_cell_on_more_seeds(scen, seed, yield_rise):
+@pytest.mark.parametrize(("scen", "seed"), MORE_SEEDS)
+def test_every_block_ends_in_its_cell_on_more_seeds(scen, seed):
     """Every block within 1 cm of the centre of the cell it was placed in, from MuJoCo's body
     poses, on seeds that failed before; no robot-robot contact, nothing lost or off the table."""
-    sc = _mujoco(default_scenario(robots=2, scenario=scen, seed=seed))
-    sc = dataclasses.replace(sc, task=dataclasses.replace(sc.task, descent_yield_rise=yield_rise))
-    w = make_world(sc)
-    assert all(a.config.task.descent_yield_rise is yield_rise for a in w.agents.values())
+    w = make_world(_mujoco(default_scenario(robots=2, scenario=scen, seed=seed)))
+    assert all(a.config.task.descent_yield_rise for a in w.agents.values())
     res = w.run()
     _check_every_block_in_its_cell(w, res, summary_dict(res))
-    if yield_rise:  # the rule acted: a descent backed off for a yield
+    if (scen, seed) == ("A", 3):  # the rule acted: a descent backed off for a yield
         assert any(e.label == "agent_backed_off" and e.info.get("reason") == "yield"
                    for e in res.events)
 

@@ -162,9 +162,8 @@ class TaskParams:
     #: above its position first
     lift_clear_m: float = 0.04
     #: a yield within ``lift_clear_m`` above the grasp (place) position in its descent backs the
-    #: descent off and rises before yielding (README, "The MuJoCo world"); off by default: it
-    #: changed kinematic runs of tests/test_deadrobot.py and tests/test_teams.py
-    descent_yield_rise: bool = False
+    #: descent off and rises before yielding (README, "The MuJoCo world")
+    descent_yield_rise: bool = True
     #: the held block's floor: once lifted, the tool's table barrier follows it up to
     #: ``table + 1.5·block_size + carry_margin_m`` (the held block's bottom ``carry_margin_m``
     #: above the tops of the blocks standing on the table) and keeps it there until the place

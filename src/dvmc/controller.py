@@ -88,13 +88,31 @@ _NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
 
+GOAL_DAMPING_MASS_KG = 8.0
+"""Reference tool mass [kg] of the default goal damper (damping ratio 0.7 for it): the virtual
+UR5's effective translational mass at the tool, ``1 / (e_zᵀ J M⁻¹ Jᵀ e_z)``, is 5.2 / 5.8 /
+8.3 kg (5th / 50th / 95th percentile over a two-robot task, armature included), so the goal
+spring is damped at ζ ≥ 0.7 along z in most poses. (Before: 2 kg, ζ ≈ 0.4 on the real mass:
+the tool overshot the end of each descent by ~1 cm and rang for ~0.4 s, and in MuJoCo the open
+jaws pushed blocks out of place.)"""
+BRAKE_MASS_KG = 2.0
+"""Reference mass [kg] of the default yield brake (:attr:`ControllerParams.brake_damping`): the
+goal damper's reference before :data:`GOAL_DAMPING_MASS_KG`, so a yielding robot is braked as
+before."""
+
+
 @dataclass(frozen=True)
 class ControllerParams:
     """The parameters of one robot's virtual mechanism. Defaults: the paper's "Medium" set.
 
     ``goal_spring`` TanhSpring (2000 N/m, 20 N), ``goal_damping`` [N s/m] on the tool relative to
-    the moving goal (default ``2·0.7·sqrt(k·2 kg)``: damping ratio 0.7 for a 2 kg tool, 89 N s/m
-    at 2000 N/m; the paper gives no value), ``goal_speed`` [m/s] of the goal filter (0.4),
+    the moving goal (default ``2·0.7·sqrt(k·8 kg)``: damping ratio 0.7 for the virtual UR5's
+    effective tool mass, :data:`GOAL_DAMPING_MASS_KG`, 177 N s/m at 2000 N/m; the paper gives
+    no value), ``brake_damping`` [N s/m] the tool brake ``-c_b ẋ_EE`` that alone acts on the
+    tool while the robot yields (default ``2·0.7·sqrt(k·2 kg)``, 89 N s/m: the others'
+    avoidance springs must push a yielding robot out of their way; braked with the goal
+    damper's 177 N s/m, three robots A 0 completed at 84 s instead of 63 s),
+    ``goal_speed`` [m/s] of the goal filter (0.4),
     ``time_law`` (minimum jerk by default);
     ``robot_avoidance`` Gaussian (-900 N/m, -40 N → σ ≈ 0.073 m) or None (an aggressive robot that
     does not avoid); ``human_avoidance`` Gaussian (σ 0.18 m, -60 N); ``human_damper`` optional
@@ -124,6 +142,7 @@ class ControllerParams:
 
     goal_spring: TanhSpring = field(default_factory=lambda: TanhSpring(2000.0, 20.0))
     goal_damping: float | None = None
+    brake_damping: float | None = None
     goal_speed: float = 0.4
     time_law: str = "minimum_jerk"
     robot_avoidance: GaussianSpring | None = field(
@@ -148,10 +167,15 @@ class ControllerParams:
         if not isinstance(self.goal_spring, TanhSpring):
             raise ConfigError("goal_spring", self.goal_spring, "must be a TanhSpring")
         if self.goal_damping is None:
-            # c = 2 ζ sqrt(k m) with ζ = 0.7 and a reference tool mass of 2 kg
+            # c = 2 ζ sqrt(k m) with ζ = 0.7 and the reference tool mass GOAL_DAMPING_MASS_KG
             k = self.goal_spring.stiffness
-            object.__setattr__(self, "goal_damping", 2.0 * 0.7 * math.sqrt(k * 2.0))
+            object.__setattr__(self, "goal_damping",
+                               2.0 * 0.7 * math.sqrt(k * GOAL_DAMPING_MASS_KG))
         check_positive("goal_damping", self.goal_damping, allow_zero=True)
+        if self.brake_damping is None:
+            object.__setattr__(self, "brake_damping",
+                               2.0 * 0.7 * math.sqrt(self.goal_spring.stiffness * BRAKE_MASS_KG))
+        check_positive("brake_damping", self.brake_damping, allow_zero=True)
         check_positive("goal_speed", self.goal_speed)
         if self.time_law not in ("linear", "minimum_jerk"):
             raise ConfigError("time_law", self.time_law, "must be 'linear' or 'minimum_jerk'")
@@ -254,6 +278,7 @@ def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
     sp[K.SP_GOAL_K] = p.goal_spring.stiffness
     sp[K.SP_GOAL_FMAX] = p.goal_spring.f_max
     sp[K.SP_GOAL_C] = p.goal_damping
+    sp[K.SP_BRAKE_C] = p.brake_damping
     if p.robot_avoidance is not None:
         sp[K.SP_ROB_K], sp[K.SP_ROB_SIGMA] = p.robot_avoidance.stiffness, p.robot_avoidance.sigma
     if p.priority_safety is not None:

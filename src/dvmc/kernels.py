@@ -99,7 +99,8 @@ OUT_ROWS = ROW_GOAL + 1
 SP_D, SP_LO, SP_HI = 19, 25, 31          # joint damping, lower and upper limits (6 each)
 SP_GOAL_DAMPER_SATURATES = 37            # 1.0: the goal damper is capped at the spring's f_max
 SP_RHO_COMPONENTS = 38                   # 1.0: ρ over every individual component, 0.0: groups
-SP_SIZE = 39
+SP_BRAKE_C = 39                          # the yielding tool's brake damping [N s/m]
+SP_SIZE = 40
 
 # the moving-goal vector ``goal``
 GOAL_START, GOAL_DELTA, GOAL_T0, GOAL_T, GOAL_LAW = 0, 3, 6, 7, 8
@@ -207,10 +208,10 @@ def _goal_section(goal, t, sp, p, vt, active, f_tool, g_goal, x_goal):
         f_goal = f_max tanh(k‖x‖/f_max) x/‖x‖ + c ẋ,   x = x_g(t) - x_EE,  ẋ = ẋ_g(t) - ẋ_EE
 
     the damper term capped at ``f_max`` when ``SP_GOAL_DAMPER_SATURATES`` is set. While yielding
-    (``active`` False) only the tool brake ``-c ẋ_EE`` acts (not a component of ρ). Writes the
-    goal's position into ``x_goal``, adds the force to ``f_tool`` and ``g_goal``; returns ``‖f‖``.
+    (``active`` False) only the tool brake ``-c_b ẋ_EE`` acts (``SP_BRAKE_C``; not a component
+    of ρ). Writes the goal's position into ``x_goal``, adds the force to ``f_tool`` and
+    ``g_goal``; returns ``‖f‖``.
     """
-    c = sp[SP_GOAL_C]
     s, sd = _time_law(goal, t)
     d = GOAL_DELTA
     gx = goal[GOAL_START] + s * goal[d]
@@ -218,9 +219,11 @@ def _goal_section(goal, t, sp, p, vt, active, f_tool, g_goal, x_goal):
     gz = goal[GOAL_START + 2] + s * goal[d + 2]
     x_goal[0], x_goal[1], x_goal[2] = gx, gy, gz
     if not active:
+        cb = sp[SP_BRAKE_C]
         for a in range(3):
-            f_tool[a] -= c * vt[a]
+            f_tool[a] -= cb * vt[a]
         return 0.0
+    c = sp[SP_GOAL_C]
     dx = c * (sd * goal[d] - vt[0])
     dy = c * (sd * goal[d + 1] - vt[1])
     dz = c * (sd * goal[d + 2] - vt[2])
