@@ -395,7 +395,9 @@ def test_passive_controller_never_gains_energy(ur5: UR5Model, spring: TanhSpring
     target = ctrl.virtual.kinematics().tool + rng.uniform(-0.2, 0.2, size=3)
     ctrl.set_target(target, 0.0)
     t0 = 10.0 + ctrl.moving_goal.duration  # long after the filter settled
-    E = np.empty(1500)
+    # 5 s: far from the settled goal the saturated spring (f_max) against the goal damper
+    # moves the tool at about f_max / c = 20 N / 177 N s/m = 0.11 m/s
+    E = np.empty(2500)
     for i in range(E.size):
         E[i] = _mechanism_energy(ctrl, target)
         out = ctrl.step(_obs(ctrl), t0 + i * DT, DT)

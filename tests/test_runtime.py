@@ -219,10 +219,12 @@ def test_kill_agent_mid_task(tmp_path):
     share = build_assignment(load_scenario(scen))["robot/2"]
     placed_by_2 = [ev["block"] for _, src, kind, ev in events
                    if src == "robot/2" and kind == "placed"]
-    # (its blocks left over have no cell left: the cells the dead arm blocks, asserted above)
+    # (its blocks left over have no cell left: the cells the dead arm blocks, asserted above;
+    # how many depends on where the arm stopped: 4 of 8 placed with a goal damper of 89 N s/m,
+    # 3 with 177 N s/m, the arm frozen 1.3 cm closer to cell 7)
     stuck = [b for b in share.blocks if s["unreachable"]["blocks"].get(str(b)) ==
              "no cell left for it"]
-    assert sorted(placed_by_2 + stuck) == sorted(share.blocks) and len(placed_by_2) >= 4
+    assert sorted(placed_by_2 + stuck) == sorted(share.blocks) and len(placed_by_2) >= 3
     assert s["agents"]["robot/2"]["finished"] is True
     assert any(src == "robot/2" and kind == "agent_finished" for _, src, kind, _ in events)
 
