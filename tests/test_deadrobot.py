@@ -53,8 +53,8 @@ def _freeze_time(base, case: str, robot: int) -> float:
     run of the same scenario and seed (a run with a freeze is the baseline bit for bit until the
     freeze): ``early`` half-way to its first grasp; ``holding`` half-way through its second
     carry (grasped .. placed), mid-task; ``prioritised`` half-way through its first priority
-    period (at least 0.4 s) after its first placement with its tool off the grid; ``late`` at two thirds of the baseline's
-    completion time."""
+    period (at least 0.4 s) after its first placement with its tool off the grid; ``late`` at
+    two thirds of the baseline's completion time."""
     mine = [(t, kind) for t, src, kind, _ in map(Event.row, base.events) if src == f"robot/{robot}"]
     grasps = [t for t, kind in mine if kind == "grasped"]
     placed = [t for t, kind in mine if kind == "placed"]

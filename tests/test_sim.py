@@ -250,6 +250,7 @@ def test_a_run_without_a_task_goes_to_its_cap_and_is_not_deadlocked():
         ({"robot": [{"id": 1, "goal_stiffness": -2000.0}]}, "robot[0].goal_stiffness"),
         ({"robot": [{"id": 1, "robot_avoid_stiffness": 900.0}]}, "robot[0].robot_avoid_stiffness"),
         ({"robot": [{"id": 1, "goal_f_max": math.nan}]}, "robot[0].goal_f_max"),
+        ({"robot": [{"id": 1, "brake_damping": -1.0}]}, "robot[0].brake_damping"),
         ({"robot": [{"id": 1, "blocks": [0]}]}, "robot[0].cells"),
         ({"layout": {"blocks": [[1.5, 0.0, 0.015]]}}, "layout.blocks[0]"),
         ({"layout": {"blocks": [[0.2, math.nan, 0.015]]}}, "layout.blocks"),
@@ -294,3 +295,13 @@ def test_segment_distances_closed_forms():
         brute = np.min(np.linalg.norm(pa[:, None] - pb[None], axis=-1))
         d = float(segment_distances(a0, a1, b0, b1))
         assert d <= brute + 1e-12 and d == pytest.approx(brute, abs=5e-3)
+
+
+def test_brake_damping_is_a_per_robot_key():
+    """``brake_damping`` (the yielding tool's brake) reaches the robot's controller; unset, it
+    is the 2 kg default and lighter than the goal damper (README, "The MuJoCo world")."""
+    sc = scenario_from_dict({"robot": [{"id": 1, "brake_damping": 42.0}, {"id": 2}]})
+    p1, p2 = (r.params for r in sc.robots)
+    assert p1.brake_damping == 42.0
+    assert p2.brake_damping == pytest.approx(2 * 0.7 * math.sqrt(2000.0 * 2.0))
+    assert p2.goal_damping == pytest.approx(2 * 0.7 * math.sqrt(2000.0 * 8.0))

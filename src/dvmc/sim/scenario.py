@@ -55,7 +55,8 @@ A scenario file (TOML) — every key optional, unknown keys refused::
     blocks = [0]              # optional explicit task: these blocks into these cells, in order
     cells = [15]
     # hold = [0.0, 0.0, 0.15] # or no task at all: hold the tool at this point (Sec. V-A)
-    goal_stiffness = 2000.0   # any preset key may be overridden per robot
+    goal_stiffness = 2000.0   # any preset key may be overridden per robot (goal_damping,
+                              # brake_damping [N s/m], goal_speed, ...)
     avoids_robots = true
 
     [[freeze]]                # fault injection: this robot freezes at this simulated time
@@ -133,7 +134,8 @@ DEFAULT_BASES: tuple[tuple[tuple[float, float, float], float], ...] = (
 )
 MIN_BASE_SEPARATION = 0.3
 PRESET_KEYS = (
-    "goal_stiffness", "goal_f_max", "goal_speed", "goal_damping", "robot_avoid_stiffness",
+    "goal_stiffness", "goal_f_max", "goal_speed", "goal_damping", "brake_damping",
+    "robot_avoid_stiffness",
     "robot_avoid_f_max", "human_avoid_sigma", "human_avoid_f_max", "damper", "avoids_robots",
 )
 
@@ -228,6 +230,8 @@ def controller_params(values: dict[str, Any], field_prefix: str = "",
         goal_speed=_num(values, "goal_speed", base.goal_speed, field_prefix),
         goal_damping=(_num(values, "goal_damping", 0.0, field_prefix)
                       if "goal_damping" in values else None),
+        brake_damping=(_num(values, "brake_damping", 0.0, field_prefix)
+                       if "brake_damping" in values else None),
         priority_safety=base.priority_safety if prof.priority_safety else None,
         rho_over=prof.rho_over, goal_damper_saturates=prof.goal_damper_saturates,
     )
@@ -668,6 +672,7 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "robot.goal_f_max": (0.1, 1e3, "N"),
     "robot.goal_speed": (1e-3, 5.0, "m/s"),
     "robot.goal_damping": (0.0, 1e4, "N s/m"),
+    "robot.brake_damping": (0.0, 1e4, "N s/m"),
     "robot.robot_avoid_stiffness": (-1e5, -1.0, "N/m (repulsive)"),
     "robot.robot_avoid_f_max": (-1e3, -0.1, "N (repulsive)"),
     "robot.human_avoid_sigma": (1e-3, 1.0, "m"),
