@@ -521,3 +521,44 @@ def test_table_stop_margin_is_checked() -> None:
     with pytest.raises(ConfigError) as exc:
         ControllerParams(table_stop_margin=-0.01)
     assert_config_error(exc, "table_stop_margin", "-0.01")
+
+
+def _rest_offset(ur5: UR5Model, q0: np.ndarray, params: ControllerParams) -> float:
+    """A 10 cm descent of the virtual UR5 (arm = ideal servo): the tool's distance to the target
+    when it first meets the pick sequence's rest criterion (within the 1 cm reach tolerance,
+    slower than 0.02 m/s for 0.05 s: ``TaskParams.settle_*``), where the gripper is commanded."""
+    ctrl = VMController(ur5, q0, params)
+    target = ctrl.virtual.kinematics().tool - np.array([0.0, 0.0, 0.10])
+    ctrl.set_target(target, 0.0)
+    prev, slow_since = ctrl.virtual.kinematics().tool, None
+    for i in range(1, 1500):
+        t = i * DT
+        ctrl.step(_obs(ctrl), t, DT)
+        tool = ctrl.virtual.kinematics().tool
+        err = float(np.linalg.norm(tool - target))
+        if err <= 0.01 and np.linalg.norm(tool - prev) <= 0.02 * DT:
+            slow_since = t if slow_since is None else slow_since
+            if t - slow_since >= 0.05 - 1e-9:
+                return err
+        else:
+            slow_since = None
+        prev = tool
+    raise AssertionError("the tool never came to rest")
+
+
+#: joint offsets from Q_HOME: poses over the workspace where a descent ends
+REST_POSES = ([0, 0, 0, 0, 0, 0], [0, -0.25, 0, 0, 0, 0], [0, 0.2, 0, 0, 0, 0],
+              [0, 0, 0.3, 0, 0, 0], [0, 0.15, -0.3, 0, 0, 0], [0, -0.1, 0.2, 0.2, 0, 0])
+
+
+def test_the_default_goal_damper_lets_the_tool_rest_nearer_its_target(ur5: UR5Model) -> None:
+    """With the goal damper tuned for the virtual UR5's tool mass (ζ 0.7 for 8 kg) the tool
+    meets the rest criterion nearer the target than with the old 2 kg reference (ζ ≈ 0.4 on
+    the real mass), which meets it at a turning point of its ringing: in every pose, and by half
+    in the median (README, "The MuJoCo world": where a gripper closes; measured 0.6-5.1 mm
+    against 1.6-6.4 mm)."""
+    old = ControllerParams(goal_damping=2 * 0.7 * math.sqrt(2000.0 * 2.0))
+    got = np.array([[_rest_offset(ur5, Q_HOME + np.array(dq, float), p)
+                     for p in (ControllerParams(), old)] for dq in REST_POSES])
+    assert (got[:, 0] < got[:, 1]).all(), got
+    assert np.median(got[:, 0]) < 0.5 * np.median(got[:, 1]), got

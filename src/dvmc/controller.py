@@ -92,9 +92,10 @@ GOAL_DAMPING_MASS_KG = 8.0
 """Reference tool mass [kg] of the default goal damper (damping ratio 0.7 for it): the virtual
 UR5's effective translational mass at the tool, ``1 / (e_zᵀ J M⁻¹ Jᵀ e_z)``, is 5.2 / 5.8 /
 8.3 kg (5th / 50th / 95th percentile over a two-robot task, armature included), so the goal
-spring is damped at ζ ≥ 0.7 along z in most poses. (Before: 2 kg, ζ ≈ 0.4 on the real mass:
-the tool overshot the end of each descent by ~1 cm and rang for ~0.4 s, and in MuJoCo the open
-jaws pushed blocks out of place.)"""
+spring is damped at ζ ≥ 0.7 along z in most poses. (Before: 2 kg, ζ ≈ 0.4 on the real mass.
+The overshoot at the end of a descent, where the saturated goal force brakes, is about the same;
+what changed is how close the tool rests: when the gripper is commanded, the tool is 1.0 mm
+(median) off the grasp position instead of 3.1 mm, README "The MuJoCo world".)"""
 BRAKE_MASS_KG = 2.0
 """Reference mass [kg] of the default yield brake (:attr:`ControllerParams.brake_damping`): the
 goal damper's reference before :data:`GOAL_DAMPING_MASS_KG`, so a yielding robot is braked as
