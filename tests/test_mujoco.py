@@ -186,6 +186,15 @@ def _check_every_block_in_its_cell(w, res, s) -> None:
     assert kinds.count("placed") == 16 and "dropped" not in kinds
 
 
+def test_three_robots_place_every_block_in_mujoco():
+    """Three UR5s share the grid in MuJoCo (scenario B, seed 0; README, "The MuJoCo world": 3
+    robots pass B 0-3 and 5 of A 0-7): every block in its cell within 1 cm, no contact, nothing
+    lost."""
+    w = make_world(_mujoco(default_scenario(robots=3, scenario="B", seed=0)))
+    res = w.run()
+    _check_every_block_in_its_cell(w, res, summary_dict(res))
+
+
 #: four robots on the paper's table (README, "The MuJoCo world", more robots): B 0, and A 1,
 #: which lost two blocks before the carry floor (a yielding robot's held block, pushed down to
 #: 4 cm, swept a block off the ring; the block then knocked was missed at its pick)
