@@ -19,7 +19,8 @@ Frozen robots (``[[freeze]]`` of the scenario, :class:`~dvmc.sim.scenario.Freeze
 arm holds its last joint target. The others see a silent robot, exactly as when its process is
 killed in the multi-process runtime.
 
-End of a run: all blocks of the task placed (then 1 s more; ``Scenario.task_blocks``: every block,
+End of a run: all blocks of the task placed (then 1 s more, and until no living robot is still
+working, at most ``run.idle_end_s`` after the last block; ``Scenario.task_blocks``: every block,
 or with explicit tasks for every robot only the listed ones; a run without a task, every robot
 holding its tool, goes to its time cap and is not deadlocked); or *no reachable work left* — blocks
 are left, some robot has been frozen or silent for ``DEAD_AFTER_S`` (2 s, the agents' lease; a
@@ -659,7 +660,12 @@ class World:
                 if placed >= n_blocks and completion is None:
                     completion = self.t
                     end_at = self.t + 1.0
-            if end_at is not None and self.t >= end_at:
+            # the run ends 1 s after the last task block, once no living robot is still at
+            # work (a robot retreating from the last cell, or one that has not yet heard the
+            # last claim over a network), and at most run.idle_end_s after the block
+            if end_at is not None and self.t >= end_at and (
+                    self.t >= completion + run.idle_end_s - 1e-9
+                    or all(d.liveness() != "working" for d in self.drivers.values())):
                 break
             if completion is None and n_blocks and k % 50 == 0:  # 10 Hz: reachable work left?
                 if self.no_work_left():
