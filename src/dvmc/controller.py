@@ -102,6 +102,11 @@ goal damper's reference before :data:`GOAL_DAMPING_MASS_KG`, so a yielding robot
 before."""
 
 
+def _damping_for(k: float, mass_kg: float) -> float:
+    """``c = 2 ζ sqrt(k m)`` with ζ = 0.7: the damper of a spring ``k`` [N/m] on a mass ``m``."""
+    return 2.0 * 0.7 * math.sqrt(k * mass_kg)
+
+
 @dataclass(frozen=True)
 class ControllerParams:
     """The parameters of one robot's virtual mechanism. Defaults: the paper's "Medium" set.
@@ -168,14 +173,12 @@ class ControllerParams:
         if not isinstance(self.goal_spring, TanhSpring):
             raise ConfigError("goal_spring", self.goal_spring, "must be a TanhSpring")
         if self.goal_damping is None:
-            # c = 2 ζ sqrt(k m) with ζ = 0.7 and the reference tool mass GOAL_DAMPING_MASS_KG
-            k = self.goal_spring.stiffness
             object.__setattr__(self, "goal_damping",
-                               2.0 * 0.7 * math.sqrt(k * GOAL_DAMPING_MASS_KG))
+                               _damping_for(self.goal_spring.stiffness, GOAL_DAMPING_MASS_KG))
         check_positive("goal_damping", self.goal_damping, allow_zero=True)
         if self.brake_damping is None:
             object.__setattr__(self, "brake_damping",
-                               2.0 * 0.7 * math.sqrt(self.goal_spring.stiffness * BRAKE_MASS_KG))
+                               _damping_for(self.goal_spring.stiffness, BRAKE_MASS_KG))
         check_positive("brake_damping", self.brake_damping, allow_zero=True)
         check_positive("goal_speed", self.goal_speed)
         if self.time_law not in ("linear", "minimum_jerk"):
