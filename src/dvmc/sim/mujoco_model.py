@@ -3,7 +3,8 @@
 * **UR5s** — built from the same Pinocchio model the agents use (:class:`dvmc.robot.UR5Model`, the
   example-robot-data URDF): joint placements (the scenario's base pose included), link masses and
   inertias, joint axes and limits, so MuJoCo's ``qpos`` and the agents' ``q`` are the same angles
-  and the body points computed from either agree. Link geometry: the URDF's *collision* meshes
+  and the body points computed from either agree (the agents' 12 body points are sites on the
+  links, ``r<id>_point<i>``, so MuJoCo computes them with the link frames). Link geometry: the URDF's *collision* meshes
   (STL, which MuJoCo reads; the visual meshes are COLLADA ``.dae``, which MuJoCo does not), used
   for contacts (as their convex hulls, MuJoCo's mesh collision) and for the picture. The base
   link is bolted to the table (no contact with it).
@@ -78,6 +79,8 @@ class RobotHandles:
     yaw_qpos: int = -1                   # the gripper's yaw stage
     yaw_actuator: int = -1
     wrist_body: int = -1                 # wrist_3's body id
+    point_sites: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    #                                      (12,) sites at the agents' body points, in their order
     geoms: dict[int, str] = field(default_factory=dict)   # geom id -> part name
 
 
@@ -189,6 +192,8 @@ def build_workcell(models: dict[int, UR5Model], layout: Layout, human_ids: list[
             yaw_qpos=int(m.jnt_qposadr[m.joint(f"r{rid}_yaw").id]),
             yaw_actuator=m.actuator(f"r{rid}_yaw").id,
             wrist_body=m.body(f"r{rid}_wrist_3").id,
+            point_sites=np.array([m.site(f"r{rid}_point{i}").id
+                                  for i in range(len(models[rid].point_geometry))]),
         )
         for gid in range(m.ngeom):
             name = m.geom(gid).name
@@ -278,6 +283,11 @@ def _add_robot(spec: mujoco.MjSpec, rid: int, ur5: UR5Model, params: MujocoParam
                           rgba=list(_LINK_RGBA[j]), contype=ROBOT_BIT,
                           conaffinity=(ROBOT_BIT | TABLE_BIT | BLOCK_BIT | HAND_BIT
                                        | FINGER_BIT), group=1, density=0)
+        # the agents' body points on this link (dvmc.robot.DEFAULT_BODY_POINTS), as sites: MuJoCo
+        # computes their world positions with the link frames (invisible: group 5, no colour)
+        for i in np.flatnonzero(ur5.point_geometry[:, 0] == j):
+            body.add_site(name=f"r{rid}_point{int(i)}", pos=ur5.point_geometry[i, 1:4].tolist(),
+                          size=[0.005, 0, 0], rgba=[0, 0, 0, 0], group=5)
         parent = body
     _add_gripper(spec, rid, parent, ur5, params, tint)
     bodies = ([f"r{rid}_{n}" for n in LINK_NAMES] + [f"r{rid}_gripper"]

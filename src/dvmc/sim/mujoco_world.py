@@ -75,7 +75,6 @@ from dvmc.events import Event, EventKind
 from dvmc.ids import HUMAN_CODE_OFFSET
 from dvmc.messages import GripperState, Status
 from dvmc.metrics import BodySafety, Contact
-from dvmc.sim.mujoco_model import LINK_NAMES as _LINKS
 from dvmc.sim.mujoco_model import TABLE_HALF
 from dvmc.sim.mujoco_params import MujocoParams
 from dvmc.sim.world import World
@@ -139,17 +138,19 @@ class MujocoWorld(World):
         self._arm_list = [self.arms[r] for r in rids]
         self._q_ref = np.array([self.arms[r].q for r in rids])          # (R, 6) drive reference
         self._lim = np.array([self.models[r].v_max * self.dt for r in rids])  # [rad per cycle]
+        self._neg_lim = -self._lim
         self._act_idx = np.array([wc.robots[r].actuators for r in rids])
         self._qpos_idx = np.array([wc.robots[r].qpos for r in rids])
         self._dof_idx = np.array([wc.robots[r].dof for r in rids])
         self._finger_act = {r: wc.robots[r].finger_actuators for r in rids}
         self._fingers_moving = False
-        # body points: link body of each point and its offset, all robots stacked (R*12)
+        # body points: the sites at the agents' body points, all robots stacked (R*12)
         self._pt_rids = rids
-        self._pt_body = np.concatenate([
-            [m.body(f"r{r}_{_LINKS[int(j) - 1]}").id for j in self.models[r].point_geometry[:, 0]]
-            for r in rids])
-        self._pt_off = np.concatenate([self.models[r].point_geometry[:, 1:] for r in rids])
+        self._pt_sites = np.concatenate([wc.robots[r].point_sites for r in rids])
+        self._pt_n = len(wc.robots[rids[0]].point_sites) if rids else 0
+        self._finger_qpos = np.array([wc.robots[r].finger_qpos for r in rids]).reshape(-1, 2)
+        self._finger_force_act = np.array([wc.robots[r].finger_actuators[0] for r in rids],
+                                          dtype=int)
         # ctrl = q_ref + (k_d / k_p) q̇_ref with q̇_ref = Δq_ref / dt (velocity feed-forward)
         self._kd_over_kp_dt = np.asarray(params.kd) / np.asarray(params.kp) / self.dt
         self._open_half = params.gripper_open_m / 2
@@ -202,7 +203,6 @@ class MujocoWorld(World):
         for gid, (kind, num, part) in wc.owner.items():
             self._g_name[gid] = (f"robot/{num}/{part}" if kind == "robot" else
                                  f"human/{num}/hand" if kind == "human" else kind)
-        self._gripped_l = [-1] * self.layout.n_blocks
         self._half = self.layout.block_size / 2
         self._table_z = float(self.layout.grid.center[2])
         self._centres = self.layout.cell_centers()
@@ -225,7 +225,9 @@ class MujocoWorld(World):
         # every arm at once, (R, 6): q_ref moves toward q_d at most v_max·dt per cycle
         ref = self._q_ref
         q_d = np.array([ref[k] if q is None else q for k, q in enumerate(targets.values())])
-        step = np.minimum(np.maximum(q_d - ref, -self._lim), self._lim)
+        step = q_d - ref
+        np.minimum(step, self._lim, out=step)
+        np.maximum(step, self._neg_lim, out=step)
         ref += step
         d.ctrl[self._act_idx] = ref + self._kd_over_kp_dt * step
         # the jaws move toward their command at FINGER_SPEED_MPS
@@ -246,8 +248,8 @@ class MujocoWorld(World):
         m = self.model
         for _ in range(self._n_sub):
             mj_step(m, d)
-        q = d.qpos[self._qpos_idx]
-        dq = d.qvel[self._dof_idx]
+        q = d.qpos.take(self._qpos_idx)
+        dq = d.qvel.take(self._dof_idx)
         for k, arm in enumerate(self._arm_list):
             arm.q = q[k]
             arm.dq = dq[k]
@@ -256,17 +258,17 @@ class MujocoWorld(World):
 
     def _update_physical_points(self) -> None:
         """The 12 body points of every arm from MuJoCo's link frames: ``p = x_j + R_j o``
-        (link ``j`` and offset ``o`` of :data:`dvmc.robot.DEFAULT_BODY_POINTS`; the same points
-        Pinocchio gives for the measured joints, since the model is built from it)."""
+        (link ``j`` and offset ``o`` of :data:`dvmc.robot.DEFAULT_BODY_POINTS`, the model's
+        ``r<id>_point<i>`` sites; the same points Pinocchio gives for the measured joints, since
+        the model is built from it)."""
         d = getattr(self, "data", None)
         if d is None:  # World.__init__, before the MuJoCo model exists
             super()._update_physical_points()
             return
-        P = d.xpos[self._pt_body] + np.einsum("kij,kj->ki",
-                                               d.xmat[self._pt_body].reshape(-1, 3, 3),
-                                               self._pt_off)
+        P = d.site_xpos[self._pt_sites]
+        n = self._pt_n
         for k, rid in enumerate(self._pt_rids):
-            self._phys_points[rid] = P[12 * k:12 * (k + 1)]
+            self._phys_points[rid] = P[n * k:n * (k + 1)]
 
     def _move_hands(self) -> None:
         d = self.data
@@ -468,36 +470,42 @@ class MujocoWorld(World):
                         "pos": [round(float(x), 4) for x in d.xpos[self.wc.block_bodies[b]]]}
                 self._lost.append(info)
                 self.events.append(Event(self.t, f"robot/{r}", EventKind.SLIPPED, info))
-        self._gripped_l = gripped
         self._gripped = np.array(gripped)
 
     def _read_blocks(self) -> None:
-        """Block poses; which cell each block rests in (one block per cell, lowest id first)."""
-        pos = self.data.xpos[self.wc.block_bodies]
+        """Block poses; which cell each block rests in (one block per cell, lowest id first).
+
+        A block is in cell ``(row, col)`` when it rests on the table (centre within
+        ``REST_TOLERANCE_M`` of ``table + size/2``), no pad holds it and its centre's
+        ``col = floor((x - x_c + s_g/2) / s_c)`` and ``row`` (the same in y) are on the grid."""
+        pos = self.data.xpos.take(self.wc.block_bodies, axis=0)
         self.block_pos = pos
         g = self.layout.grid
-        z0 = self._table_z + self._half
-        half = g.half_size
-        cells = [-1] * len(pos)
-        filled = [-1] * g.n_cells
-        for b, (x, y, z) in enumerate(pos.tolist()):
-            if abs(z - z0) > REST_TOLERANCE_M or self._gripped_l[b] >= 0:
-                continue
-            col = math.floor((x - self._table_c[0] + half) / g.cell_size)
-            row = math.floor((y - self._table_c[1] + half) / g.cell_size)
-            if 0 <= col < g.n and 0 <= row < g.n:
-                c = row * g.n + col
-                if filled[c] < 0:
-                    filled[c] = b
-                    cells[b] = c
-        self.cell_filled_by = np.array(filled)
-        self.block_cell = np.array(cells)
-        self.n_placed = sum(1 for c in cells if c >= 0)
+        n = g.n
+        half, cs = g.half_size, g.cell_size
+        cells = np.full(len(pos), -1)
+        filled = np.full(g.n_cells, -1)
+        # (NaN never rests: every comparison with it is False)
+        ok = (np.abs(pos[:, 2] - (self._table_z + self._half)) <= REST_TOLERANCE_M) & (
+            self._gripped < 0)
+        col = np.floor((pos[:, 0] - self._table_c[0] + half) / cs)
+        row = np.floor((pos[:, 1] - self._table_c[1] + half) / cs)
+        ok &= (col >= 0) & (col < n) & (row >= 0) & (row < n)
+        idx = np.flatnonzero(ok)   # ascending block ids
+        if idx.size:
+            c = (row[idx] * n + col[idx]).astype(int)
+            c, first = np.unique(c, return_index=True)   # the lowest block id in each cell
+            filled[c] = idx[first]
+            cells[idx[first]] = c
+        self.cell_filled_by = filled
+        self.block_cell = cells
+        self.n_placed = int((cells >= 0).sum())
         off = ((pos[:, 2] < self._table_z)
                | (np.abs(pos[:, 0] - self._table_c[0]) > self._table_h[0])
                | (np.abs(pos[:, 1] - self._table_c[1]) > self._table_h[1]))
-        if (off & ~self._off_table).any():
-            for b in np.flatnonzero(off & ~self._off_table):
+        new_off = off & ~self._off_table
+        if new_off.any():
+            for b in np.flatnonzero(new_off):
                 self.events.append(Event(self.t, "world", EventKind.BLOCK_OFF_TABLE,
                                          {"block": int(b),
                                           "pos": [round(float(x), 4) for x in pos[b]]}))
@@ -578,10 +586,15 @@ class MujocoWorld(World):
             d.actuator_force[h.finger_actuators[0]]))
 
     def _publish_grippers(self) -> None:
-        for rid in self.arms:
-            w, f = self.gripper_reading(rid)
-            self._world_ep.publish(self._gripper_topic[rid],
-                                   GripperState(rid, self.t, max(w, 0.0), f, self._closed[rid]))
+        """Every robot's gripper reading (:meth:`gripper_reading`, all at once) on
+        ``gripper/state/<id>``."""
+        d = self.data
+        fq = d.qpos.take(self._finger_qpos)
+        widths = (self.params.gripper_open_m - fq[:, 0] - fq[:, 1]).tolist()
+        forces = (0.5 * np.abs(d.actuator_force.take(self._finger_force_act))).tolist()
+        t, closed, topic, pub = self.t, self._closed, self._gripper_topic, self._world_ep.publish
+        for rid, w, f in zip(self._pt_rids, widths, forces, strict=True):
+            pub(topic[rid], GripperState(rid, t, max(w, 0.0), f, closed[rid]))
 
 
 def _offscreen_gl() -> None:
