@@ -67,6 +67,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from dvmc.agent import GRIPPER_EMPTY_MARGIN_M
 from dvmc.capsules import TOOL_POINT
@@ -87,6 +88,46 @@ REST_TOLERANCE_M = 0.005       # a block rests on the table: centre within this 
 VIDEO_FPS = 25
 VIDEO_SIZE = (640, 480)
 _CLOSED = (Status.GRASPING.value, Status.HOLDING.value)
+
+
+@njit(cache=True)
+def _blocks_kernel(pos, gripped, human_held, table_z, half, tol, cx, cy, grid_half, cell, n,
+                   table_hx, table_hy, human_code, off_table, off_new, cells, filled, held):
+    """Where the blocks are, from their centres ``pos`` (B, 3) (one compiled pass: the world reads
+    this at 100 Hz).
+
+    Block ``b`` is in cell ``row·n + col`` when it rests on the table (``|z - (table_z + half)|
+    <= tol``; NaN never does), no pad grips it (``gripped[b] < 0``) and
+    ``col = floor((x - cx + grid_half) / cell)``, ``row`` the same in y, are on the grid; a cell
+    holds at most one block, the lowest id. ``cells[b]`` (-1: none), ``filled[c]`` (-1: empty),
+    ``held[b]``: the gripping robot, else ``human_code - h`` for human ``h``, else -1. A block
+    whose centre is below the table top or outside it is off the table: ``off_new[b]`` marks one
+    not in ``off_table`` before (which is updated). Returns the number of blocks in cells."""
+    filled[:] = -1
+    z_rest = table_z + half
+    placed = 0
+    for b in range(pos.shape[0]):
+        x, y, z = pos[b, 0], pos[b, 1], pos[b, 2]
+        cells[b] = -1
+        if abs(z - z_rest) <= tol and gripped[b] < 0:
+            col = math.floor((x - cx + grid_half) / cell)
+            row = math.floor((y - cy + grid_half) / cell)
+            if 0 <= col < n and 0 <= row < n:
+                c = row * n + col
+                if filled[c] < 0:
+                    filled[c] = b
+                    cells[b] = c
+                    placed += 1
+        if (z < table_z or abs(x - cx) > table_hx or abs(y - cy) > table_hy) and not off_table[b]:
+            off_new[b] = True
+            off_table[b] = True
+        if gripped[b] >= 0:
+            held[b] = gripped[b]
+        elif human_held[b] >= 0:
+            held[b] = human_code - human_held[b]
+        else:
+            held[b] = -1
+    return placed
 
 
 class MujocoArm:
@@ -473,46 +514,28 @@ class MujocoWorld(World):
         self._gripped = np.array(gripped)
 
     def _read_blocks(self) -> None:
-        """Block poses; which cell each block rests in (one block per cell, lowest id first).
-
-        A block is in cell ``(row, col)`` when it rests on the table (centre within
-        ``REST_TOLERANCE_M`` of ``table + size/2``), no pad holds it and its centre's
-        ``col = floor((x - x_c + s_g/2) / s_c)`` and ``row`` (the same in y) are on the grid."""
+        """Block poses; which cell each block rests in (one block per cell, lowest id first);
+        blocks newly off the table; who holds each block (:func:`_blocks_kernel`)."""
         pos = self.data.xpos.take(self.wc.block_bodies, axis=0)
         self.block_pos = pos
         g = self.layout.grid
-        n = g.n
-        half, cs = g.half_size, g.cell_size
-        cells = np.full(len(pos), -1)
-        filled = np.full(g.n_cells, -1)
-        # (NaN never rests: every comparison with it is False)
-        ok = (np.abs(pos[:, 2] - (self._table_z + self._half)) <= REST_TOLERANCE_M) & (
-            self._gripped < 0)
-        col = np.floor((pos[:, 0] - self._table_c[0] + half) / cs)
-        row = np.floor((pos[:, 1] - self._table_c[1] + half) / cs)
-        ok &= (col >= 0) & (col < n) & (row >= 0) & (row < n)
-        idx = np.flatnonzero(ok)   # ascending block ids
-        if idx.size:
-            c = (row[idx] * n + col[idx]).astype(int)
-            c, first = np.unique(c, return_index=True)   # the lowest block id in each cell
-            filled[c] = idx[first]
-            cells[idx[first]] = c
+        cells = np.empty(len(pos), dtype=np.int64)
+        filled = np.empty(g.n_cells, dtype=np.int64)
+        held = np.empty(len(pos), dtype=np.int64)
+        off_new = np.zeros(len(pos), dtype=np.bool_)
+        self.n_placed = _blocks_kernel(
+            pos, self._gripped, self._human_held, self._table_z, self._half, REST_TOLERANCE_M,
+            self._table_c[0], self._table_c[1], g.half_size, g.cell_size, g.n,
+            self._table_h[0], self._table_h[1], -HUMAN_CODE_OFFSET, self._off_table, off_new,
+            cells, filled, held)
         self.cell_filled_by = filled
         self.block_cell = cells
-        self.n_placed = int((cells >= 0).sum())
-        off = ((pos[:, 2] < self._table_z)
-               | (np.abs(pos[:, 0] - self._table_c[0]) > self._table_h[0])
-               | (np.abs(pos[:, 1] - self._table_c[1]) > self._table_h[1]))
-        new_off = off & ~self._off_table
-        if new_off.any():
-            for b in np.flatnonzero(new_off):
+        self.block_held_by = held
+        if off_new.any():
+            for b in np.flatnonzero(off_new):
                 self.events.append(Event(self.t, "world", EventKind.BLOCK_OFF_TABLE,
                                          {"block": int(b),
                                           "pos": [round(float(x), 4) for x in pos[b]]}))
-            self._off_table |= off
-        self.block_held_by = np.where(self._gripped >= 0, self._gripped,
-                                      np.where(self._human_held >= 0,
-                                               -HUMAN_CODE_OFFSET - self._human_held, -1))
 
     def placement_errors(self) -> np.ndarray:
         """(B,) xy distance [m] of each block in a cell to that cell's centre (NaN: none)."""
