@@ -111,6 +111,9 @@ def build_workcell(models: dict[int, UR5Model], layout: Layout, human_ids: list[
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     opt.impratio = params.impratio
+    # dense constraint Jacobian: with most trees asleep (24 of 114 dofs awake) it steps ~10 %
+    # faster than the sparse one MuJoCo picks for nv >= 60 (benchmarks/bench_mujoco.py)
+    opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
     # resting blocks sleep (no contacts solved for them) until something awake touches them
     opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)
     spec.visual.global_.offwidth = 1280
