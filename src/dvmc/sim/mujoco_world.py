@@ -74,11 +74,11 @@ from dvmc.capsules import TOOL_POINT
 from dvmc.errors import DvmcError
 from dvmc.events import Event, EventKind
 from dvmc.ids import HUMAN_CODE_OFFSET
-from dvmc.messages import GripperState, Status
+from dvmc.messages import GripperState, RobotState, Status
 from dvmc.metrics import BodySafety, Contact
 from dvmc.sim.mujoco_model import TABLE_HALF
 from dvmc.sim.mujoco_params import MujocoParams
-from dvmc.sim.world import World
+from dvmc.sim.world import RemoteDriver, World
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,19 @@ REST_TOLERANCE_M = 0.005       # a block rests on the table: centre within this 
 VIDEO_FPS = 25
 VIDEO_SIZE = (640, 480)
 _CLOSED = (Status.GRASPING.value, Status.HOLDING.value)
+
+
+@njit(cache=True)
+def _drive_kernel(q_d, ref, lim, kd_over_kp_dt, act, ctrl):
+    """The arms' drive references for one cycle, in place: ``q_ref`` moves toward ``q_d`` by at
+    most ``v_max·dt`` (``lim``) per joint, and each joint actuator gets
+    ``ctrl = q_ref + (k_d / k_p) q̇_ref`` with ``q̇_ref = Δq_ref / dt`` (its velocity
+    feed-forward; (R, 6) arrays, ``act`` the actuator ids)."""
+    for r in range(q_d.shape[0]):
+        for j in range(q_d.shape[1]):
+            step = min(max(q_d[r, j] - ref[r, j], -lim[r, j]), lim[r, j])
+            ref[r, j] += step
+            ctrl[act[r, j]] = ref[r, j] + kd_over_kp_dt[j] * step
 
 
 @njit(cache=True)
@@ -179,7 +192,7 @@ class MujocoWorld(World):
         self._arm_list = [self.arms[r] for r in rids]
         self._q_ref = np.array([self.arms[r].q for r in rids])          # (R, 6) drive reference
         self._lim = np.array([self.models[r].v_max * self.dt for r in rids])  # [rad per cycle]
-        self._neg_lim = -self._lim
+        self._q_d = np.empty_like(self._q_ref)
         self._act_idx = np.array([wc.robots[r].actuators for r in rids])
         self._qpos_idx = np.array([wc.robots[r].qpos for r in rids])
         self._dof_idx = np.array([wc.robots[r].dof for r in rids])
@@ -193,7 +206,7 @@ class MujocoWorld(World):
         self._finger_force_act = np.array([wc.robots[r].finger_actuators[0] for r in rids],
                                           dtype=int)
         # ctrl = q_ref + (k_d / k_p) q̇_ref with q̇_ref = Δq_ref / dt (velocity feed-forward)
-        self._kd_over_kp_dt = np.asarray(params.kd) / np.asarray(params.kp) / self.dt
+        self._kd_over_kp_dt = np.asarray(params.kd, dtype=float) / np.asarray(params.kp) / self.dt
         self._open_half = params.gripper_open_m / 2
         self._release_q = (params.gripper_open_m - params.release_open_m) / 2
         # finger command: q = 0 open, q = open_half (+ 1 cm, so it squeezes) closed
@@ -202,7 +215,6 @@ class MujocoWorld(World):
         assert list(self.drivers) == rids
         self._closed = {rid: False for rid in self.arms}
         self._status: dict[int, str] = {rid: "idle" for rid in self.arms}
-        self._status_since = {rid: 0.0 for rid in self.arms}
         self._agent_holding: dict[int, int] = {rid: -1 for rid in self.arms}
         self._gripped = np.full(self.layout.n_blocks, -1)  # robot whose pads hold the block
         self._human_held = np.full(self.layout.n_blocks, -1)
@@ -264,13 +276,10 @@ class MujocoWorld(World):
         d = self.data
         dt = self.dt
         # every arm at once, (R, 6): q_ref moves toward q_d at most v_max·dt per cycle
-        ref = self._q_ref
-        q_d = np.array([ref[k] if q is None else q for k, q in enumerate(targets.values())])
-        step = q_d - ref
-        np.minimum(step, self._lim, out=step)
-        np.maximum(step, self._neg_lim, out=step)
-        ref += step
-        d.ctrl[self._act_idx] = ref + self._kd_over_kp_dt * step
+        ref, q_d = self._q_ref, self._q_d
+        for k, q in enumerate(targets.values()):
+            q_d[k] = ref[k] if q is None else q
+        _drive_kernel(q_d, ref, self._lim, self._kd_over_kp_dt, self._act_idx, d.ctrl)
         # the jaws move toward their command at FINGER_SPEED_MPS
         if self._fingers_moving:
             v = FINGER_SPEED_MPS * dt
@@ -380,20 +389,22 @@ class MujocoWorld(World):
 
     # ------------------------------------------------------------------ reading MuJoCo
     def _read_robot_states(self) -> None:
-        from dvmc.messages import RobotState
-        from dvmc.sim.world import RemoteDriver
-
+        """The agents' published states since the last sample: grasps and releases (every
+        change of ``holding``, in order), and each robot's newest status (the gripper's
+        command)."""
+        drivers, holding = self.drivers, self._agent_holding
+        latest: dict[int, RobotState] = {}
         for msg in self._states.drain():
-            if isinstance(msg, RobotState) and msg.robot_id in self.drivers:
+            if isinstance(msg, RobotState) and msg.robot_id in drivers:
                 rid = msg.robot_id
-                drv = self.drivers[rid]
-                if isinstance(drv, RemoteDriver):
-                    drv.state = msg
-                st = msg.status.value
-                if st != self._status[rid]:
-                    self._status[rid] = st
-                    self._status_since[rid] = self.t
-                self._holding_changed(rid, msg.holding)
+                latest[rid] = msg
+                if msg.holding != holding[rid]:
+                    self._holding_changed(rid, msg.holding)
+        for rid, msg in latest.items():
+            drv = drivers[rid]
+            if isinstance(drv, RemoteDriver):
+                drv.state = msg
+            self._status[rid] = msg.status.value
         for rid in self.arms:
             st = self._status[rid]
             closed = st in _CLOSED
