@@ -1,5 +1,5 @@
 """Speed of the two-robot MuJoCo workcell, without video (issue 13 §3: ≥ 10× real time on one
-core).
+core), and of the kinematic workcell on the same machine, in the same invocation, as a reference.
 
 Runs the two-robot task in the MuJoCo world (Scenario A, "Medium" parameters, 500 Hz control,
 one ``mj_step`` of 2 ms per cycle, every robot an agent on the in-process bus) for a fixed
@@ -10,7 +10,16 @@ factor that CPU time gives (2 ms / mean cycle) and the whole run's simulated tim
 process CPU time (logging included). CPU time, not wall time, because this machine is shared:
 the wall-clock factor is printed too and is lower when other tenants load the cores.
 
+Where the mean cycle goes: the agents' control steps (the same code in both worlds), ``mj_step``,
+and the rest of the world (actuator references, gripper drive, physical sampling, loop).
+
+Then the same task, seeds and horizon in the kinematic world (``--kinematic-reference``, on by
+default): its CPU time per cycle measures how fast this machine runs the agents; the ratio of the
+two means is the price of the physics, roughly the same from one machine to the next (the
+absolute factors differ by 2× between the machines this project ran on).
+
     .venv/bin/python benchmarks/bench_mujoco.py [--robots 2] [--horizon 20] [--repeats 3]
+        [--no-kinematic-reference]
 """
 
 from __future__ import annotations
@@ -24,53 +33,103 @@ import numpy as np
 from dvmc.sim import default_scenario, make_world
 
 
+def _timed_run(world) -> tuple[np.ndarray, dict[str, float], float, float]:
+    """Run ``world``; per-cycle CPU [us], the mean per cycle of its parts [us], CPU and wall
+    real-time factors."""
+    per: list[int] = []
+    pending = [0]
+    parts = {"agents": 0, "mj_step": 0}
+    step, sample = world.step, world._sample_physics
+    tn = time.thread_time_ns
+
+    def timed_step(step=step, per=per, pending=pending) -> None:
+        c0 = tn()
+        step()
+        per.append(tn() - c0 + pending[0])
+        pending[0] = 0
+
+    def timed_sample(dt_check, sample=sample, per=per) -> None:
+        c0 = tn()
+        sample(dt_check)
+        per[-1] += tn() - c0  # belongs to the cycle just stepped
+
+    for drv in world.drivers.values():
+        def timed_command(t, q, dq, command=drv.command) -> np.ndarray | None:
+            c0 = tn()
+            out = command(t, q, dq)
+            parts["agents"] += tn() - c0
+            return out
+        drv.command = timed_command
+    mj = getattr(world, "_mj", None)
+    if mj is not None:
+        mj_step = mj.mj_step
+
+        def timed_mj_step(m, d, mj_step=mj_step) -> None:
+            c0 = tn()
+            mj_step(m, d)
+            parts["mj_step"] += tn() - c0
+
+        world._mj = type("_TimedMujoco", (), {
+            "mj_step": staticmethod(timed_mj_step), "mj_kinematics": mj.mj_kinematics,
+            "mj_forward": mj.mj_forward, "Renderer": getattr(mj, "Renderer", None)})
+    world.step = timed_step
+    world._sample_physics = timed_sample
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = world.run()
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    c = np.asarray(per) / 1e3
+    n = max(len(per), 1)
+    mean = {k: v / n / 1e3 for k, v in parts.items()}
+    mean["world"] = c.mean() - mean["agents"] - mean["mj_step"]
+    return c, mean, res.t_end / cpu, res.t_end / wall
+
+
+def _bench(world_name: str, robots: int, horizon: float, repeats: int) -> None:
+    def scenario(seed: int, horizon: float):
+        sc = default_scenario(robots=robots, seed=seed, max_time_s=horizon)
+        return dataclasses.replace(sc, world=world_name)
+
+    make_world(scenario(99, 0.5)).run()  # warm-up: compiled kernels, MuJoCo model build
+    cycles, cpu_f, wall_f, parts = [], [], [], []
+    for k in range(repeats):
+        c, mean, fc, fw = _timed_run(make_world(scenario(k, horizon)))
+        cycles.append(c)
+        cpu_f.append(fc)
+        wall_f.append(fw)
+        parts.append(mean)
+    c = np.concatenate(cycles)
+    dt_us = 2000.0
+    what = ("agents + actuators + mj_step + sampling" if world_name == "mujoco"
+            else "agents + servos + sampling")
+    print(f"{world_name} workcell, {robots} robots, scenario A, 500 Hz, no video, "
+          f"{repeats} x {horizon:g} simulated s")
+    print(f"  CPU time per 2 ms cycle ({what}): median {np.median(c):.0f} us  "
+          f"p99 {np.percentile(c, 99):.0f} us  mean {c.mean():.0f} us -> "
+          f"{dt_us / c.mean():.1f}x real time on one core")
+    split = {k: float(np.mean([p[k] for p in parts])) for k in parts[0]}
+    line = f"agents {split['agents']:.0f} us"
+    if world_name == "mujoco":
+        line += f", mj_step {split['mj_step']:.0f} us"
+    line += f", rest of the world {split['world']:.0f} us"
+    print(f"  mean cycle: {line}")
+    print(f"  whole run, simulated s / process CPU s: median {np.median(cpu_f):.1f}x "
+          f"(min {min(cpu_f):.1f}x); wall clock: median {np.median(wall_f):.1f}x")
+    return c.mean()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robots", type=int, default=2)
     ap.add_argument("--horizon", type=float, default=20.0, help="simulated seconds per repeat")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-kinematic-reference", dest="reference", action="store_false",
+                    help="skip the kinematic world's run on the same seeds")
     args = ap.parse_args()
-
-    def scenario(seed: int, horizon: float):
-        sc = default_scenario(robots=args.robots, seed=seed, max_time_s=horizon)
-        return dataclasses.replace(sc, world="mujoco")
-
-    make_world(scenario(99, 0.5)).run()  # warm-up: compiled kernels, MuJoCo model build
-    cycle_us, cpu_factors, wall_factors = [], [], []
-    for k in range(args.repeats):
-        world = make_world(scenario(k, args.horizon))
-        per: list[int] = []
-        pending = [0]
-        step, sample = world.step, world._sample_physics
-
-        def timed_step(step=step, per=per, pending=pending) -> None:
-            c0 = time.thread_time_ns()
-            step()
-            per.append(time.thread_time_ns() - c0 + pending[0])
-            pending[0] = 0
-
-        def timed_sample(dt_check, sample=sample, per=per) -> None:
-            c0 = time.thread_time_ns()
-            sample(dt_check)
-            per[-1] += time.thread_time_ns() - c0  # belongs to the cycle just stepped
-
-        world.step = timed_step
-        world._sample_physics = timed_sample
-        w0, c0 = time.perf_counter(), time.process_time()
-        res = world.run()
-        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-        cpu_factors.append(res.t_end / cpu)
-        wall_factors.append(res.t_end / wall)
-        cycle_us.extend(np.asarray(per) / 1e3)
-    c = np.asarray(cycle_us)
-    dt_us = 2000.0
-    print(f"MuJoCo workcell, {args.robots} robots, scenario A, 500 Hz, no video, "
-          f"{args.repeats} x {args.horizon:g} simulated s")
-    print(f"  CPU time per 2 ms cycle (agents + actuators + mj_step + sampling): "
-          f"median {np.median(c):.0f} us  p99 {np.percentile(c, 99):.0f} us  "
-          f"mean {c.mean():.0f} us -> {dt_us / c.mean():.1f}x real time on one core")
-    print(f"  whole run, simulated s / process CPU s: median {np.median(cpu_factors):.1f}x "
-          f"(min {min(cpu_factors):.1f}x); wall clock: median {np.median(wall_factors):.1f}x")
+    mj = _bench("mujoco", args.robots, args.horizon, args.repeats)
+    if args.reference:
+        kin = _bench("kinematic", args.robots, args.horizon, args.repeats)
+        print(f"MuJoCo / kinematic CPU per cycle: {mj / kin:.2f} (this machine: the kinematic "
+              f"world at {2000.0 / kin:.1f}x, MuJoCo at {2000.0 / mj:.1f}x real time)")
 
 
 if __name__ == "__main__":

@@ -296,7 +296,8 @@ class MujocoWorld(World):
             self._move_hands()
         mj_step = self._mj.mj_step
         m = self.model
-        for _ in range(self._n_sub):
+        mj_step(m, d)
+        for _ in range(self._n_sub - 1):
             mj_step(m, d)
         q = d.qpos.take(self._qpos_idx)
         dq = d.qvel.take(self._dof_idx)
@@ -623,12 +624,13 @@ class MujocoWorld(World):
         """Every robot's gripper reading (:meth:`gripper_reading`, all at once) on
         ``gripper/state/<id>``."""
         d = self.data
-        fq = d.qpos.take(self._finger_qpos)
-        widths = (self.params.gripper_open_m - fq[:, 0] - fq[:, 1]).tolist()
-        forces = (0.5 * np.abs(d.actuator_force.take(self._finger_force_act))).tolist()
+        jaws = d.qpos.take(self._finger_qpos).tolist()
+        forces = d.actuator_force.take(self._finger_force_act).tolist()
+        open_m = self.params.gripper_open_m
         t, closed, topic, pub = self.t, self._closed, self._gripper_topic, self._world_ep.publish
-        for rid, w, f in zip(self._pt_rids, widths, forces, strict=True):
-            pub(topic[rid], GripperState(rid, t, max(w, 0.0), f, closed[rid]))
+        for rid, (a, b), f in zip(self._pt_rids, jaws, forces, strict=True):
+            pub(topic[rid], GripperState(rid, t, max(open_m - a - b, 0.0), 0.5 * abs(f),
+                                         closed[rid]))
 
 
 def _offscreen_gl() -> None:
