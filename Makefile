@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	  || echo "note: could not install $(GL_PKGS): MuJoCo videos unavailable"; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[dev]'
-	$(BIN)/python -c "import dvmc.kernels"  # compile the numba kernels once, into __pycache__
+	$(BIN)/python -c "import dvmc.kernels, dvmc.sim.mujoco_world"  # compile the numba kernels once
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -54,7 +54,7 @@ $(HANDS):
 perception: $(PSTAMP) $(HANDS)
 
 test: lint perception browser
-	$(BIN)/python -c "import dvmc.kernels"  # (re)compile the kernels before workers start
+	$(BIN)/python -c "import dvmc.kernels, dvmc.sim.mujoco_world"  # (re)compile the kernels before workers start
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)

@@ -67,7 +67,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from dvmc.agent import GRIPPER_EMPTY_MARGIN_M
 from dvmc.capsules import TOOL_POINT
@@ -90,7 +90,13 @@ VIDEO_SIZE = (640, 480)
 _CLOSED = (Status.GRASPING.value, Status.HOLDING.value)
 
 
-@njit(cache=True)
+_F2, _F1 = types.float64[:, :], types.float64[:]
+_I2, _I1, _B1 = types.int64[:, :], types.int64[:], types.boolean[:]
+
+
+# (explicit signatures: compiled, or loaded from numba's cache, on import -- `make test` imports
+# this module before its workers start, like dvmc.kernels)
+@njit(types.void(_F2, _F2, _F2, _F1, _I2, _F1), cache=True)
 def _drive_kernel(q_d, ref, lim, kd_over_kp_dt, act, ctrl):
     """The arms' drive references for one cycle, in place: ``q_ref`` moves toward ``q_d`` by at
     most ``v_max·dt`` (``lim``) per joint, and each joint actuator gets
@@ -103,7 +109,8 @@ def _drive_kernel(q_d, ref, lim, kd_over_kp_dt, act, ctrl):
             ctrl[act[r, j]] = ref[r, j] + kd_over_kp_dt[j] * step
 
 
-@njit(cache=True)
+@njit(types.int64(_F2, _I1, _I1, *[types.float64] * 7, types.int64, types.float64,
+                  types.float64, types.int64, _B1, _B1, _I1, _I1, _I1), cache=True)
 def _blocks_kernel(pos, gripped, human_held, table_z, half, tol, cx, cy, grid_half, cell, n,
                    table_hx, table_hy, human_code, off_table, off_new, cells, filled, held):
     """Where the blocks are, from their centres ``pos`` (B, 3) (one compiled pass: the world reads
