@@ -218,7 +218,7 @@ def test_four_robots_place_every_block_in_mujoco(scen, seed):
         read()
         for rid, agent in w.agents.items():
             seq, b = agent.sequence, agent.holding
-            if b < 0 or w._gripped_l[b] != rid or seq is None:
+            if b < 0 or w._gripped[b] != rid or seq is None:
                 continue
             z = float(w.block_pos[b, 2]) - w._table_z
             key = (rid, id(seq))
