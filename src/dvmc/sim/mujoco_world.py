@@ -78,7 +78,7 @@ from dvmc.messages import GripperState, RobotState, Status
 from dvmc.metrics import BodySafety, Contact
 from dvmc.sim.mujoco_model import TABLE_HALF
 from dvmc.sim.mujoco_params import MujocoParams
-from dvmc.sim.world import RemoteDriver, World
+from dvmc.sim.world import GRASP_TOLERANCE_M, RemoteDriver, World
 
 log = logging.getLogger(__name__)
 
@@ -350,8 +350,8 @@ class MujocoWorld(World):
         self._read_robot_states()
         self._read_contacts()
         self._read_blocks()
-        self._robot_holding()
-        self._human_holding()
+        if self.humans:
+            self._human_holding()
         self._publish_grippers()
         self._square_grippers()
 
@@ -564,14 +564,9 @@ class MujocoWorld(World):
                                  - self._centres[self.block_cell[placed], :2]).T)
         return err
 
-    def _robot_holding(self) -> None:
-        pass  # grasp/release events come with the agents' states (_holding_changed)
-
     def _human_holding(self) -> None:
         """People (simulated hands) carry blocks kinematically: grasp within tolerance of the
         grasp point, set down on the table under it."""
-        from dvmc.sim.world import GRASP_TOLERANCE_M
-
         for hid, h in self.humans.items():
             who = f"human/{hid}"
             now = int(h.holding)
