@@ -76,6 +76,79 @@ def test_mujoco_model_has_the_agents_kinematics_and_the_ur5_limits():
     assert np.allclose(m.body_mass[w.wc.block_bodies], w.params.block_mass_kg)
 
 
+def _blocks_reference(pos, gripped, human_held, table_z, half, tol, c, grid_half, cell, n,
+                      table_h, human_code):
+    """The documented block rule in plain Python (MujocoWorld._read_blocks)."""
+    cells, filled, held, off = [-1] * len(pos), [-1] * n * n, [], []
+    for b, (x, y, z) in enumerate(pos.tolist()):
+        if abs(z - (table_z + half)) <= tol and gripped[b] < 0:
+            col = np.floor((x - c[0] + grid_half) / cell)
+            row = np.floor((y - c[1] + grid_half) / cell)
+            if 0 <= col < n and 0 <= row < n and filled[int(row * n + col)] < 0:
+                filled[int(row * n + col)] = b
+                cells[b] = int(row * n + col)
+        off.append(z < table_z or abs(x - c[0]) > table_h[0] or abs(y - c[1]) > table_h[1])
+        held.append(gripped[b] if gripped[b] >= 0 else
+                    human_code - human_held[b] if human_held[b] >= 0 else -1)
+    return cells, filled, held, off
+
+
+def test_the_block_kernel_follows_the_cell_rule():
+    """Random blocks around the grid (several per cell, lifted, gripped, held by people, off the
+    table, NaN): cells, filled cells, holders and off-table flags as the rule says; a block
+    already off the table is not reported again."""
+    from dvmc.sim.mujoco_world import _blocks_kernel
+
+    rng = np.random.default_rng(3)
+    z0, half, tol, c, gh, cell, n, th = 0.0, 0.015, 0.005, (0.1, -0.2), 0.2, 0.1, 4, (0.8, 0.8)
+    for trial in range(200):
+        B = int(rng.integers(1, 24))
+        pos = np.column_stack([c[0] + rng.uniform(-1.0, 1.0, B), c[1] + rng.uniform(-1.0, 1.0, B),
+                               z0 + half + rng.choice([0.0, 0.003, -0.004, 0.02, -0.05], B)])
+        pos[:, :2] = np.where(rng.random((B, 1)) < 0.7, c + rng.uniform(-0.22, 0.22, (B, 2)),
+                              pos[:, :2])
+        if trial % 7 == 0:
+            pos[0] = np.nan
+        gripped = np.where(rng.random(B) < 0.2, rng.integers(1, 4, B), -1).astype(np.int64)
+        human = np.where(rng.random(B) < 0.2, rng.integers(1, 3, B), -1).astype(np.int64)
+        was_off = rng.random(B) < 0.1
+        off_table, off_new = was_off.copy(), np.zeros(B, dtype=bool)
+        cells, filled = np.empty(B, dtype=np.int64), np.empty(n * n, dtype=np.int64)
+        held = np.empty(B, dtype=np.int64)
+        placed = _blocks_kernel(pos, gripped, human, z0, half, tol, c[0], c[1], gh, cell, n,
+                                th[0], th[1], -100, off_table, off_new, cells, filled, held)
+        rc, rf, rh, roff = _blocks_reference(pos, gripped, human, z0, half, tol, c, gh, cell, n,
+                                             th, -100)
+        assert cells.tolist() == rc and filled.tolist() == rf and held.tolist() == rh
+        assert placed == sum(x >= 0 for x in rc)
+        assert off_new.tolist() == [o and not w for o, w in zip(roff, was_off, strict=True)]
+        assert off_table.tolist() == [o or w for o, w in zip(roff, was_off, strict=True)]
+
+
+def test_the_drive_kernel_rate_limits_the_reference():
+    """q_ref moves toward q_d by at most v_max·dt per joint; ctrl = q_ref + (k_d/k_p)/dt · Δq_ref
+    at each arm's actuator ids; the other actuators are left alone."""
+    from dvmc.sim.mujoco_world import _drive_kernel
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        R = int(rng.integers(1, 5))
+        ref = rng.uniform(-3, 3, (R, 6))
+        q_d = ref + rng.uniform(-0.05, 0.05, (R, 6))
+        lim = np.tile(rng.uniform(0.001, 0.01, 6), (R, 1))
+        gain = rng.uniform(0.0, 40.0, 6)
+        act = rng.permutation(R * 6 + 3)[:R * 6].reshape(R, 6).astype(np.int64)
+        ctrl = np.full(R * 6 + 3, 7.0)
+        before = ref.copy()
+        _drive_kernel(q_d, ref, lim, gain, act, ctrl)
+        step = np.clip(q_d - before, -lim, lim)
+        np.testing.assert_allclose(ref, before + step, rtol=0, atol=1e-15)
+        assert (np.abs(ref - before) <= lim + 1e-15).all()
+        np.testing.assert_allclose(ctrl[act], ref + gain * step, rtol=0, atol=1e-12)
+        others = np.setdiff1d(np.arange(len(ctrl)), act.ravel())
+        assert (ctrl[others] == 7.0).all()
+
+
 def test_contacts_from_mujoco_are_named_and_counted_by_kind():
     """Arms put into each other and into the table, and a hand keypoint onto a link, give one
     collision event per new contact, named like the kinematic world's, counted by kind."""
