@@ -4,10 +4,10 @@
   example-robot-data URDF): joint placements (the scenario's base pose included), link masses and
   inertias, joint axes and limits, so MuJoCo's ``qpos`` and the agents' ``q`` are the same angles
   and the body points computed from either agree (the agents' 12 body points are sites on the
-  links, ``r<id>_point<i>``, so MuJoCo computes them with the link frames). Link geometry: the URDF's *collision* meshes
-  (STL, which MuJoCo reads; the visual meshes are COLLADA ``.dae``, which MuJoCo does not), used
-  for contacts (as their convex hulls, MuJoCo's mesh collision) and for the picture. The base
-  link is bolted to the table (no contact with it).
+  links, ``r<id>_point<i>``, so MuJoCo computes them with the link frames). Link geometry: the
+  URDF's *collision* meshes (STL, which MuJoCo reads; the visual meshes are COLLADA ``.dae``,
+  which MuJoCo does not), used for contacts (as their convex hulls, MuJoCo's mesh collision) and
+  for the picture. The base link is bolted to the table (no contact with it).
 * **Gripper** — on ``wrist_3``: a palm box at the flange and two finger bodies on slide joints
   along ``wrist_3``'s x axis, pads centred on the tool centre point (the agents' body point 11);
   see :mod:`dvmc.sim.mujoco_params` for the drive and the contact parameters.
