@@ -326,6 +326,38 @@ def test_kinematic_and_mujoco_worlds_agree(runs, scen):
     assert abs(tm - tk) <= COMPLETION_MARGIN * tk, (tk, tm)
 
 
+def _first_human_grasp(see: bool) -> tuple[str, int]:
+    """A MuJoCo run with one task human whose every block lies 3 cm off its layout position
+    (more than the hand's 2.5 cm grasp tolerance): the kind of the person's first grasp."""
+    from dvmc.human.participant import SimulatedHuman
+
+    sc = scenario_from_dict({"robots": 2, "humans": 1, "world": "mujoco", "seed": 1,
+                             "run": {"max_time_s": 12.0}})
+    w = make_world(sc)
+    for b in range(w.layout.n_blocks):
+        p = w.layout.blocks[b] + np.array([0.03, 0.0, 0.0])
+        w._set_block(b, p)
+    w._read_blocks()
+    if not see:
+        for h in w.humans.values():
+            assert isinstance(h, SimulatedHuman)
+            h._block_seen = lambda b, h=h: h.layout.blocks[b].copy()  # blind to the poses
+    res = w.run()
+    first = next(e for e in res.events if str(e.source) == "human/1" and e.origin.value ==
+                 "world" and e.kind.value in ("grasped", "grasp_missed"))
+    return first.kind.value, int(first.info["block"])
+
+
+def test_a_person_picks_a_block_where_it_lies():
+    """People see the blocks: a block 3 cm off its pick position (pushed by a robot's jaws) is
+    still picked up by a simulated person in MuJoCo; one reaching for the layout position (the
+    old behaviour) misses it."""
+    kind, b = _first_human_grasp(see=True)
+    assert kind == "grasped", (kind, b)
+    kind_blind, b_blind = _first_human_grasp(see=False)
+    assert kind_blind == "grasp_missed" and b_blind == b
+
+
 def test_weak_grasp_is_noticed_and_the_run_ends_with_the_reason():
     """Pads of friction 0.005 cannot lift a 30 g block with 20 N: the block slips, the agent
     notices from its gripper reading (closed, narrower than a block), gives the block up, and

@@ -211,6 +211,10 @@ class SimulatedHuman(SimulatedHand):
         shoulder[2] = self.table_z
         self._held_aperture = min(max(s + PAD_WIDTH_M, APERTURE_MIN), APERTURE_MAX)
         self._cells = layout.cell_centers()
+        #: where the person sees the blocks, (B, 3) [m] (a world that moves blocks physically
+        #: sets it; None: at their layout positions). A person reaches for a block where it is:
+        #: one a robot's jaws pushed 3 cm off its pick position is still picked up.
+        self.seen_blocks: np.ndarray | None = None
 
         self._subs = {
             "claim": transport.subscribe(Claim.TOPIC),
@@ -391,15 +395,22 @@ class SimulatedHuman(SimulatedHand):
 
     def _start_reach(self, t: float, block: int, cell: int) -> None:
         self._pair = (block, cell)
-        b = self.layout.blocks[block]
+        b = self._block_seen(block)
         up = np.array([0.0, 0.0, self.style.approach_height_m])
         spot = (ClaimKind.BLOCK, block, b)
         self._event(t, EventKind.PAIR, {"block": block, "cell": cell})
         self._start_legs(Phase.REACH, [_Leg(b + up, spot), _Leg(b.copy(), spot)])
 
+    def _block_seen(self, block: int) -> np.ndarray:
+        """The block's position as the person sees it (:attr:`seen_blocks`; a copy)."""
+        seen = self.seen_blocks
+        if seen is not None and 0 <= block < len(seen) and np.isfinite(seen[block]).all():
+            return np.array(seen[block], dtype=float)
+        return self.layout.blocks[block].copy()
+
     def _start_carry(self) -> None:
         block, cell = self._pair  # type: ignore[misc]
-        b, c = self.layout.blocks[block], self._cells[cell]
+        b, c = self._block_seen(block), self._cells[cell]
         up = np.array([0.0, 0.0, self.style.approach_height_m])
         spot = (ClaimKind.CELL, cell, c)
         self._start_legs(Phase.CARRY,

@@ -352,6 +352,9 @@ class MujocoWorld(World):
         self._read_blocks()
         if self.humans:
             self._human_holding()
+            for h in self.humans.values():   # people see where the blocks are
+                if hasattr(h, "seen_blocks"):
+                    h.seen_blocks = self.block_pos
         self._publish_grippers()
         self._square_grippers()
 
