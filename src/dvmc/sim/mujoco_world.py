@@ -19,8 +19,9 @@ Each control cycle (``dt``, 500 Hz by default):
    the block. On a release they open to
    ``release_open_m`` (clear of the blocks in the next cells), then wide (``gripper_open_m``,
    for the next pick) once the tool is ``WIDE_ABOVE_M`` above the table; blocks held by a
-   simulated *human* are moved with the hand (people are not simulated physically); the hands'
-   keypoints move their mocap spheres;
+   simulated *human* are moved with the hand (people are not simulated physically; they see
+   the blocks: each sample gives them the blocks' poses, ``SimulatedHuman.seen_blocks``, so a
+   person reaches for a block where it lies); the hands' keypoints move their mocap spheres;
 3. ``mj_step`` (``dt / timestep_s`` times).
 
 Every ``collision_check_period`` cycles (100 Hz) the world reads MuJoCo:
