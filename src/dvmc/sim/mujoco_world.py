@@ -224,8 +224,9 @@ class MujocoWorld(World):
         self._closed = {rid: False for rid in self.arms}
         self._status: dict[int, str] = {rid: "idle" for rid in self.arms}
         self._agent_holding: dict[int, int] = {rid: -1 for rid in self.arms}
-        self._gripped = np.full(self.layout.n_blocks, -1)  # robot whose pads hold the block
-        self._human_held = np.full(self.layout.n_blocks, -1)
+        # (int64: the dtype of _blocks_kernel)
+        self._gripped = np.full(self.layout.n_blocks, -1, dtype=np.int64)  # robot whose pads grip
+        self._human_held = np.full(self.layout.n_blocks, -1, dtype=np.int64)
         self._off_table = np.zeros(self.layout.n_blocks, dtype=bool)
         self._lost: list[dict[str, Any]] = []
         self._slipped: set[int] = set()
@@ -534,7 +535,7 @@ class MujocoWorld(World):
                         "pos": [round(float(x), 4) for x in d.xpos[self.wc.block_bodies[b]]]}
                 self._lost.append(info)
                 self.events.append(Event(self.t, f"robot/{r}", EventKind.SLIPPED, info))
-        self._gripped = np.array(gripped)
+        self._gripped = np.array(gripped, dtype=np.int64)
 
     def _read_blocks(self) -> None:
         """Block poses; which cell each block rests in (one block per cell, lowest id first);
