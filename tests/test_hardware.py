@@ -320,9 +320,16 @@ def test_ur_rtde_streams_to_the_fake_with_watchdog_and_stops_on_close(fake):
     assert d.fault is None, d.fault
     np.testing.assert_array_equal(sent[0], first.q)     # first command = measured
     np.testing.assert_allclose(sent[-1], target, atol=1e-9)
-    # the fake's joints followed the servo targets (first-order lag, 25 ms)
-    r = _wait(lambda: (lambda x: x if abs(x.q[0] - target[0]) < 1e-3 else None)(d.read()), 20,
-              "the arm to reach the target")
+    # the fake's joints followed the servo targets (first-order lag, 25 ms); the loop keeps
+    # streaming the target meanwhile, as a control loop does (a silent PC would let the 0.2 Hz
+    # watchdog stop the script on a loaded machine before the check)
+
+    def settled():
+        x = d.read()
+        d.command(target)
+        return x if abs(x.q[0] - target[0]) < 1e-3 else None
+
+    r = _wait(settled, 20, "the arm to reach the target")
     assert r.q[0] > Q0[0] + 0.049
     assert d.report()["targets_refused"] == 0
     d.close()
