@@ -84,7 +84,8 @@ def _timed_run(world) -> tuple[np.ndarray, dict[str, float], float, float]:
     return c, mean, res.t_end / cpu, res.t_end / wall
 
 
-def _bench(world_name: str, robots: int, horizon: float, repeats: int) -> None:
+def _bench(world_name: str, robots: int, horizon: float, repeats: int) -> float:
+    """Print the figures of ``world_name``; return its mean CPU per cycle [us]."""
     def scenario(seed: int, horizon: float):
         sc = default_scenario(robots=robots, seed=seed, max_time_s=horizon)
         return dataclasses.replace(sc, world=world_name)

@@ -210,9 +210,6 @@ class MujocoWorld(World):
         self._pt_rids = rids
         self._pt_sites = np.concatenate([wc.robots[r].point_sites for r in rids])
         self._pt_n = len(wc.robots[rids[0]].point_sites) if rids else 0
-        self._finger_qpos = np.array([wc.robots[r].finger_qpos for r in rids]).reshape(-1, 2)
-        self._finger_force_act = np.array([wc.robots[r].finger_actuators[0] for r in rids],
-                                          dtype=int)
         # ctrl = q_ref + (k_d / k_p) q̇_ref with q̇_ref = Δq_ref / dt (velocity feed-forward)
         self._kd_over_kp_dt = np.asarray(params.kd, dtype=float) / np.asarray(params.kp) / self.dt
         self._open_half = params.gripper_open_m / 2
@@ -305,8 +302,7 @@ class MujocoWorld(World):
             self._move_hands()
         mj_step = self._mj.mj_step
         m = self.model
-        mj_step(m, d)
-        for _ in range(self._n_sub - 1):
+        for _ in range(self._n_sub):
             mj_step(m, d)
         q = d.qpos.take(self._qpos_idx)
         dq = d.qvel.take(self._dof_idx)
@@ -628,16 +624,11 @@ class MujocoWorld(World):
             d.actuator_force[h.finger_actuators[0]]))
 
     def _publish_grippers(self) -> None:
-        """Every robot's gripper reading (:meth:`gripper_reading`, all at once) on
-        ``gripper/state/<id>``."""
-        d = self.data
-        jaws = d.qpos.take(self._finger_qpos).tolist()
-        forces = d.actuator_force.take(self._finger_force_act).tolist()
-        open_m = self.params.gripper_open_m
+        """Every robot's gripper reading (:meth:`gripper_reading`) on ``gripper/state/<id>``."""
         t, closed, topic, pub = self.t, self._closed, self._gripper_topic, self._world_ep.publish
-        for rid, (a, b), f in zip(self._pt_rids, jaws, forces, strict=True):
-            pub(topic[rid], GripperState(rid, t, max(open_m - a - b, 0.0), 0.5 * abs(f),
-                                         closed[rid]))
+        for rid in self._pt_rids:
+            w, f = self.gripper_reading(rid)
+            pub(topic[rid], GripperState(rid, t, max(w, 0.0), f, closed[rid]))
 
 
 def _offscreen_gl() -> None:
