@@ -76,6 +76,33 @@ def test_mujoco_model_has_the_agents_kinematics_and_the_ur5_limits():
     assert np.allclose(m.body_mass[w.wc.block_bodies], w.params.block_mass_kg)
 
 
+
+def test_only_links_that_cannot_reach_the_table_skip_the_table_contact_test():
+    """The shoulders (turned about a vertical joint-1 axis, 24 mm above the table at their
+    lowest) are excluded from table contacts; their lowest vertex keeps its height for any
+    joint angle (the premise), and with the table 3 cm higher they would not be excluded."""
+    from dvmc.sim.mujoco_model import _links_above_table
+
+    w = MujocoWorld(default_scenario(robots=2, seed=0))
+    m, d = w.model, w.data
+    table = m.geom("table").id
+    assert _links_above_table(m, [1, 2], 0.0) == ["r1_shoulder", "r2_shoulder"]
+    assert _links_above_table(m, [1, 2], 0.03) == []
+    excluded = {(int(p) >> 16, int(p) & 0xFFFF) for p in m.exclude_signature}
+    world, shoulders = 0, {m.body(f"r{r}_shoulder").id for r in (1, 2)}
+    assert {(world, b) for b in shoulders} <= excluded
+    assert not any(m.body(f"r{r}_upper_arm").id in (a, b) and world in (a, b)
+                   for a, b in excluded for r in (1, 2))
+    g = m.geom("r1_shoulder").id
+    mid = m.geom_dataid[g]
+    V = m.mesh_vert[m.mesh_vertadr[mid]:m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+    lows = []
+    for q1 in np.linspace(-3.0, 3.0, 7):
+        d.qpos[w.wc.robots[1].qpos[0]] = q1
+        mujoco.mj_kinematics(m, d)
+        lows.append(float((d.geom_xpos[g][2] + V @ d.geom_xmat[g].reshape(3, 3)[2]).min()))
+    assert np.ptp(lows) < 1e-9 and min(lows) > m.geom_pos[table][2] + m.geom_size[table][2]
+
 def _blocks_reference(pos, gripped, human_held, table_z, half, tol, c, grid_half, cell, n,
                       table_h, human_code):
     """The documented block rule in plain Python (MujocoWorld._read_blocks)."""

@@ -21,7 +21,9 @@
 Collision filtering (``contype``/``conaffinity`` bits): 1 robot links, palm and pads, 2 table,
 4 blocks, 8 hands, 16 finger bodies (everything of a finger but its pad: they touch robots, the
 table and hands, never a block, so a block feels only the pads' friction). No contact within one
-robot (its links and fingers are excluded pairwise; the finger slides' range stops them).
+robot (its links and fingers are excluded pairwise; the finger slides' range stops them). A
+shoulder link that cannot reach the table (joint 1 vertical, every vertex above the top) is
+excluded from it too (:func:`_links_above_table`).
 """
 
 from __future__ import annotations
@@ -177,6 +179,15 @@ def build_workcell(models: dict[int, UR5Model], layout: Layout, human_ids: list[
                           contype=HAND_BIT, conaffinity=ROBOT_BIT | FINGER_BIT)
 
     m = spec.compile()
+    lifted = _links_above_table(m, rids, tz)
+    if lifted:
+        # a link turned only about a vertical axis through its bolted base keeps every vertex
+        # at one height: if that is above the table it can never touch it, and the pair
+        # (always in the broad phase: its box overlaps the table's) need not go to the narrow
+        # phase every step (a box-mesh test per robot per step: ~9 % of mj_step)
+        for name in lifted:
+            spec.add_exclude(bodyname1="world", bodyname2=name)
+        m = spec.compile()
     robots = {}
     owner: dict[int, tuple[str, int, str]] = {}
     for rid in rids:
@@ -225,6 +236,34 @@ def build_workcell(models: dict[int, UR5Model], layout: Layout, human_ids: list[
                              for b in range(layout.n_blocks)]),
         block_geoms=block_geoms, table_geom=table_id, hand_mocap=hand_mocap,
         hand_geoms=hand_geoms, owner=owner)
+
+
+def _links_above_table(m: mujoco.MjModel, rids: list[int], table_z: float,
+                       clearance: float = 0.005) -> list[str]:
+    """The shoulder links (``r<id>_shoulder``) that can never touch the table: joint 1's axis
+    is vertical (it turns the link about the base's z) and every vertex of the link's meshes is
+    more than ``clearance`` above the table's top ``table_z`` (heights do not change with the
+    joint angle then)."""
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    out = []
+    for rid in rids:
+        body = m.body(f"r{rid}_shoulder").id
+        jnt = m.body_jntadr[body]
+        if abs(float(d.xaxis[jnt][2])) < 1.0 - 1e-9:
+            continue
+        lowest = math.inf
+        for g in np.flatnonzero(m.geom_bodyid == body):
+            if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+                lowest = -math.inf
+                break
+            mid = m.geom_dataid[g]
+            V = m.mesh_vert[m.mesh_vertadr[mid]:m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+            z = d.geom_xpos[g][2] + V @ d.geom_xmat[g].reshape(3, 3)[2]
+            lowest = min(lowest, float(z.min()))
+        if lowest > table_z + clearance:
+            out.append(f"r{rid}_shoulder")
+    return out
 
 
 _JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
