@@ -23,7 +23,7 @@ from helpers import assert_config_error
 
 from dvmc.cli import main
 from dvmc.errors import ConfigError
-from dvmc.messages import GripperState
+from dvmc.messages import Claim, ClaimKind, GripperState
 from dvmc.sim import default_scenario, make_world, scenario_from_dict, summary_dict
 from dvmc.sim.mujoco_world import MujocoWorld
 from dvmc.sim.world import World
@@ -340,6 +340,49 @@ def test_four_robots_place_every_block_in_mujoco(scen, seed):
     assert min(lowest_after) > w.layout.block_size * 1.5, min(lowest_after)
 
 
+def test_the_open_jaws_stay_above_the_blocks_away_from_a_grasp():
+    """Two robots, scenario A, seed 7 in MuJoCo, where without the open gripper's floor
+    (``task.empty_floor``) a robot yielding on its way to a block sank to 1.8 cm over the grid
+    and its jaws swept a placed block out of its cell (15/16). With it every block ends in its
+    cell, and once a tool had risen above the floor's top in a move to a block or a retreat,
+    its jaw tips (6 mm below the tool) stayed above the blocks' tops until the descent."""
+    from dvmc.sim.mujoco_model import FINGER_TIP_BELOW_TCP
+    from dvmc.task.sequence import STEP_APPROACH, STEP_RETREAT
+
+    w = make_world(_mujoco(default_scenario(robots=2, scenario="A", seed=7)))
+    task = w.agents[1].config.task
+    top = 0.5 * w.layout.block_size + task.lift_clear_m          # 5.5 cm above the table
+    above: set[tuple[int, int, int]] = set()   # (robot, sequence, step) once above the top
+    lowest: list[float] = []
+    last_step: dict[tuple[int, int], int] = {}
+    read = w._read_blocks
+
+    def watch() -> None:
+        read()
+        for rid, agent in w.agents.items():
+            seq = agent.sequence
+            if seq is None:
+                continue
+            if seq.step < last_step.get((rid, id(seq)), 0):   # backed off a descent: low again
+                above.discard((rid, id(seq), seq.step))
+            last_step[rid, id(seq)] = seq.step
+            if agent.holding >= 0 or seq.step not in (STEP_APPROACH, STEP_RETREAT):
+                continue
+            z = float(w._phys_points[rid][11][2]) - w._table_z
+            key = (rid, id(seq), seq.step)
+            if z > top:
+                above.add(key)
+            elif key in above:
+                lowest.append(z)
+
+    w._read_blocks = watch
+    res = w.run()
+    _check_every_block_in_its_cell(w, res, summary_dict(res))
+    assert len(above) >= 16
+    if lowest:  # sunk below the top (the barrier's last 1.5 cm), never onto the blocks
+        assert min(lowest) - FINGER_TIP_BELOW_TCP > w.layout.block_size, min(lowest)
+
+
 @pytest.mark.parametrize("scen", ["A", "B"])
 def test_kinematic_and_mujoco_worlds_agree(runs, scen):
     """Same seed: same outcome (complete, no contact) and completion times within
@@ -409,6 +452,80 @@ def test_weak_grasp_is_noticed_and_the_run_ends_with_the_reason():
     # and the agent knew it from a gripper reading
     agent = w.agents[1]
     assert isinstance(agent.gripper, GripperState) and not agent.gripper.closed
+
+
+def _pushed_blocks_run(camera_hz: float):
+    """One robot, blocks 13 and 14 to cells 5 and 6 (the firm-grasp task below), both blocks
+    2.5 cm off their layout positions (more than the open jaws' 1.5 cm clearance each side)."""
+    sc = scenario_from_dict({
+        "robots": 1, "world": "mujoco", "seed": 3,
+        "robot": [{"id": 1, "blocks": [13, 14], "cells": [5, 6]}],
+        "mujoco": {"block_camera_hz": camera_hz}, "run": {"max_time_s": 25.0}})
+    w = make_world(sc)
+    for b in (13, 14):
+        w._set_block(b, w.layout.blocks[b] + np.array([0.0, 0.025, 0.0]))
+    w._read_blocks()
+    return w, w.run()
+
+
+def test_blocks_pushed_off_their_positions_are_picked_where_the_camera_sees_them():
+    """With the block tracker (10 Hz, perception/block) the agent picks both pushed blocks
+    where they lie and places them; without it (block_camera_hz = 0) it descends at the layout
+    positions, its jaws land on the blocks and nothing is placed."""
+    w, res = _pushed_blocks_run(10.0)
+    s = summary_dict(res)
+    assert res.placements == {13: 5, 14: 6}, res.placements
+    assert s["mujoco"]["blocks_lost"] == 0 and s["mujoco"]["placement_error_max_m"] < 0.01
+    agent = w.agents[1]
+    assert agent.received["perception/block"] > 0 and agent.dropped_messages == 0
+    np.testing.assert_allclose(agent.blocks_seen[13][1], w.block_pos[13], atol=1e-9)
+    _, blind = _pushed_blocks_run(0.0)
+    assert blind.placements == {}
+    assert any(e.label in ("agent_block_lost", "world_grasp_missed") for e in blind.events)
+
+
+def test_an_agent_re_aims_at_a_seen_block_and_drops_bad_observations():
+    """A block seen 2 cm away re-aims the pick (block_moved, a descent goes back above the
+    block); a block seen in the air (held) or a bad observation does not."""
+    from dvmc.messages import BlockObservation
+    from dvmc.sim.world import build_agent
+    from dvmc.task.sequence import STEP_APPROACH, STEP_DESCEND
+    from dvmc.transport import InProcessBus
+
+    sc = scenario_from_dict({"robot": [{"id": 1, "blocks": [13], "cells": [5]}],
+                             "negotiation": False})
+    bus = InProcessBus()
+    agent = build_agent(sc, 1, bus.endpoint("robot/1"))
+    camera = bus.endpoint("camera")
+    q = agent.ctrl.virtual.q.copy()
+    t = 0.0
+    while agent.sequence is None:       # claims settle, the pick starts at the layout position
+        agent.step(t, q)
+        t += 0.002
+    seq = agent.sequence
+    home = agent.layout.blocks[13]
+    np.testing.assert_allclose(seq.block_position, home)
+    camera.publish("perception/block/13", BlockObservation(13, t, home + [0.0, 0.0, 0.05]))
+    camera.publish("perception/block/99", BlockObservation(99, t, home))    # no such block
+    camera.publish("perception/block/13", BlockObservation(13, t + 5.0, home))  # from the future
+    camera.publish("perception/block/13", Claim("robot/2", t, ClaimKind.BLOCK, 13))
+    for _ in range(5):
+        agent.step(t, q)
+        t += 0.002
+    assert agent.dropped_messages == 3
+    np.testing.assert_allclose(seq.block_position, home)  # seen in the air: not re-aimed
+    seq._step = STEP_DESCEND                                # (as if over the block already)
+    pushed = home + np.array([0.02, 0.0, 0.0])
+    camera.publish("perception/block/13", BlockObservation(13, t, pushed))
+    for _ in range(5):
+        agent.step(t, q)
+        t += 0.002
+    np.testing.assert_allclose(seq.block_position, pushed)
+    assert seq.step == STEP_APPROACH
+    np.testing.assert_allclose(agent.ctrl.target, pushed + [0.0, 0.0, seq.approach_height])
+    moved = [e for e in agent.events if e.kind == "block_moved"]
+    assert len(moved) == 1 and moved[0].info["moved_m"] == pytest.approx(0.02, abs=1e-6)
+    assert moved[0].info["step"] == STEP_DESCEND
 
 
 def test_a_firm_grasp_keeps_the_block_for_the_same_task():

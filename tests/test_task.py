@@ -840,6 +840,35 @@ def test_sequence_commands_the_gripper_only_with_the_tool_at_rest() -> None:
     assert seq.update(0.01, w[1] + [0.008, 0.0, 0.0], True).status is Status.GRASPING
 
 
+def test_sequence_follows_a_moved_block_until_the_grasp_is_commanded() -> None:
+    """move_block re-aims waypoints 0-2 (not the cell's); from the descent it goes back above
+    the block first; once the grasp is commanded, or the block held, it changes nothing."""
+    moved = np.array([0.22, 0.035, 0.015])
+    seq = PickPlaceSequence(BLOCK_POS, CELL_POS, approach_height=0.1)
+    cell_wps = seq.waypoints[3:].copy()
+    assert seq.move_block(moved) and seq.step == 0
+    np.testing.assert_allclose(seq.waypoints[:3], [moved + [0, 0, 0.1], moved, moved + [0, 0, 0.1]])
+    np.testing.assert_allclose(seq.waypoints[3:], cell_wps)
+    np.testing.assert_allclose(seq.block_position, moved)
+    assert not seq.waypoints.flags.writeable
+    seq.update(0.0, seq.waypoints[0], True)          # above the block: the descent
+    assert seq.step == 1
+    again = moved + [0.0, 0.02, 0.0]
+    assert seq.move_block(again) and seq.step == 0    # backed off to above the block
+    np.testing.assert_allclose(seq.target, again + [0, 0, 0.1])
+    seq.update(0.1, seq.waypoints[0], True)
+    seq.update(0.2, seq.waypoints[1], True)           # at the block: the grasp dwell, commanded
+    assert seq.step == 2 and seq.commanded
+    before = seq.waypoints.copy()
+    assert not seq.move_block(BLOCK_POS)
+    np.testing.assert_array_equal(seq.waypoints, before)
+    while not seq.holding:
+        seq.update(seq._t_last + 0.1, seq.waypoints[1], True)
+    assert not seq.move_block(BLOCK_POS)             # held: nothing to re-aim
+    with pytest.raises(ConfigError):
+        PickPlaceSequence(BLOCK_POS, CELL_POS).move_block((0.0, math.nan, 0.0))
+
+
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [

@@ -114,6 +114,9 @@ FACTORIES: dict[type, Callable[[np.random.Generator], m.Message]] = {
     m.ReplayEnd: lambda r: m.ReplayEnd(t=_f(r), count=_i(r)),
     m.Stop: lambda r: m.Stop(t=_f(r), reason=_reason(r)),
     m.ArmFault: lambda r: m.ArmFault(robot_id=_i(r), t=_f(r), fault=_choice(r, m.ArmFaultKind)),
+    m.BlockObservation: lambda r: m.BlockObservation(
+        block_id=_i(r), t_capture=_f(r), position=_floats(r, (3,)),
+    ),
 }
 
 
@@ -156,7 +159,7 @@ def test_type_code_table_is_explicit_complete_and_unique() -> None:
         m.RobotState: 1, m.Claim: 2, m.NegotiationBid: 3, m.PriorityRelease: 4,
         m.HandObservation: 5, m.JointState: 6, m.JointTarget: 7, m.ClockTick: 8,
         m.GripperState: 9, m.Hello: 10, m.Ready: 11, m.Join: 12, m.Roster: 13, m.ReplayEnd: 14,
-        m.Stop: 15, m.ArmFault: 16,
+        m.Stop: 15, m.ArmFault: 16, m.BlockObservation: 17,
     }
 
 
@@ -178,7 +181,7 @@ def test_field_layout_lists_every_dataclass_field_in_order(cls: type) -> None:
         (m.RobotState, 350), (m.NegotiationBid, 79), (m.PriorityRelease, 28),
         (m.HandObservation, 524), (m.JointState, 116), (m.JointTarget, 68), (m.ClockTick, 20),
         (m.GripperState, 37), (m.Ready, 12), (m.Join, 12), (m.ReplayEnd, 20),
-        (m.ArmFault, 21),
+        (m.ArmFault, 21), (m.BlockObservation, 44),
     ],
     ids=lambda x: getattr(x, "__name__", str(x)),
 )

@@ -9,6 +9,11 @@ of other agents comes from the messages it drains from its transport handle:
 * ``claim`` — block and cell claims of every agent, robot or human (:class:`Claim`);
 * ``negotiation/...`` — priority rounds (:mod:`dvmc.negotiation`);
 * ``perception/hand/<id>`` — perceived hand keypoints (:class:`HandObservation`);
+* ``perception/block/<id>`` — where a block was seen (:class:`BlockObservation`), sent only by a
+  world whose blocks can be pushed (MuJoCo's block tracker). The agent picks a block where it
+  was last seen resting on the table (else at the layout's position); a block seen more than
+  ``BLOCK_MOVED_M`` from where the current pick aims, before the grasp is commanded, re-aims
+  the pick (``block_moved`` event; a descent first goes back above the block);
 * ``gripper/state/<own id>`` — its own gripper's reading (:class:`GripperState`), sent only by a
   world with a physical gripper (MuJoCo). While the agent holds a block, a closed gripper
   narrower than the block by more than ``GRIPPER_EMPTY_MARGIN_M`` holds nothing: the block
@@ -101,6 +106,7 @@ from dvmc.ids import AgentId
 from dvmc.interest import SLOW_TOPIC, InterestParams, NeighbourFeed
 from dvmc.messages import (
     N_HAND_KEYPOINTS,
+    BlockObservation,
     Claim,
     ClaimAction,
     ClaimKind,
@@ -129,6 +135,12 @@ log = logging.getLogger(__name__)
 
 MAX_STALE_SHIFT_M = 0.15
 GRIPPER_EMPTY_MARGIN_M = 0.01  # a closed gripper this much narrower than a block holds nothing
+#: a block seen farther than this (xy) from where the pick aims re-aims it (perception/block)
+BLOCK_MOVED_M = 0.005
+#: a seen block rests on the table when its centre is this close to the layout's block height
+BLOCK_REST_TOLERANCE_M = 0.005
+#: re-aims per pick at most (a block the jaws keep pushing is then grasped where it is aimed)
+MAX_REAIMS = 3
 #: the carry floor trails the tool by this much [m]: 3 σ of the table barrier (σ = 5 mm), where
 #: its force is 150 N · 4 e^-7.5 = 0.3 N
 CARRY_FLOOR_BELOW_M = 0.015
@@ -174,6 +186,12 @@ class TaskParams:
     #: open jaws around the block (they push it) or the held block on the table (it slides in
     #: the grip); off by default (README, "The MuJoCo world")
     descent_speed_mps: float | None = None
+    #: the open gripper's floor: away from a grasp or a release (moving to above a block, the
+    #: retreat from a cell, no pick), the tool's table barrier trails CARRY_FLOOR_BELOW_M under
+    #: the highest tool height up to ``lift_clear_m`` above the blocks' centres, so a yield or
+    #: another robot's push does not sink the open jaws onto the grid and sweep the blocks
+    #: there (seen in MuJoCo; README, "The MuJoCo world"); False: the table only
+    empty_floor: bool = True
 
     def __post_init__(self) -> None:
         for name in ("approach_height", "reach_tolerance_m", "settle_speed_mps",
@@ -181,9 +199,9 @@ class TaskParams:
             check_positive(name, getattr(self, name))
         if self.carry_margin_m is not None:
             check_positive("carry_margin_m", self.carry_margin_m, allow_zero=True)
-        if not isinstance(self.descent_yield_rise, bool):
-            raise ConfigError("descent_yield_rise", self.descent_yield_rise,
-                              "must be true or false")
+        for name in ("descent_yield_rise", "empty_floor"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(name, getattr(self, name), "must be true or false")
         for name in ("grasp_time_s", "release_time_s", "holding_table_lift", "settle_time_s",
                      "grip_time_s"):
             check_positive(name, getattr(self, name), allow_zero=True)
@@ -310,6 +328,10 @@ class RobotAgent:
         self._sub_claim = transport.subscribe(Claim.TOPIC)
         self._sub_hand = transport.subscribe(HandObservation.TOPIC)
         self._sub_gripper = transport.subscribe(f"{GripperState.TOPIC}/{self.id}")
+        self._sub_block = transport.subscribe(BlockObservation.TOPIC)
+        #: where each block was last seen (block id -> (t_capture, (3,) centre)); empty
+        #: without a block tracker (the kinematic world)
+        self.blocks_seen: dict[int, tuple[float, np.ndarray]] = {}
         self.gripper: GripperState | None = None
         self.negotiator = negotiator
         self.neighbours: dict[int, _Neighbour] = {}
@@ -344,6 +366,7 @@ class RobotAgent:
         self._holding = -1
         self._z_tool: float | None = None
         self._carry_z: float | None = None   # the held block's floor, raised as the tool rises
+        self._empty_z: float | None = None   # the open gripper's floor (TaskParams.empty_floor)
         self._rise_to: float | None = None   # a yield backed a descent off: rise to this first
         self._prioritised = False
         self._dt = config.dt
@@ -357,7 +380,7 @@ class RobotAgent:
         #: messages this agent drained, by topic category (dvmc.interest.topic_category)
         self.received: dict[str, int] = dict.fromkeys(
             ("state/robot", "state/slow", "claim", "negotiation", "perception/hand",
-             "gripper/state"), 0)
+             "gripper/state", "perception/block"), 0)
         self.t_first: float | None = None
         self.t_last: float | None = None
         self._prog_step = -1           # progress toward the current waypoint (give-up rule)
@@ -371,6 +394,7 @@ class RobotAgent:
         self._n_excl = 0
         self._marked_under: dict[int, list[tuple[str, int]]] = {}
         self._tries: dict[tuple[int, int, bool], int] = {}
+        self._reaims = 0               # re-aims of the current pick (perception/block)
 
     # ---------------------------------------------------------------- messages
     def _take_state(self, msg: Any, t: float) -> bool:
@@ -447,11 +471,63 @@ class RobotAgent:
             if isinstance(msg, GripperState) and msg.robot_id == self.id and (
                     self.gripper is None or msg.t >= self.gripper.t):
                 self.gripper = msg
+        blocks = self._sub_block.drain()
+        if blocks:
+            rx["perception/block"] += len(blocks)
+            self._take_blocks(blocks, t)
         neg = self.feed.drain_negotiation()
         if neg:
             rx["negotiation"] += len(neg)
             neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
         return neg, changed
+
+    def _take_blocks(self, msgs: list, t: float) -> None:
+        n_blocks = self.layout.n_blocks
+        seen = self.blocks_seen
+        for msg in msgs:
+            if not isinstance(msg, BlockObservation) or msg.block_id >= n_blocks:
+                self.dropped_messages += 1
+                log.warning("robot %d dropped a block observation that is malformed or of an "
+                            "unknown block: %r", self.id, msg if isinstance(
+                                msg, BlockObservation) else type(msg).__name__)
+                continue
+            if msg.t_capture > t + 1.0:
+                self.dropped_messages += 1
+                log.warning("robot %d dropped a block observation from the future (t_capture="
+                            "%.3f s at t=%.3f s)", self.id, msg.t_capture, t)
+                continue
+            old = seen.get(msg.block_id)
+            if old is None or msg.t_capture >= old[0]:
+                seen[msg.block_id] = (msg.t_capture, msg.position)
+
+    def pick_position(self, b: int) -> np.ndarray:
+        """Where to pick block ``b``: where it was last seen if it rests on the table there
+        (its centre within ``BLOCK_REST_TOLERANCE_M`` of the layout's block height), else the
+        layout's position (no tracker, or the block in a gripper or a hand)."""
+        home = self.layout.blocks[b]
+        seen = self.blocks_seen.get(b)
+        if seen is not None and abs(float(seen[1][2]) - float(home[2])) <= BLOCK_REST_TOLERANCE_M:
+            return seen[1]
+        return home
+
+    def _follow_block(self, t: float, seq: PickPlaceSequence) -> None:
+        """Re-aim the pick at the block where it is seen (``perception/block``)."""
+        pair = self.selector.current
+        if pair is None or pair.block not in self.blocks_seen:
+            return
+        p = self.pick_position(pair.block)
+        aim = seq.block_position
+        moved = math.hypot(float(p[0] - aim[0]), float(p[1] - aim[1]))
+        if moved <= BLOCK_MOVED_M or self._reaims >= MAX_REAIMS:
+            return
+        step = seq.step
+        if seq.move_block(p):
+            self._reaims += 1
+            self.ctrl.set_target(seq.target, t)
+            self._prog_step = -1
+            self.log_event(t, EventKind.BLOCK_MOVED, {
+                "block": pair.block, "moved_m": round(moved, 4), "step": step,
+                "at": [round(float(x), 4) for x in p]})
 
     def _expire(self, t: float) -> None:
         lease = self.config.lease_s
@@ -580,6 +656,8 @@ class RobotAgent:
         if seq.holding and self._gripper_empty():
             self._lose_block(t)
             return
+        if self.blocks_seen and not seq.holding and seq.step <= STEP_GRASP:
+            self._follow_block(t, seq)
         before = seq.step
         upd = seq.update(t, tool, self.ctrl.goal_settled(t))
         for ev in upd.events:
@@ -625,13 +703,14 @@ class RobotAgent:
         p = self.config.task
         carried = self._carried is not None
         self.sequence = PickPlaceSequence(
-            self.layout.blocks[b], self.layout.cell_centers()[c], p.approach_height,
+            self.pick_position(b), self.layout.cell_centers()[c], p.approach_height,
             p.grasp_time_s, p.release_time_s, p.reach_tolerance_m, start_holding=carried,
             settle_speed_mps=p.settle_speed_mps, settle_time_s=p.settle_time_s,
             grip_time_s=p.grip_time_s,
         )
         self._carried = None
         self._rise_to = None
+        self._reaims = 0
         self.ctrl.set_target(self.sequence.target, t)
         self._prog_step = -1
         self.log_event(t, EventKind.PAIR, {"block": b, "cell": c} | (
@@ -1035,8 +1114,25 @@ class RobotAgent:
                     z = max(z, self._carry_z)
                 self._carry_z = min(z, top)
                 self._z_tool = max(self._z_tool, self._carry_z)
+            self._empty_z = None
         else:
             self._carry_z = None
+            seq = self.sequence
+            if holding < 0 and self.config.task.empty_floor and (
+                    seq is None or seq.step in (STEP_APPROACH, STEP_RETREAT)):
+                # the open gripper's floor (away from a grasp or a release): as the carry
+                # floor, trailing the highest tool height, at most lift_clear_m above the
+                # blocks' centres, so a yield or a push does not sweep the jaws through them
+                task = self.config.task
+                top = (self.config.controller.table_z + 0.5 * self.layout.block_size
+                       + task.lift_clear_m)
+                z = float(tool[2]) - CARRY_FLOOR_BELOW_M
+                if self._empty_z is not None:
+                    z = max(z, self._empty_z)
+                self._empty_z = min(z, top)
+                self._z_tool = self._empty_z
+            else:
+                self._empty_z = None
         self.status = self.current_status()
         self._prioritised = self.negotiator is not None and self.negotiator.prioritised
 

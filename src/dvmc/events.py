@@ -71,6 +71,7 @@ class EventKind(StrEnum):
     PRIORITY_EXCLUDED = "priority_excluded"  # a bid left out of a round
     HAND_FORGOTTEN = "hand_forgotten"  # a hand not seen for too long dropped from the field
     BACKED_OFF = "backed_off"      # a descent abandoned after a sideways push
+    BLOCK_MOVED = "block_moved"    # the block to pick seen elsewhere: the pick re-aimed
     ARM_FAULT = "arm_fault"        # the arm's bridge latched a fault (agent, hardware)
     # --- a robot's driver in the world (dvmc.sim.world, dvmc.runtime.world_process)
     CONTROLLER_SILENT = "controller_silent"  # no joint target for miss_limit cycles

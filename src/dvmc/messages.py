@@ -251,6 +251,22 @@ class HandObservation:
 
 
 @dataclass(frozen=True, slots=True)
+class BlockObservation:
+    """Where a camera saw block ``block_id`` (its centre, world frame [m]) at ``t_capture``
+    [s] on ``perception/block/<id>``. Sent by a world whose blocks can be pushed (MuJoCo's
+    simulated block tracker) or a block-tracking perception process; an agent without them
+    picks at the layout's block positions."""
+
+    TOPIC: ClassVar[str] = "perception/block"
+    block_id: int
+    t_capture: float
+    position: np.ndarray         # (3,) block centre, world frame [m]
+
+    def __post_init__(self) -> None:
+        _checked(self, ("block_id",), ("t_capture",), (("position", (3,)),))
+
+
+@dataclass(frozen=True, slots=True)
 class JointState:
     TOPIC: ClassVar[str] = "arm/state"
     robot_id: int
@@ -464,4 +480,5 @@ Message = (
 MESSAGE_TYPES: tuple[type, ...] = (
     RobotState, Claim, NegotiationBid, PriorityRelease, HandObservation, JointState,
     JointTarget, ClockTick, GripperState, Hello, Ready, Join, Roster, ReplayEnd, Stop, ArmFault,
+    BlockObservation,
 )

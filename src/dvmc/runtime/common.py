@@ -81,8 +81,8 @@ LOSSLESS_PREFIXES = ("claim", "negotiation", "runtime")
 LOCKSTEP_LOSSLESS = (CLOCK, "arm")
 #: every topic root the project uses (what the garbage test publishes on)
 PROJECT_TOPIC_ROOTS = ("state/robot", "state/slow", "claim", "negotiation/bid",
-                       "negotiation/release", "perception/hand", "arm/state", "arm/target",
-                       CLOCK, HELLO, READY, ROSTER, JOIN, REPLAY, STOP, ARM_FAULT)
+                       "negotiation/release", "perception/hand", "perception/block", "arm/state",
+                       "arm/target", CLOCK, HELLO, READY, ROSTER, JOIN, REPLAY, STOP, ARM_FAULT)
 MODES = ("lockstep", "realtime")
 
 

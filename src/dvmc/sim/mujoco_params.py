@@ -24,6 +24,13 @@ A block is carried only by the friction of the finger pads: the pads have geom
 rolling), ``condim`` and ``solref``; with ``finger_force_n = 20`` N and friction 1.0 the grip holds
 2·20·1.0 = 40 N against a 0.3 N block weight. ``finger_friction = 0.005`` is a deliberately weak
 grasp (0.2 N < 0.3 N: the block slips).
+
+Block tracker: a block here can be pushed (by jaws, a held block, an arm), so the world also
+plays a camera that sees the blocks: every block's centre on ``perception/block/<id>``
+(:class:`dvmc.messages.BlockObservation`) at ``block_camera_hz`` (10 Hz, the paper's hand camera
+rate), at most at the world's sampling rate; the agents pick a block where it was last seen
+resting (:mod:`dvmc.agent`). ``block_camera_hz = 0`` turns it off (blocks picked at the layout's
+positions, as before session 9).
 """
 
 from __future__ import annotations
@@ -58,12 +65,13 @@ class MujocoParams:
     gripper_open_m: float = 0.06     # opening between the pads approaching a pick (block 0.03 m)
     release_open_m: float = 0.04     # opening after a release (neighbours 0.03 m away)
     impratio: float = 10.0           # friction-to-normal impedance ratio (elliptic cones)
+    block_camera_hz: float = 10.0    # block tracker: every block's pose at this rate (0: off)
 
     def __post_init__(self) -> None:
         for name in ("timestep_s", "finger_force_n", "finger_kp", "block_mass_kg",
                      "gripper_open_m", "release_open_m", "impratio"):
             check_positive(f"mujoco.{name}", getattr(self, name))
-        for name in ("finger_kd", "finger_friction", "block_friction"):
+        for name in ("finger_kd", "finger_friction", "block_friction", "block_camera_hz"):
             check_positive(f"mujoco.{name}", getattr(self, name), allow_zero=True)
         for name in ("kp", "kd", "armature"):
             v = as_vector(f"mujoco.{name}", getattr(self, name), 6)

@@ -38,6 +38,9 @@ Every ``collision_check_period`` cycles (100 Hz) the world reads MuJoCo:
 * **the gripper reading** each agent gets (:class:`dvmc.messages.GripperState`: jaw opening,
   grip force, commanded closed) on ``gripper/state/<id>`` — how the agent learns a block was
   lost (:mod:`dvmc.agent`).
+* **the block tracker** (``mujoco.block_camera_hz``, 10 Hz): every block's centre on
+  ``perception/block/<id>`` (:class:`dvmc.messages.BlockObservation`), so an agent picks a
+  block pushed off its layout position where it lies.
 * **contacts** from MuJoCo's contact list, named like the kinematic world's
   (``robot/1/upper_arm``, ``robot/2/pad_l``, ``table``, ``human/1/hand``): robot-robot (any two
   geoms of different robots), robot-table (every robot geom but the fingers, which grasp on the
@@ -75,7 +78,7 @@ from dvmc.capsules import TOOL_POINT
 from dvmc.errors import DvmcError
 from dvmc.events import Event, EventKind
 from dvmc.ids import HUMAN_CODE_OFFSET
-from dvmc.messages import GripperState, RobotState, Status
+from dvmc.messages import BlockObservation, GripperState, RobotState, Status
 from dvmc.metrics import BodySafety, Contact
 from dvmc.sim.mujoco_model import TABLE_HALF
 from dvmc.sim.mujoco_params import MujocoParams
@@ -268,6 +271,9 @@ class MujocoWorld(World):
         self._table_c = np.asarray(self.layout.grid.center, dtype=float)
         self._table_h = np.array(TABLE_HALF[:2])
         self._gripper_topic = {rid: f"{GripperState.TOPIC}/{rid}" for rid in self.arms}
+        self._block_topic = [f"{BlockObservation.TOPIC}/{b}" for b in range(self.layout.n_blocks)]
+        self._camera_period = 1.0 / params.block_camera_hz if params.block_camera_hz else None
+        self._camera_next = 0.0
         self._read_blocks()
         self._video = None
         self._video_note = "no video requested"
@@ -354,6 +360,9 @@ class MujocoWorld(World):
                 if hasattr(h, "seen_blocks"):
                     h.seen_blocks = self.block_pos
         self._publish_grippers()
+        if self._camera_period is not None and self.t >= self._camera_next - 1e-9:
+            self._camera_next = self.t + self._camera_period
+            self._publish_blocks()
         self._square_grippers()
 
     def _end_reason(self) -> str:
@@ -629,6 +638,13 @@ class MujocoWorld(World):
         for rid in self._pt_rids:
             w, f = self.gripper_reading(rid)
             pub(topic[rid], GripperState(rid, t, max(w, 0.0), f, closed[rid]))
+
+
+    def _publish_blocks(self) -> None:
+        """The block tracker: every block's centre (:class:`BlockObservation`)."""
+        t, topic, pub = self.t, self._block_topic, self._world_ep.publish
+        for b, p in enumerate(self.block_pos):
+            pub(topic[b], BlockObservation(b, t, p))
 
 
 def _offscreen_gl() -> None:

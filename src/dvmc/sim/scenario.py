@@ -682,7 +682,7 @@ RANGES: dict[str, tuple[float, float, str]] = {
 }
 #: keys that must be true or false
 BOOLEANS = ("robot.damper", "robot.avoids_robots", "negotiation.enabled",
-            "task.descent_yield_rise")
+            "task.descent_yield_rise", "task.empty_floor")
 
 
 def check_ranges(data: dict[str, Any]) -> None:

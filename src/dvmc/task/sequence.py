@@ -221,6 +221,33 @@ class PickPlaceSequence:
         self._rest_at = None
         return True
 
+    @property
+    def block_position(self) -> np.ndarray:
+        """Where this sequence picks the block (waypoint 1), ``(3,)`` read-only."""
+        return self._waypoints[WP_BLOCK]
+
+    def move_block(self, block_pos: Any) -> bool:
+        """The block is seen elsewhere (pushed on the table): pick it at ``block_pos``.
+
+        Moves waypoints 0-2 (above the block, the grasp, the lift) to ``block_pos`` while the
+        block is not yet in the gripper (steps 0-2, before the grasp is commanded); a descent,
+        or a dwell before its command, goes back to the move above the block first
+        (:meth:`back_off`: coming in sideways low would sweep the jaws through the blocks).
+        Returns False (nothing changed) once the grasp is commanded or the block is held."""
+        b = as_vector("block_pos", block_pos, 3)
+        if self._holding or self._step > STEP_GRASP or (
+                self._step == STEP_GRASP and self.commanded):
+            return False
+        if self._step != STEP_APPROACH:
+            self.back_off()
+        up = np.array([0.0, 0.0, self.approach_height])
+        wp = self._waypoints.copy()
+        wp[WP_ABOVE_BLOCK], wp[WP_BLOCK], wp[WP_LIFT] = b + up, b, b + up
+        wp.setflags(write=False)
+        self._waypoints = wp
+        self._wp_l = tuple(tuple(w) for w in wp.tolist())
+        return True
+
     def _track_speed(self, t: float, tool: list[float]) -> None:
         prev = self._tool_prev
         if prev is not None and t > self._t_last:

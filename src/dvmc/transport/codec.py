@@ -45,6 +45,7 @@ code message
 14   ReplayEnd
 15   Stop
 16   ArmFault
+17   BlockObservation
 ==== =================
 
 Enum codes (fixed; never renumber, only append)
@@ -160,6 +161,12 @@ ArmFault (code 16, 17 bytes payload)::
     8    f64        t
     16   enum       fault (ArmFaultKind)
 
+BlockObservation (code 17, 40 bytes payload)::
+
+    0    i64        block_id
+    8    f64        t_capture
+    16   f64[3]     position
+
 Errors
 ------
 :func:`decode` raises :class:`~dvmc.errors.MessageError` and nothing else for any input it
@@ -189,6 +196,7 @@ from dvmc.messages import (
     SCHEMA_VERSION,
     ArmFault,
     ArmFaultKind,
+    BlockObservation,
     Claim,
     ClaimAction,
     ClaimKind,
@@ -247,6 +255,7 @@ TYPE_CODES: Mapping[type, int] = MappingProxyType({
     ReplayEnd: 14,
     Stop: 15,
     ArmFault: 16,
+    BlockObservation: 17,
 })
 
 # The explicit, documented enum-code tables (value -> u8 code).
@@ -312,6 +321,7 @@ FIELD_LAYOUTS: Mapping[type, tuple[tuple[str, FieldKind], ...]] = MappingProxyTy
     ReplayEnd: (("t", "f64"), ("count", "i64")),
     Stop: (("t", "f64"), ("reason", "str")),
     ArmFault: (("robot_id", "i64"), ("t", "f64"), ("fault", ArmFaultKind)),
+    BlockObservation: (("block_id", "i64"), ("t_capture", "f64"), ("position", (3,))),
 })
 
 _MAX_STR_BYTES = 0xFFFF
