@@ -42,12 +42,18 @@ def test_the_paper_profile_applies_the_papers_rules() -> None:
     # everything the profile does not touch is the same
     assert paper.robots[0].params.goal_spring == dvmc.robots[0].params.goal_spring
     assert paper.negotiation_params.rho_threshold == dvmc.negotiation_params.rho_threshold
+    # the open gripper's floor is dvmc's rule (a yielding robot's jaws kept above the blocks)
+    assert dvmc.task.empty_floor and not paper.task.empty_floor
+    assert paper.task.carry_margin_m == dvmc.task.carry_margin_m
 
 
 def test_explicit_keys_override_the_profile() -> None:
     sc = scenario_from_dict({"profile": "paper", "negotiation": {"stall_hold_s": 0.3}})
     assert sc.negotiation_params.stall_hold_s == 0.3
     assert sc.robots[0].params.priority_safety is None
+    sc = scenario_from_dict({"profile": "paper", "task": {"empty_floor": True}})
+    assert sc.task.empty_floor
+    assert not scenario_from_dict({"task": {"empty_floor": False}}).task.empty_floor
 
 
 @pytest.mark.parametrize("value", ["Paper", "strict", 1, None])

@@ -153,8 +153,13 @@ class Profile:
     (dvmc) or to the ``"tracked"`` ones the robots perceive (paper, Sec. V-A: "the closest
     tracked point of the human hand"); ``crossing_combine``: T_cross and T_nm as the ``"union"``
     of the pairs' intervals (dvmc) or their ``"sum"`` over pairs (paper, Sec. V-C: "for every
-    pair ... total crossing time"). Explicit scenario keys (e.g. ``negotiation.stall_hold_s``)
-    override the profile.
+    pair ... total crossing time"); ``empty_floor``: the open gripper's floor
+    (:attr:`dvmc.agent.TaskParams.empty_floor`: a yielding robot's open jaws kept above the
+    blocks, dvmc) or none (paper: a yielding robot goes wherever the avoidance springs push it;
+    under the paper's priority rule, where the winner drops robot avoidance, sinking is an
+    escape the floor would close — 8 robots on the line, seed 0, touched with it). Explicit
+    scenario keys (e.g. ``negotiation.stall_hold_s``, ``task.empty_floor``) override the
+    profile.
     """
 
     name: str
@@ -164,6 +169,7 @@ class Profile:
     stall_hold_s: float
     rh_points: str
     crossing_combine: str
+    empty_floor: bool = True
 
 
 PROFILES: dict[str, Profile] = {
@@ -171,7 +177,7 @@ PROFILES: dict[str, Profile] = {
                     stall_hold_s=0.3, rh_points="true", crossing_combine="union"),
     "paper": Profile("paper", priority_safety=False, rho_over="components",
                      goal_damper_saturates=False, stall_hold_s=0.0, rh_points="tracked",
-                     crossing_combine="sum"),
+                     crossing_combine="sum", empty_floor=False),
 }
 DEFAULT_PROFILE = "dvmc"
 
@@ -763,7 +769,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "defaults") -> Scenar
     run = _build("run.", RunSettings, run_d)
     task_d = _table(data, "task")
     check_keys("task", task_d, TaskParams.__dataclass_fields__)
-    task = _build("task.", TaskParams, task_d)
+    task = _build("task.", TaskParams, {"empty_floor": profile.empty_floor, **task_d})
 
     robot_tables = data.get("robot")
     if robot_tables is None:
