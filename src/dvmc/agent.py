@@ -452,10 +452,7 @@ class RobotAgent:
                 log.warning("robot %d dropped a malformed hand observation: %r", self.id,
                             type(msg).__name__)
                 continue
-            if msg.t_capture > t + 1.0:
-                self.dropped_messages += 1
-                log.warning("robot %d dropped a hand observation from the future (t_capture="
-                            "%.3f s at t=%.3f s)", self.id, msg.t_capture, t)
+            if self._from_future("hand", msg.t_capture, t):
                 continue
             old = self.hands.get(msg.human_id)
             if old is not None and msg.t_capture <= old.obs.t_capture:
@@ -481,6 +478,16 @@ class RobotAgent:
             neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
         return neg, changed
 
+    def _from_future(self, what: str, t_capture: float, t: float) -> bool:
+        """True (the message dropped, counted and logged) for an observation captured more
+        than 1 s after ``t``: a camera's clock off from the world's."""
+        if t_capture <= t + 1.0:
+            return False
+        self.dropped_messages += 1
+        log.warning("robot %d dropped a %s observation from the future (t_capture=%.3f s at "
+                    "t=%.3f s)", self.id, what, t_capture, t)
+        return True
+
     def _take_blocks(self, msgs: list, t: float) -> None:
         n_blocks = self.layout.n_blocks
         seen = self.blocks_seen
@@ -491,10 +498,7 @@ class RobotAgent:
                             "unknown block: %r", self.id, msg if isinstance(
                                 msg, BlockObservation) else type(msg).__name__)
                 continue
-            if msg.t_capture > t + 1.0:
-                self.dropped_messages += 1
-                log.warning("robot %d dropped a block observation from the future (t_capture="
-                            "%.3f s at t=%.3f s)", self.id, msg.t_capture, t)
+            if self._from_future("block", msg.t_capture, t):
                 continue
             old = seen.get(msg.block_id)
             if old is None or msg.t_capture >= old[0]:
