@@ -144,6 +144,15 @@ MAX_REAIMS = 3
 #: the carry floor trails the tool by this much [m]: 3 σ of the table barrier (σ = 5 mm), where
 #: its force is 150 N · 4 e^-7.5 = 0.3 N
 CARRY_FLOOR_BELOW_M = 0.015
+def _trailing_floor(prev: float | None, tool_z: float, top: float) -> float:
+    """A floor under the tool that only rises: ``CARRY_FLOOR_BELOW_M`` under the highest tool
+    height so far (``prev``: the floor until now, None at the start), at most ``top``."""
+    z = tool_z - CARRY_FLOOR_BELOW_M
+    if prev is not None:
+        z = max(z, prev)
+    return min(z, top)
+
+
 _NO_HANDS = np.zeros((0, N_HAND_KEYPOINTS, 3))
 _NO_HANDS.setflags(write=False)
 
@@ -1113,10 +1122,7 @@ class RobotAgent:
                 # grasp (a barrier force of < 0.5 N there: it follows the lift, never pushes
                 # up), at most 1.5 block sizes + the margin above the table
                 top = z_table + 1.5 * self.layout.block_size + task.carry_margin_m
-                z = float(tool[2]) - CARRY_FLOOR_BELOW_M
-                if self._carry_z is not None:
-                    z = max(z, self._carry_z)
-                self._carry_z = min(z, top)
+                self._carry_z = _trailing_floor(self._carry_z, float(tool[2]), top)
                 self._z_tool = max(self._z_tool, self._carry_z)
             self._empty_z = None
         else:
@@ -1125,16 +1131,11 @@ class RobotAgent:
             if holding < 0 and self.config.task.empty_floor and (
                     seq is None or seq.step in (STEP_APPROACH, STEP_RETREAT)):
                 # the open gripper's floor (away from a grasp or a release): as the carry
-                # floor, trailing the highest tool height, at most lift_clear_m above the
-                # blocks' centres, so a yield or a push does not sweep the jaws through them
-                task = self.config.task
+                # floor, at most lift_clear_m above the blocks' centres, so a yield or a push
+                # does not sweep the jaws through them
                 top = (self.config.controller.table_z + 0.5 * self.layout.block_size
-                       + task.lift_clear_m)
-                z = float(tool[2]) - CARRY_FLOOR_BELOW_M
-                if self._empty_z is not None:
-                    z = max(z, self._empty_z)
-                self._empty_z = min(z, top)
-                self._z_tool = self._empty_z
+                       + self.config.task.lift_clear_m)
+                self._empty_z = self._z_tool = _trailing_floor(self._empty_z, float(tool[2]), top)
             else:
                 self._empty_z = None
         self.status = self.current_status()

@@ -126,11 +126,7 @@ class PickPlaceSequence:
         self.settle_time_s = check_positive("settle_time_s", settle_time_s, allow_zero=True)
         self.grip_time_s = check_positive("grip_time_s", grip_time_s, allow_zero=True)
         settle = self.settle_speed_mps is not None
-        up = np.array([0.0, 0.0, h])
-        wp = np.array([b + up, b, b + up, p + up, p, p + up])
-        wp.setflags(write=False)
-        self._waypoints = wp
-        self._wp_l = tuple(tuple(w) for w in wp.tolist())  # plain floats for the per-cycle path
+        self._set_waypoints(b, p)
         self._steps: tuple[_Step, ...] = (  # indexed by the STEP_* constants
             _Step(WP_ABOVE_BLOCK, None, Status.MOVING),
             _Step(WP_BLOCK, None, Status.MOVING),
@@ -240,13 +236,17 @@ class PickPlaceSequence:
             return False
         if self._step != STEP_APPROACH:
             self.back_off()
+        self._set_waypoints(b, self._waypoints[WP_CELL])
+        return True
+
+    def _set_waypoints(self, b: np.ndarray, p: np.ndarray) -> None:
+        """The six waypoints for block centre ``b`` and place position ``p`` (class docstring),
+        read-only, and as plain floats for the per-cycle path."""
         up = np.array([0.0, 0.0, self.approach_height])
-        wp = self._waypoints.copy()
-        wp[WP_ABOVE_BLOCK], wp[WP_BLOCK], wp[WP_LIFT] = b + up, b, b + up
+        wp = np.array([b + up, b, b + up, p + up, p, p + up])
         wp.setflags(write=False)
         self._waypoints = wp
         self._wp_l = tuple(tuple(w) for w in wp.tolist())
-        return True
 
     def _track_speed(self, t: float, tool: list[float]) -> None:
         prev = self._tool_prev
