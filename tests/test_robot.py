@@ -348,7 +348,7 @@ def test_intrinsic_torque_damping_limits_and_twin(ur5: UR5Model) -> None:
     free = VirtualUR5(ur5, q, replace(params, pan_range=None))
     assert free.total_torque(free.kinematics(), zero)[0] == pytest.approx(0.0, abs=1e-9)
     # the elbow range narrows the URDF's ±π to the elbow-up branch
-    assert (lo[2], hi[2]) == params.elbow_range == (0.5, 2.8) and ur5.q_lower[2] < -3.0
+    assert (lo[2], hi[2]) == params.elbow_range == (0.5, 2.7) and ur5.q_lower[2] < -3.0
     q[0], q[2] = 0.0, 0.55          # 0.05 rad into the lower margin of the elbow
     vr.reset(q)
     assert vr.total_torque(vr.kinematics(), zero)[2] == pytest.approx(200.0 * 0.05)

@@ -485,6 +485,53 @@ def test_the_tool_end_keep_outs_are_zero_at_the_start_and_grasp_poses(scenario: 
                 np.testing.assert_array_equal(F, 0.0)
 
 
+def test_every_grasp_pose_lies_below_the_elbow_limits_dead_zone() -> None:
+    """Every start, grasp and approach pose (tool pointing down) of A, B and the checkerboard
+    keeps the elbow below the default range's dead zone: the elbow's stop never acts on a
+    robot reaching its own blocks and cells."""
+    from dvmc.robot import ELBOW_RANGE_RAD, VirtualRobotParams
+
+    free_top = ELBOW_RANGE_RAD[1] - VirtualRobotParams().limit_margin
+    for scenario in ("A", "B", "checkerboard"):
+        for robots in (1, 4):
+            _, poses = _grasp_poses(scenario, robots)
+            for Q in poses:
+                assert np.all((Q[:, 2] > ELBOW_RANGE_RAD[0]) & (Q[:, 2] < free_top))
+
+
+def _self_gap(model: UR5Model, q: np.ndarray) -> float:
+    """The smallest fitted-capsule gap [m] over the pairs of one robot judged for self contact."""
+    from dvmc.body.model import BodyModel
+    from dvmc.body.selfpairs import self_capsule_pairs
+    from dvmc.components import closest_segment_params
+
+    body = BodyModel.fitted()
+    a0, a1, r = body.world_capsules(q, model.base_position, model.base_yaw)
+    gaps = []
+    for i, j in self_capsule_pairs(body.names):
+        t, s = closest_segment_params(a0[i], a1[i], a0[j], a1[j])
+        w = a0[i] + t * (a1[i] - a0[i]) - a0[j] - s * (a1[j] - a0[j])
+        gaps.append(float(np.linalg.norm(w)) - r[i] - r[j])
+    return min(gaps)
+
+
+def test_the_elbow_stop_keeps_a_tool_pulled_in_off_the_own_shoulder() -> None:
+    """A tool pointing down, pulled toward the robot's own base along the table (a yield's or
+    a hand's push): while the elbow is within its default range the fitted wrist never enters
+    the shoulder's capsules; folded past the stop it does (the stop is what holds it)."""
+    from dvmc.robot import ELBOW_RANGE_RAD
+
+    model = UR5Model((0.0, 0.0, 0.0), 0.0)
+    q = Q_HOME.copy()
+    inside, beyond = [], []
+    for reach in np.linspace(0.36, 0.18, 19):
+        for z in (0.013, 0.04, 0.07):
+            q = model.inverse_kinematics(np.array([reach, 0.0, z]), q)
+            (inside if q[2] <= ELBOW_RANGE_RAD[1] else beyond).append(_self_gap(model, q))
+    assert len(inside) > 20 and min(inside) > 0.0
+    assert beyond and min(beyond) < 0.0
+
+
 def _fold_onto_the_forearm(model: UR5Model) -> np.ndarray:
     """A pose (wrist 1 bent back) with the gripper 1 cm inside the forearm keep-out's margin."""
     from dvmc.body.selfpairs import forearm_clearance_geometry

@@ -89,12 +89,14 @@ DEFAULT_BODY_POINTS: tuple[tuple[int, tuple[float, float, float]], ...] = (
 PAN_RANGE_RAD = 1.4
 """Default shoulder pan range of the virtual robot, ±1.4 rad about facing the grid (the URDF
 allows ±2π); see :class:`VirtualRobotParams`."""
-ELBOW_RANGE_RAD = (0.5, 2.8)
-"""Default elbow range of the virtual robot, elbow up (the URDF allows ±π); every block, cell and
-approach point of the workcell is reached with the elbow in [1.3, 2.6] rad; see
-:class:`VirtualRobotParams`. Folded further (2.7–2.85 rad), a robot yielding close to its own
-base brings its wrist onto its own shoulder: the limit's dead zone (``limit_margin``) starts at
-2.7 rad."""
+ELBOW_RANGE_RAD = (0.5, 2.7)
+"""Default elbow range of the virtual robot, elbow up (the URDF allows ±π); see
+:class:`VirtualRobotParams`. With the tool pointing down, a tool point on the table 0.27 m from
+the shoulder axis needs 2.69 rad, 0.30 m needs 2.62 rad, and every block, cell and approach point
+of the workcell is farther out. Folded beyond about 2.72 rad (a robot pushed toward its own base
+by a yield or a hand) the fitted capsules of wrist 1 and of the forearm's wrist end reach the
+shoulder's; the hard stop at 2.7 rad keeps them apart (the limit's dead zone, ``limit_margin``,
+starts at 2.6 rad)."""
 
 #: A comfortable elbow-up configuration with the tool pointing down in front of the robot.
 Q_HOME = np.array([0.0, -1.9, 1.9, -1.571, -1.571, 0.0])
