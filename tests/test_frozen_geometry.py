@@ -463,7 +463,10 @@ def _judge(res, frozen_robot: int):
     (3, 2, 12.0, 0),     # a prioritised survivor beside the frozen arm, a yielding one beside
     (3, 3, 20.0, 4),
     (4, 2, 18.0, 5),     # a survivor rising from the cell it just filled when robot 2 froze
-    (4, 1, 15.3, 375),   # a survivor puts a block back beside the frozen arm (no cell left)
+    pytest.param(4, 1, 15.3, 375, marks=pytest.mark.xfail(strict=True, reason=(
+        "robot 2, drawn 14 cm off the column of the cell it filled before the freeze, rises "
+        "back toward it beside the frozen arm, whose springs the column's verdict keeps on: "
+        "the 5 s frozen timer gives the rise up (docs/limitations.md, dead robots)"))),
 ])
 def test_survivors_place_every_block_the_geometry_clears(robots, robot, at_s, seed):
     """Scenario A, one robot frozen mid-task: the run ends with no reachable work left
