@@ -172,14 +172,16 @@ class ControllerParams:
     hand) would otherwise fold its upper arm onto the tool and onto the block in its gripper.
 
     ``table_stop_margin`` [m] (default 0.005; None: off): besides the barrier (a force, which
-    several hands pushing a fast arm can overpower), every body point but the tool has a table
-    stop at the radius of its thickest link capsule (:data:`dvmc.capsules.CAPSULE_RADII`) plus
-    this margin above ``table_z``; a point within ``dvmc.kernels.TABLE_STOP_BAND`` of it has
-    its downward speed capped so that it lands on the stop at the end of the cycle, and a point
-    below it moves down no further (:func:`dvmc.kernels.table_stop_kernel`, after ABA: an
-    inelastic stop like the joints' hard stops), so no link capsule of the virtual robot
-    reaches the table. It never acts while the barrier holds (the stops lie below the
-    barrier's surface). Not a scenario key: the Python API's switch.
+    several hands pushing a fast arm can overpower), every body point has a table stop at the
+    radius of its thickest link capsule (:data:`dvmc.capsules.CAPSULE_RADII`; the tool centre
+    point: 0) plus this margin above ``table_z``; a point within
+    ``dvmc.kernels.TABLE_STOP_BAND`` of it has its downward speed capped so that it lands on
+    the stop at the end of the cycle, and a point below it moves down no further
+    (:func:`dvmc.kernels.table_stop_kernel`, after ABA: an inelastic stop like the joints' hard
+    stops), so no link capsule of the virtual robot reaches the table, nor the tool centre
+    point the table top. It never acts while the barrier holds (the links' stops lie below the
+    barrier's surface; the tool's lies below the 15 mm block centres it grasps at: it acts
+    only on a tool driven at the table). Not a scenario key: the Python API's switch.
 
     Two switches choose between the paper's rule and dvmc's default (``docs/paper-map.md``):
     ``goal_damper_saturates`` (default True: the goal damper's force is capped at the goal
@@ -378,14 +380,15 @@ def _kernel_params(p: ControllerParams, model: UR5Model) -> np.ndarray:
 def table_stops(p: ControllerParams, point_geometry: np.ndarray) -> np.ndarray:
     """Per body point (12,) (``point_geometry``: :attr:`dvmc.robot.UR5Model.point_geometry`) the
     height above ``table_z`` of its table stop: the largest radius
-    of the link capsules it belongs to plus ``p.table_stop_margin`` (``-inf`` for the tool,
-    which grasps at the table, and for every point when the stop is off)."""
+    of the link capsules it belongs to plus ``p.table_stop_margin``; the tool centre point's
+    (no radius: its own table contact is ``z_tcp < table_z``) ``p.table_stop_margin``, below
+    the block centres it grasps at; ``-inf`` for every point when the stop is off."""
     out = np.full(N_POINTS, -np.inf)
     if p.table_stop_margin is None:
         return out
     for (a, b), r in zip(CAPSULES, CAPSULE_RADII, strict=True):
         out[a:b + 1] = np.maximum(out[a:b + 1], r + p.table_stop_margin)
-    out[TOOL_INDEX] = -np.inf
+    out[TOOL_INDEX] = p.table_stop_margin
     # points whose height no joint changes (on the base link, or at the shoulder-lift joint's
     # origin: the shoulder) need no stop
     joint, offset = point_geometry[:, 0], point_geometry[:, 1:4]
