@@ -296,6 +296,7 @@ def _active_groups(group_forces: np.ndarray, mask: int) -> dict[str, np.ndarray]
 
 _F64 = np.dtype(np.float64)
 _ND = np.ndarray
+_empty = np.empty
 _VEC3 = (3,)
 _Q_SHAPE = (NQ,)
 _OUT_SHAPE, _QVA_SHAPE = (OUT_ROWS, 3), (3, NQ)
@@ -507,6 +508,10 @@ class VMController:
         #: the tool point's operational frame (UR5Model adds one per body point)
         self._tool_frame = model.model.getFrameId(f"dvmc_point_{TOOL_INDEX}")
         self._substeps = p.virtual.substeps
+        # the last observation arrays found well-formed (_kernel_args)
+        self._seen_points: np.ndarray | None = None
+        self._seen_n_points = 0
+        self._seen_hands: tuple = (None, None, None)
         self._goal_vec = np.zeros(GOAL_SIZE)
         self._set_goal(MovingGoal(kin.tool, kin.tool, p.goal_speed, 0.0, p.time_law))
         self._target = kin.tool.copy()
@@ -594,29 +599,33 @@ class VMController:
         Shapes and dtypes are checked here (the compiled kernel does no bounds checking); NaN is
         caught after the kernel, by :meth:`_refuse_non_finite`."""
         qm, Q, hands, hv, goal_active, avoid_active, tz = obs
-        # the per-cycle case (float64 arrays of the right rank) is checked inline, the rest by _f64
-        if not (type(Q) is _ND and Q.dtype is _F64 and Q.ndim == 2 and Q.shape[1] == 3):
-            Q = _f64("robot_points", Q, 2)
+        # the per-cycle case (float64 arrays of the right rank) is checked inline, the rest by
+        # _f64; an array checked on the previous cycle (the agent hands the same foreign points
+        # and hands on until they change) is not checked again
+        if Q is self._seen_points:
+            n_points = self._seen_n_points
+        else:
+            if type(Q) is _ND and Q.dtype is _F64 and Q.ndim == 2 and Q.shape[1] == 3:
+                self._seen_points = Q
+                self._seen_n_points = n_points = len(Q)
+            else:
+                Q = _f64("robot_points", Q, 2)
+                n_points = len(Q)
         mode = ROBOT_OFF
-        if self._avoids_robots and len(Q):
+        if n_points and self._avoids_robots:
             if avoid_active:
                 mode = ROBOT_FULL
             elif self._has_safety:
                 mode = ROBOT_SAFETY
-        if not (type(hands) is _ND and hands.dtype is _F64 and hands.ndim == 3
-                and hands.shape[2] == 3):
-            hands = _f64("hands", hands, 3)
-        n_hands = len(hands)
-        if n_hands and hands.shape[1] == 0:
-            raise ConfigError("hands", hands.shape, "must have at least one keypoint per hand")
-        if hv is not None:
-            if not (type(hv) is _ND and hv.dtype is _F64 and hv.ndim == 3):
-                hv = _f64("hand_velocities", hv, 3)
-            if hv.shape != hands.shape:
-                raise ConfigError("hand_velocities", hv.shape, f"must match hands {hands.shape}")
-        use_damper = self._has_damper and hv is not None and n_hands > 0
-        if not use_damper:
-            hv = hands
+        seen = self._seen_hands
+        if hands is seen[0] and hv is seen[1]:
+            hands, hv, use_damper = seen[2]
+        else:
+            hands_in, hv_in = hands, hv
+            hands, hv, use_damper = checked = self._hand_args(hands, hv)
+            if hands is hands_in and (hv_in is None or type(hv_in) is _ND and (
+                    hv is hv_in or not use_damper)):   # (nothing converted that is read)
+                self._seen_hands = (hands_in, hv_in, checked)
         use_twin = self._twin and qm is not None
         if qm is None:
             qm = self.virtual.q
@@ -631,6 +640,23 @@ class VMController:
             tz = check_finite("tool_table_z", tz)
         return _new_tuple(CycleInputs, (qm, Q, hands, hv, bool(goal_active), mode, tz,
                                         use_damper, use_twin))
+
+    def _hand_args(self, hands, hv) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Checked hands (H, K, 3), the velocities the kernel reads (the hands themselves
+        without the damper) and whether the damper acts."""
+        if not (type(hands) is _ND and hands.dtype is _F64 and hands.ndim == 3
+                and hands.shape[2] == 3):
+            hands = _f64("hands", hands, 3)
+        n_hands = len(hands)
+        if n_hands and hands.shape[1] == 0:
+            raise ConfigError("hands", hands.shape, "must have at least one keypoint per hand")
+        if hv is not None:
+            if not (type(hv) is _ND and hv.dtype is _F64 and hv.ndim == 3):
+                hv = _f64("hand_velocities", hv, 3)
+            if hv.shape != hands.shape:
+                raise ConfigError("hand_velocities", hv.shape, f"must match hands {hands.shape}")
+        use_damper = self._has_damper and hv is not None and n_hands > 0
+        return hands, (hv if use_damper else hands), use_damper
 
     def _refuse_non_finite(self, obs: Observation) -> None:
         """A non-finite ρ: name the observation field that caused it (or the virtual state)."""
@@ -689,40 +715,72 @@ class VMController:
         algorithm (Pinocchio's ``aba``), the table stop, then semi-implicit Euler
         ``q̇ += h q̈; q += h q̇`` with the virtual robot's hard stops.
         """
+        if self._substeps != 1:
+            return self._step_substeps(obs, t, dt)
+        # one substep (the default): one compiled call, the output handed on without a loop
+        qm, Q, hands, hv, ga, mode, tz, ud, ut = self._kernel_args(obs)
+        vr = self.virtual
+        out = _empty(_OUT_SHAPE)
+        qva = _empty(_QVA_SHAPE)
+        fitted = self._fitted
+        cout = _empty(self._cout_shape) if fitted else _NO_CAPSULES
+        q = vr.q
+        v = vr.v
+        rho, mask, nearest, status = robot_step_kernel(
+            self._const, self._goal_vec, q, v, qm, Q, hands, hv, ga, mode, tz, ud, ut, t, dt,
+            out, cout, qva)
+        if status:
+            self._refuse_step(obs, status, t, q, v, qva)
+        q_d = qva[0]   # a fresh array every step (never changed in place): shared, read-only
+        q_d.setflags(False)
+        vr.q = q_d
+        vr.v = qva[1]
+        if fitted:
+            cout.setflags(False)
+            self.capsule_ends = cout
+        out.setflags(False)  # every view handed out below is read-only
+        self.last = last = _new_tuple(ControlOutput, (
+            q_d, out[_POINTS], out[_TOOL_ROW], out[ROW_GOAL], rho, out[_FORCES], out[_GROUPS],
+            mask & _NOT_STOP_BIT, nearest))
+        return last
+
+    def _refuse_step(self, obs: Observation, status: int, t: float, q: np.ndarray,
+                     v: np.ndarray, qva: np.ndarray) -> None:
+        """A failed compiled step: a non-finite observation is named (before the state is
+        touched), otherwise the divergence is raised; the virtual state is kept."""
+        if status == STEP_NONFINITE_RHO:
+            self._refuse_non_finite(obs)
+        raise DvmcError(f"the virtual robot diverged at t={t:.3f} s (q={q.tolist()}, "
+                        f"q̇={v.tolist()}, q̈={qva[2].tolist()}); its state is kept")
+
+    def _step_substeps(self, obs: Observation, t: float, dt: float) -> ControlOutput:
+        """:meth:`step` with ``substeps > 1``: the output is that of the first substep."""
         vr = self.virtual
         n = self._substeps
         h = dt / n
         qm, Q, hands, hv, ga, mode, tz, ud, ut = self._kernel_args(obs)
         const, goal, fitted = self._const, self._goal_vec, self._fitted
-        step_kernel = robot_step_kernel
         first = None
         for i in range(n):
             out = np.empty(_OUT_SHAPE)
             cout = np.empty(self._cout_shape) if fitted else _NO_CAPSULES
             qva = np.empty(_QVA_SHAPE)
             q, v = vr.q, vr.v
-            rho, mask, nearest, status = step_kernel(
+            rho, mask, nearest, status = robot_step_kernel(
                 const, goal, q, v, qm, Q, hands, hv, ga, mode, tz, ud, ut, t + i * h, h, out,
                 cout, qva)
             if status:
-                if status == STEP_NONFINITE_RHO:  # before the state is touched
-                    self._refuse_non_finite(obs)
-                raise DvmcError(f"the virtual robot diverged at t={t:.3f} s (q={q.tolist()}, "
-                                f"q̇={v.tolist()}, q̈={qva[2].tolist()}); its state is kept")
+                self._refuse_step(obs, status, t, q, v, qva)
             vr.q, vr.v = qva[0], qva[1]
-            if n == 1:   # (one substep, the default: its own output, without the tuple)
-                mask &= _NOT_STOP_BIT
-                break
             if first is None:
                 first = out, rho, mask & _NOT_STOP_BIT, nearest
         if fitted:
-            cout.setflags(write=False)
+            cout.setflags(False)
             self.capsule_ends = cout
-        if first is not None:
-            out, rho, mask, nearest = first
-        out.setflags(write=False)  # every view handed out below is read-only
+        out, rho, mask, nearest = first
+        out.setflags(False)  # every view handed out below is read-only
         q_d = vr.q  # a fresh array every step (never changed in place): shared, read-only
-        q_d.setflags(write=False)
+        q_d.setflags(False)
         self.last = _new_tuple(ControlOutput, (
             q_d, out[_POINTS], out[_TOOL_ROW], out[ROW_GOAL], rho, out[_FORCES], out[_GROUPS],
             mask, nearest))
