@@ -48,6 +48,7 @@ from .pickplace import PickPlace
 
 log = logging.getLogger(__name__)
 _F64 = np.dtype(np.float64)
+_NEVER = 1 << 62   # a cycle no run reaches (periodic work that is off)
 _new_tuple = tuple.__new__  # an Observation without the NamedTuple constructor's Python frame
 
 
@@ -142,12 +143,17 @@ class RobotAgent:
         self._drain_hands = self._sub_hand.drain
         self._drain_gripper = self._sub_gripper.drain
         self._drain_blocks = self._sub_block.drain
+        #: a transport whose subscriptions show their queue (``queue``: the in-process bus) is
+        #: drained only where something is queued
+        self._peek = all(isinstance(getattr(s, "queue", None), list) for s in (
+            self._sub_claim, self._sub_hand, self._sub_gripper, self._sub_block))
         self._drain_states = self.feed.drain_states
         self._drain_negotiation = self.feed.drain_negotiation
         #: the cycle number of the next ``step`` (a process agent sets it to the world's tick,
         #: which may skip numbers under load)
         self.cycle = 0
         self._prev_cycle = -1    # the cycle of the previous step (when periodic work is due)
+        self._due: tuple[int, ...] | None = None   # (_due_after; built at the first step)
         self._eval_due = True
         self._dropped_claims = 0
         self.last: ControlOutput | None = None
@@ -267,6 +273,34 @@ class RobotAgent:
             take_state = self._take_state
             for msg in states:
                 take_state(msg, t)
+        if self._peek:   # (the subscriptions' queues: read, a drain only where one is full)
+            if self._sub_claim.queue:
+                claims = self._drain_claims()
+                rx["claim"] += len(claims)
+                self._take_claims(claims, t)
+            if self._sub_hand.queue:
+                hands = self._drain_hands()
+                rx["perception/hand"] += len(hands)
+                self._hands.take(hands, t)
+            if self._sub_gripper.queue:
+                grip = self._drain_gripper()
+                rx["gripper/state"] += len(grip)
+                self._pickplace.take_gripper(grip)
+            if self._sub_block.queue:
+                blocks = self._drain_blocks()
+                rx["perception/block"] += len(blocks)
+                self._pickplace.take_blocks(blocks, t)
+        else:
+            self._drain_others(t)
+        neg = self._drain_negotiation()
+        if neg:
+            rx["negotiation"] += len(neg)
+            neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
+        return neg
+
+    def _drain_others(self, t: float) -> None:
+        """The claims, hands, gripper and block messages (a transport's every subscription)."""
+        rx = self.received
         claims = self._drain_claims()
         if claims:
             rx["claim"] += len(claims)
@@ -283,11 +317,6 @@ class RobotAgent:
         if blocks:
             rx["perception/block"] += len(blocks)
             self._pickplace.take_blocks(blocks, t)
-        neg = self._drain_negotiation()
-        if neg:
-            rx["negotiation"] += len(neg)
-            neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
-        return neg
 
     def _take_claims(self, claims: list, t: float) -> None:
         """Claims into the claim book (those on items this agent may take), their senders heard
@@ -374,6 +403,19 @@ class RobotAgent:
             raise ConfigError("q_measured", q_measured, "must be 6 finite joint angles")
         return self.step_unchecked(t, q_measured)
 
+    def _due_after(self, prev: int) -> tuple[int, ...]:
+        """The first cycle after ``prev`` at which each periodic work is due (a multiple of its
+        period: the near set's evaluation, the lease, the supervisor, the state, the slow
+        tier), and the first at which any of them but a state every cycle is due; kept in
+        ``_due``."""
+        due = [(prev // p + 1) * p for p in (self._eval_period, 50, self._supervisor_period,
+                                              self._state_period)]
+        sp = self._slow_period
+        due.append((prev // sp + 1) * sp if sp else _NEVER)
+        due.append(min(due[:3] + due[4:]) if self._state_period == 1 else min(due))
+        self._due = out = tuple(due)
+        return out
+
     def step_unchecked(self, t: float, q_measured: np.ndarray) -> np.ndarray:
         """:meth:`step` for a caller whose ``q_measured`` is a finite float64 ``(6,)`` array it
         made itself (the world's arm: its servo's output); the same cycle, without the check."""
@@ -382,34 +424,39 @@ class RobotAgent:
         # with cycle numbers that skip (a process agent follows the world's ticks, which a loaded
         # machine skips), work is never skipped with them.
         cycle = self.cycle
+        due = self._due
         prev = self._prev_cycle if self._prev_cycle < cycle else cycle - 1
+        if due is None or prev != self._prev_cycle:
+            due = self._due_after(prev)
         self._prev_cycle = cycle
-        self._eval_due = eval_due = cycle // self._eval_period > prev // self._eval_period
+        self._eval_due = eval_due = cycle >= due[0]
         neg_msgs = self._drain(t)
         if self.t_first is None:
             self.t_first = t
         self.t_last = t
-        if cycle // 50 > prev // 50:
+        if cycle >= due[1]:
             self._expire(t)
-        if eval_due and self.last is not None:
-            self._neighbours.update_feed(self.last.points)
+        last = self.last
+        if eval_due and last is not None:
+            self._neighbours.update_feed(last.points)
             if self.hand_radius_m is not None:
-                self._hands.classify(self.last.points)
-        if cycle // self._supervisor_period > prev // self._supervisor_period or neg_msgs:
+                self._hands.classify(last.points)
+        if cycle >= due[2] or neg_msgs:
             self._supervise(t, neg_msgs)
         goal_active, avoid_active = self._mode
-        hands, hand_vel = self._hand_arrays(t, self.last)
+        hands, hand_vel = self._hand_arrays(t, last)
         obs = _new_tuple(Observation, (q_measured, self._foreign_points(), hands, hand_vel,
                                        goal_active, avoid_active, self._z_tool))
         # the controller refuses a non-finite observation or a diverging virtual robot (its
         # output is finite), so nothing non-finite is ever published as a state
-        out = self.ctrl.step(obs, t, self._dt)
-        self.last = out
-        if cycle // self._state_period > prev // self._state_period:
+        self.last = out = self.ctrl.step(obs, t, self._dt)
+        if self._state_period == 1 or cycle >= due[3]:
             state = RobotState.unchecked(self.id, float(t), cycle, out.points, out.tool,
                                          self.status, self._holding, self._prioritised)
             self.transport.publish(self._state_topic, state)
-            if self._slow_period and cycle // self._slow_period > prev // self._slow_period:
+            if self._slow_period and cycle >= due[4]:
                 self.transport.publish(self._slow_topic, state)
-        self.cycle += 1
+        if cycle >= due[5]:
+            self._due = self._due_after(cycle)
+        self.cycle = cycle + 1
         return out.q_d

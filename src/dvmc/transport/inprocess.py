@@ -49,6 +49,9 @@ from dvmc.errors import ConfigError, check_positive
 from dvmc.interest import topic_category
 from dvmc.messages import Message
 from dvmc.transport.base import (
+    _MESSAGE_TYPE_SET as _MESSAGE_TYPES,
+)
+from dvmc.transport.base import (
     TransportError,
     check_message,
     validate_prefix,
@@ -77,7 +80,11 @@ class BusStats:
 class InProcessSubscription:
     """Queue of the messages received under one prefix. Created by an endpoint's ``subscribe``."""
 
-    __slots__ = ("_endpoint", "_prefix", "_prefixes", "_queue", "_closed", "_category", "_order")
+    __slots__ = ("_endpoint", "_prefix", "_prefixes", "queue", "_closed", "_category", "_order")
+
+    #: the messages received and not drained yet, in arrival order: read it (``if sub.queue:``
+    #: is a cheap test for something to drain), never change it; :meth:`drain` hands it over
+    queue: list[Message]
 
     def __init__(self, endpoint: InProcessEndpoint, prefix: str,
                  more: tuple[str, ...] = ()) -> None:
@@ -85,7 +92,7 @@ class InProcessSubscription:
         self._prefix = prefix
         #: every prefix this queue receives (one, or several for ``subscribe_many``)
         self._prefixes = (prefix, *more)
-        self._queue: list[Message] = []
+        self.queue: list[Message] = []
         self._closed = False
         self._category = topic_category(prefix)
         self._order = 0   # creation rank on the bus (set by the bus): the order of delivery
@@ -104,14 +111,14 @@ class InProcessSubscription:
 
     def __len__(self) -> int:
         """Number of messages queued (visible at the next drain)."""
-        return len(self._queue)
+        return len(self.queue)
 
     def drain(self) -> list[Message]:
         """Return every message received since the last drain, in arrival order (no copy)."""
-        out = self._queue
+        out = self.queue
         if not out:
             return []
-        self._queue = []
+        self.queue = []
         rx = self._endpoint._received
         rx[self._category] = rx.get(self._category, 0) + len(out)
         return out
@@ -120,19 +127,19 @@ class InProcessSubscription:
         if self._closed:
             return
         self._closed = True
-        self._queue = []
+        self.queue = []
         self._endpoint._forget(self)
         self._endpoint._bus._remove_subscription(self)
 
     def __repr__(self) -> str:
-        state = "closed" if self._closed else f"{len(self._queue)} queued"
+        state = "closed" if self._closed else f"{len(self.queue)} queued"
         return f"InProcessSubscription({self._endpoint.name!r}, {self._prefix!r}, {state})"
 
 
 class InProcessEndpoint:
     """One agent's :class:`~dvmc.transport.base.Transport` on an :class:`InProcessBus`."""
 
-    __slots__ = ("_bus", "_name", "_echo", "_closed", "_subscriptions", "_received")
+    __slots__ = ("_bus", "_name", "_echo", "_closed", "_subscriptions", "_received", "_targets")
 
     def __init__(self, bus: InProcessBus, name: str, echo: bool) -> None:
         self._bus = bus
@@ -141,6 +148,9 @@ class InProcessEndpoint:
         self._closed = False
         self._subscriptions: list[InProcessSubscription] = []
         self._received: dict[str, int] = {}
+        #: topic -> the subscriptions a publication of it reaches (InProcessBus._targets_of),
+        #: emptied by the bus whenever a subscription opens or closes
+        self._targets: dict[str, tuple[InProcessSubscription, ...]] = {}
 
     @property
     def name(self) -> str:
@@ -164,7 +174,17 @@ class InProcessEndpoint:
     def publish(self, topic: str, msg: Message) -> None:
         if self._closed:
             raise TransportError(f"endpoint {self._name!r} is closed")
-        self._bus._publish(self, topic, msg)
+        bus = self._bus
+        targets = self._targets.get(topic)
+        if targets is not None and bus._direct and type(msg) in _MESSAGE_TYPES:
+            # a topic published before (valid, routed) on a bus without delays or codec pass:
+            # what InProcessBus._publish does, without its look-ups
+            for sub in targets:
+                sub.queue.append(msg)
+            bus._published += 1
+            bus._delivered += len(targets)
+            return
+        bus._publish(self, topic, msg)
 
     def subscribe(self, topic_prefix: str) -> InProcessSubscription:
         if self._closed:
@@ -256,13 +276,13 @@ class InProcessBus:
             raise ConfigError("start_time", start_time, "must be a finite number")
         self._now = float(start_time)
         self._immediate = self._latency == 0.0 and self._jitter == 0.0 and self._drop == 0.0
+        #: a message is queued as published, at once (InProcessEndpoint.publish's short path)
+        self._direct = self._immediate and not self._roundtrip
         # a fixed latency delivers in publication order: a FIFO queue does what the heap does
         self._fixed = self._latency > 0.0 and self._jitter == 0.0 and self._drop == 0.0
         #: (due, subscriptions, message): one entry per publication
         self._fifo: deque[tuple[float, tuple[InProcessSubscription, ...], Message]] = deque()
         self._fifo_n = 0   # deliveries held in the FIFO
-        #: (topic, publishing endpoint) -> the subscriptions it reaches (:meth:`_targets_of`)
-        self._targets: dict[tuple[str, InProcessEndpoint], tuple[InProcessSubscription, ...]] = {}
 
         self._endpoints: dict[str, InProcessEndpoint] = {}
         self._subscriptions: dict[InProcessSubscription, None] = {}  # ordered set
@@ -355,7 +375,7 @@ class InProcessBus:
                     if sub._closed:
                         discarded += 1
                     else:
-                        sub._queue.append(msg)
+                        sub.queue.append(msg)
                         delivered += 1
                 self._fifo_n -= len(subs)
             self._delivered += delivered
@@ -366,7 +386,7 @@ class InProcessBus:
             if sub._closed:
                 self._discarded += 1
             else:
-                sub._queue.append(msg)
+                sub.queue.append(msg)
                 self._delivered += 1
 
     # ---------------------------------------------------------------- internals
@@ -378,13 +398,13 @@ class InProcessBus:
         check_message(msg)
         if self._roundtrip:
             msg = decode(encode(msg))
-        targets = self._targets.get((topic, source))
+        targets = source._targets.get(topic)
         if targets is None:
             targets = self._targets_of(topic, source)
         self._published += 1
         if self._immediate:
             for sub in targets:
-                sub._queue.append(msg)
+                sub.queue.append(msg)
             self._delivered += len(targets)
             return
         if self._fixed:
@@ -414,7 +434,7 @@ class InProcessBus:
                 continue
             due = now + delays[i]
             if due <= now:  # nothing pending is due by now (flushed below / by advance_to)
-                sub._queue.append(msg)
+                sub.queue.append(msg)
                 self._delivered += 1
             else:
                 self._seq += 1
@@ -430,7 +450,7 @@ class InProcessBus:
             routes = self._route(topic)
         targets = routes if source._echo else tuple(
             s for s in routes if s._endpoint is not source)
-        self._targets[(topic, source)] = targets
+        source._targets[topic] = targets
         return targets
 
     def _route(self, topic: str) -> tuple[InProcessSubscription, ...]:
@@ -455,7 +475,7 @@ class InProcessBus:
     def _add_subscription(self, endpoint: InProcessEndpoint, prefix: str,
                           more: tuple[str, ...] = ()) -> InProcessSubscription:
         sub = InProcessSubscription(endpoint, prefix, more)
-        self._targets.clear()
+        self._forget_targets()
         sub._order = self._n_subscriptions
         self._n_subscriptions += 1
         self._subscriptions[sub] = None
@@ -482,7 +502,7 @@ class InProcessBus:
     def _remove_subscription(self, sub: InProcessSubscription) -> None:
         if self._subscriptions.pop(sub, 0) is not None:  # pragma: no cover - idempotent close
             return
-        self._targets.clear()
+        self._forget_targets()
         for p in sub._prefixes:
             subs = self._by_prefix.get(p)
             if subs is not None:
@@ -492,6 +512,11 @@ class InProcessBus:
         routes = self._routes
         for topic in self._topics_under(sub):
             routes[topic] = tuple(s for s in routes[topic] if s is not sub)
+
+    def _forget_targets(self) -> None:
+        """Empty every endpoint's cache of targets (a subscription opened or closed)."""
+        for ep in self._endpoints.values():
+            ep._targets.clear()
 
     def _remove_endpoint(self, endpoint: InProcessEndpoint) -> None:
         if self._endpoints.get(endpoint.name) is endpoint:
