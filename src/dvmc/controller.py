@@ -87,7 +87,7 @@ from dvmc.kernels import (
     robot_step_kernel,
 )
 from dvmc.kernels.fitted import CSP_BAND, CSP_BAND_GAIN, CSP_HUM_CAP, CSP_HUM_EXEMPT
-from dvmc.kernels.step import STEP_NONFINITE_RHO
+from dvmc.kernels.step import STEP_NONFINITE_RHO, compiled_entry
 from dvmc.messages import N_HAND_KEYPOINTS
 from dvmc.neighbourhood import spring_cutoff
 from dvmc.robot import (
@@ -297,6 +297,8 @@ def _active_groups(group_forces: np.ndarray, mask: int) -> dict[str, np.ndarray]
 _F64 = np.dtype(np.float64)
 _ND = np.ndarray
 _empty = np.empty
+#: the compiled step's entry point (the kernel without its dispatcher: dvmc.kernels.step)
+_robot_step = compiled_entry(robot_step_kernel)
 _VEC3 = (3,)
 _Q_SHAPE = (NQ,)
 _OUT_SHAPE, _QVA_SHAPE = (OUT_ROWS, 3), (3, NQ)
@@ -726,7 +728,7 @@ class VMController:
         cout = _empty(self._cout_shape) if fitted else _NO_CAPSULES
         q = vr.q
         v = vr.v
-        rho, mask, nearest, status = robot_step_kernel(
+        rho, mask, nearest, status = _robot_step(
             self._const, self._goal_vec, q, v, qm, Q, hands, hv, ga, mode, tz, ud, ut, t, dt,
             out, cout, qva)
         if status:
@@ -766,7 +768,7 @@ class VMController:
             cout = np.empty(self._cout_shape) if fitted else _NO_CAPSULES
             qva = np.empty(_QVA_SHAPE)
             q, v = vr.q, vr.v
-            rho, mask, nearest, status = robot_step_kernel(
+            rho, mask, nearest, status = _robot_step(
                 const, goal, q, v, qm, Q, hands, hv, ga, mode, tz, ud, ut, t + i * h, h, out,
                 cout, qva)
             if status:

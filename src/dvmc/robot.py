@@ -63,11 +63,14 @@ from dvmc.kernels.chain import (
     CH_SIZE,
     CH_T,
 )
+from dvmc.kernels.step import compiled_entry
 
 #: the tool centre point's body-point index (:data:`dvmc.capsules.TOOL_POINT`)
 TOOL_INDEX = TOOL_POINT
 
 NQ = 6
+#: the servo kernel's compiled entry (PositionServoArm.step: its arguments are its own arrays)
+_servo = compiled_entry(servo_kernel)
 _URDF_REL = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
 
 #: (joint index 1..6, offset in that joint's frame); index 11's offset gets the tool length added.
@@ -603,8 +606,8 @@ class PositionServoArm:
         dq = np.empty(NQ)
         if type(q_d) is not np.ndarray or q_d.dtype != np.float64:
             q_d = np.asarray(q_d, dtype=float)
-        servo_kernel(self.q, q_d, min(self.gain, 1.0 / dt), self._vmax, self._q_lower,
-                     self._q_upper, float(dt), q, dq)
+        _servo(self.q, q_d, min(self.gain, 1.0 / dt), self._vmax, self._q_lower,
+               self._q_upper, float(dt), q, dq)
         self.q = q
         self.dq = dq
         return self.q

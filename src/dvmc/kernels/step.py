@@ -125,3 +125,19 @@ def robot_step_kernel(const, goal, q, v, q_meas, Q, hands, hand_vel, goal_active
     if not _integrate(q, v, a, h, const[C_LO:C_HI], const[C_HI:C_CSP], qva[0], qva[1]):
         return rho, mask, nearest, STEP_DIVERGED
     return rho, mask, nearest, STEP_OK
+
+
+def compiled_entry(kernel):
+    """The compiled entry point of a kernel of one explicit signature: the very machine code a
+    call of ``kernel`` runs, without the dispatcher's resolution of the argument types (about
+    30 ns an argument). Arguments are unboxed as the signature says: an array of another
+    dtype or rank raises ``TypeError``, a number is converted. ``kernel`` itself when it has
+    no compiled signature (numba's JIT disabled)."""
+    try:
+        return kernel.overloads[kernel.signatures[0]].entry_point
+    except (AttributeError, IndexError, KeyError):
+        return kernel
+
+
+#: :func:`robot_step_kernel`'s compiled entry (what :class:`dvmc.controller.VMController` calls)
+robot_step_entry = compiled_entry(robot_step_kernel)
