@@ -223,6 +223,11 @@ class SimulatedHuman(SimulatedHand):
             "claim": transport.subscribe(Claim.TOPIC),
             "state": transport.subscribe(RobotState.TOPIC),
         }
+        self._claim_sub = self._subs["claim"]
+        self._drain_claims = self._claim_sub.drain
+        self._drain_states = self._subs["state"].drain
+        #: the claim subscription shows its queue (the in-process bus): drained when not empty
+        self._peek_claims = isinstance(getattr(self._claim_sub, "queue", None), list)
         self._robots: dict[int, RobotState] = {}
         self._bodies = RobotBodies()   # their points and link capsules (the body rule's)
         self._rule = BodyRule(self.style, self._bodies)
@@ -267,15 +272,14 @@ class SimulatedHuman(SimulatedHand):
 
     # ---------------------------------------------------------------- messages
     def _drain(self) -> None:
-        subs = self._subs
-        claims = subs["claim"].drain()
-        if claims:
+        if not self._peek_claims or self._claim_sub.queue:
+            claims = self._drain_claims()
             for msg in claims:
                 if isinstance(msg, Claim):
                     self.book.ingest(msg)
                 else:
                     self.dropped_messages += 1
-        states = subs["state"].drain()
+        states = self._drain_states()
         if not states:
             return
         robots = self._robots

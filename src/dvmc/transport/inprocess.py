@@ -176,14 +176,21 @@ class InProcessEndpoint:
             raise TransportError(f"endpoint {self._name!r} is closed")
         bus = self._bus
         targets = self._targets.get(topic)
-        if targets is not None and bus._direct and type(msg) in _MESSAGE_TYPES:
-            # a topic published before (valid, routed) on a bus without delays or codec pass:
-            # what InProcessBus._publish does, without its look-ups
-            for sub in targets:
-                sub.queue.append(msg)
-            bus._published += 1
-            bus._delivered += len(targets)
-            return
+        if targets is not None and type(msg) in _MESSAGE_TYPES:
+            # a topic published before (valid, routed) on a bus without jitter, drops or codec
+            # pass: what InProcessBus._publish does, without its look-ups
+            if bus._direct:
+                for sub in targets:
+                    sub.queue.append(msg)
+                bus._published += 1
+                bus._delivered += len(targets)
+                return
+            if bus._fixed_direct:
+                if targets:
+                    bus._fifo.append((bus._now + bus._latency, targets, msg))
+                    bus._fifo_n += len(targets)
+                bus._published += 1
+                return
         bus._publish(self, topic, msg)
 
     def subscribe(self, topic_prefix: str) -> InProcessSubscription:
@@ -276,10 +283,12 @@ class InProcessBus:
             raise ConfigError("start_time", start_time, "must be a finite number")
         self._now = float(start_time)
         self._immediate = self._latency == 0.0 and self._jitter == 0.0 and self._drop == 0.0
-        #: a message is queued as published, at once (InProcessEndpoint.publish's short path)
-        self._direct = self._immediate and not self._roundtrip
         # a fixed latency delivers in publication order: a FIFO queue does what the heap does
         self._fixed = self._latency > 0.0 and self._jitter == 0.0 and self._drop == 0.0
+        #: a message is queued as published, at once, or after the fixed latency, in order
+        #: (InProcessEndpoint.publish's short paths)
+        self._direct = self._immediate and not self._roundtrip
+        self._fixed_direct = self._fixed and not self._roundtrip
         #: (due, subscriptions, message): one entry per publication
         self._fifo: deque[tuple[float, tuple[InProcessSubscription, ...], Message]] = deque()
         self._fifo_n = 0   # deliveries held in the FIFO
