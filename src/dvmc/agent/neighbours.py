@@ -130,6 +130,39 @@ class Neighbours:
         self.foreign_dirty = True
         return True
 
+    def take_all(self, msgs: list, t: float) -> None:
+        """:meth:`take` of each of ``msgs`` in turn (a cycle's states in one call)."""
+        by_id = self.by_id
+        heard = self.heard
+        me = self.id
+        reach = self.reach
+        for msg in msgs:
+            if type(msg) is not RobotState and not isinstance(msg, RobotState):
+                self.dropped += 1
+                continue
+            rid = msg.robot_id
+            if rid == me:
+                continue
+            nb = by_id.get(rid)
+            if nb is None:
+                by_id[rid] = nb = _Neighbour(msg, t, AgentId.robot(rid))
+                self.in_field = None
+            elif msg.seq <= nb.state.seq:
+                continue   # late or duplicated: keep the newest
+            nb.state = msg
+            nb.t_heard = t
+            heard[nb.agent_id] = t
+            if msg.status is Status.FROZEN:
+                nb.t_heard = -math.inf
+                heard[nb.agent_id] = -math.inf
+                self.log_event(t, EventKind.NEIGHBOUR_REPORTED_FROZEN, {"robot": rid})
+            if self.marked_under and rid in self.marked_under:
+                self.unmark_under(t, rid)
+            if reach.robots and rid in reach.robots:
+                reach.forget(rid)
+                self.in_field = None
+            self.foreign_dirty = True
+
     def update_feed(self, own_points: np.ndarray) -> None:
         """Re-evaluate the neighbour feed's near set from this robot's body points, and which
         frozen robots are left out of the avoidance (:meth:`FrozenReach.update`)."""

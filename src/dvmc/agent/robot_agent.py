@@ -135,7 +135,7 @@ class RobotAgent:
         self._negotiation = Negotiation(config, negotiator, transport, self.ctrl,
                                         self._neighbours, self._pickplace, log_event)
         # what every cycle calls, bound once
-        self._take_state = self._neighbours.take
+        self._take_states = self._neighbours.take_all
         self._heard = self._neighbours.heard
         self._foreign_points = self._neighbours.foreign_points
         self._hand_arrays = self._hands.arrays
@@ -270,9 +270,7 @@ class RobotAgent:
             rx["state/robot"] += len(states) - n_slow
             if n_slow:
                 rx["state/slow"] += n_slow
-            take_state = self._take_state
-            for msg in states:
-                take_state(msg, t)
+            self._take_states(states, t)
         if self._peek:   # (the subscriptions' queues: read, a drain only where one is full)
             if self._sub_claim.queue:
                 claims = self._drain_claims()
