@@ -292,6 +292,8 @@ class InProcessBus:
         #: (due, subscriptions, message): one entry per publication
         self._fifo: deque[tuple[float, tuple[InProcessSubscription, ...], Message]] = deque()
         self._fifo_n = 0   # deliveries held in the FIFO
+        #: a subscription was closed while the FIFO held deliveries (some may be for it)
+        self._fifo_closed = False
 
         self._endpoints: dict[str, InProcessEndpoint] = {}
         self._subscriptions: dict[InProcessSubscription, None] = {}  # ordered set
@@ -377,17 +379,27 @@ class InProcessBus:
     def _deliver_due(self, t: float) -> None:
         fifo = self._fifo
         if fifo and fifo[0][0] <= t:
-            delivered = discarded = 0
-            while fifo and fifo[0][0] <= t:
-                _, subs, msg = fifo.popleft()
-                for sub in subs:
-                    if sub._closed:
-                        discarded += 1
-                    else:
+            popleft = fifo.popleft
+            n = discarded = 0
+            if self._fifo_closed:   # a subscription closed since the FIFO was last empty
+                while fifo and fifo[0][0] <= t:
+                    _, subs, msg = popleft()
+                    n += len(subs)
+                    for sub in subs:
+                        if sub._closed:
+                            discarded += 1
+                        else:
+                            sub.queue.append(msg)
+            else:   # every target is open
+                while fifo and fifo[0][0] <= t:
+                    _, subs, msg = popleft()
+                    n += len(subs)
+                    for sub in subs:
                         sub.queue.append(msg)
-                        delivered += 1
-                self._fifo_n -= len(subs)
-            self._delivered += delivered
+            if not fifo:
+                self._fifo_closed = False
+            self._fifo_n -= n
+            self._delivered += n - discarded
             self._discarded += discarded
         pending = self._pending
         while pending and pending[0][0] <= t:
@@ -512,6 +524,8 @@ class InProcessBus:
         if self._subscriptions.pop(sub, 0) is not None:  # pragma: no cover - idempotent close
             return
         self._forget_targets()
+        if self._fifo:
+            self._fifo_closed = True
         for p in sub._prefixes:
             subs = self._by_prefix.get(p)
             if subs is not None:
