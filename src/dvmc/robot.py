@@ -71,6 +71,7 @@ TOOL_INDEX = TOOL_POINT
 NQ = 6
 #: the servo kernel's compiled entry (PositionServoArm.step: its arguments are its own arrays)
 _servo = compiled_entry(servo_kernel)
+_empty, _ND, _F64 = np.empty, np.ndarray, np.dtype(np.float64)
 _URDF_REL = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
 
 #: (joint index 1..6, offset in that joint's frame); index 11's offset gets the tool length added.
@@ -602,9 +603,9 @@ class PositionServoArm:
         """
         # gain capped at 1/dt: the largest speed that does not overshoot within dt, so the servo
         # is stable at any dt; dq is the speed actually achieved (0 when pinned at a limit)
-        q = np.empty(NQ)
-        dq = np.empty(NQ)
-        if type(q_d) is not np.ndarray or q_d.dtype != np.float64:
+        q = _empty(NQ)
+        dq = _empty(NQ)
+        if type(q_d) is not _ND or q_d.dtype is not _F64:
             q_d = np.asarray(q_d, dtype=float)
         _servo(self.q, q_d, min(self.gain, 1.0 / dt), self._vmax, self._q_lower,
                self._q_upper, float(dt), q, dq)
