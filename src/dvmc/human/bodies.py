@@ -21,7 +21,13 @@ from dvmc.capsules import CAP0, CAP1, CAPSULE_RADII, HAND_KEYPOINT_RADIUS_M, N_B
 from dvmc.errors import ConfigError, check_positive
 from dvmc.human.gaps import group_min_gaps, moved_group_min_gaps, nearest_point_distance
 from dvmc.kernels import capsule_gaps, foreign_capsules_kernel
+from dvmc.kernels.step import compiled_entry
 from dvmc.messages import N_HAND_KEYPOINTS, RobotState
+
+# the per-step kernels' compiled entries (their arguments are this module's own arrays)
+_group_min_gaps = compiled_entry(group_min_gaps)
+_moved_group_min_gaps = compiled_entry(moved_group_min_gaps)
+_nearest_point_distance = compiled_entry(nearest_point_distance)
 
 AT_BASE_JOINTS = (0, 1, 2)
 """The joints (0: the base frame, 1: shoulder pan, 2: shoulder lift) whose origins move only
@@ -156,8 +162,8 @@ class RobotBodies:
             return (math.inf, math.inf)
         kp = np.ascontiguousarray(keypoints, dtype=float)
         out = self._gaps
-        group_min_gaps(self._seg0, self._seg1, self._seg_r, self._at_base, kp, self._kp_r,
-                       float(cut[0]), float(cut[1]), out)
+        _group_min_gaps(self._seg0, self._seg1, self._seg_r, self._at_base, kp, self._kp_r,
+                        float(cut[0]), float(cut[1]), out)
         return (float(out[0]), float(out[1]))
 
     def moved_group_gaps(self, keypoints: np.ndarray, offset: tuple[float, float, float],
@@ -170,9 +176,9 @@ class RobotBodies:
             return (math.inf, math.inf)
         kp = np.ascontiguousarray(keypoints, dtype=float)
         out = self._gaps
-        moved_group_min_gaps(self._seg0, self._seg1, self._seg_r, self._at_base, kp,
-                             float(offset[0]), float(offset[1]), float(offset[2]), self._kp_r,
-                             float(cut[0]), float(cut[1]), out)
+        _moved_group_min_gaps(self._seg0, self._seg1, self._seg_r, self._at_base, kp,
+                              float(offset[0]), float(offset[1]), float(offset[2]), self._kp_r,
+                              float(cut[0]), float(cut[1]), out)
         return (float(out[0]), float(out[1]))
 
     def group_gaps_full(self, keypoints: Any) -> tuple[float, float]:
@@ -194,7 +200,7 @@ class RobotBodies:
         pts = self.points
         if not len(pts):
             return math.inf
-        return nearest_point_distance(pts, p)
+        return _nearest_point_distance(pts, p)
 
 
 __all__ = ["AT_BASE_JOINTS", "AT_BASE_TOL_M", "RobotBodies", "capsules_at_base"]

@@ -50,6 +50,7 @@ import numpy as np
 from numba import njit, types
 
 from dvmc.errors import ConfigError
+from dvmc.kernels.step import compiled_entry
 from dvmc.messages import N_HAND_KEYPOINTS
 
 KEYPOINT_NAMES: tuple[str, ...] = (
@@ -247,12 +248,15 @@ def _place_kernel(shape, c, s, g, out):
         out[k, 2] = shape[k, 2] + g[2]
 
 
+_place = compiled_entry(_place_kernel)   # (its compiled entry: place_shape's arrays are its own)
+
+
 def place_shape(shape: np.ndarray, grasp_point: np.ndarray, yaw: float) -> np.ndarray:
     """:func:`place_hand` of one hand, compiled and unchecked: ``shape`` (N, 3) and
     ``grasp_point`` (3,) float arrays, ``yaw`` a float; the very floats of :func:`place_hand`
     (the same products and sums in the same order, ``cos ψ`` and ``sin ψ`` from numpy)."""
     out = np.empty(shape.shape)
-    _place_kernel(shape, float(np.cos(yaw)), float(np.sin(yaw)), grasp_point, out)
+    _place(shape, float(np.cos(yaw)), float(np.sin(yaw)), grasp_point, out)
     return out
 
 
