@@ -40,7 +40,7 @@ from dvmc.robot import NQ, UR5Model
 from dvmc.task import Assignment, ClaimBook, Layout, PickPlaceSequence, TaskSelector
 
 from .giveup import GiveUp, Progress
-from .hands import Hands, _Hand
+from .hands import _NO_HANDS, Hands, _Hand
 from .negotiate import FULL, Mode, Negotiation
 from .neighbours import Neighbours, _Neighbour
 from .params import AgentConfig
@@ -442,7 +442,10 @@ class RobotAgent:
         if cycle >= due[2] or neg_msgs:
             self._supervise(t, neg_msgs)
         goal_active, avoid_active = self._mode
-        hands, hand_vel = self._hand_arrays(t, last)
+        if self._hands.by_id:
+            hands, hand_vel = self._hand_arrays(t, last)
+        else:   # (no hand held: what Hands.arrays returns then)
+            hands, hand_vel = _NO_HANDS, None
         obs = _new_tuple(Observation, (q_measured, self._foreign_points(), hands, hand_vel,
                                        goal_active, avoid_active, self._z_tool))
         # the controller refuses a non-finite observation or a diverging virtual robot (its

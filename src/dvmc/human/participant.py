@@ -343,7 +343,8 @@ class SimulatedHuman(SimulatedHand):
     # (step: SimulatedHand.step — drain messages and refresh claims, then decide and move)
     def _before_step(self, t: float) -> None:
         self._drain()
-        self._refresh_claims(t)
+        if not t - self._last_refresh < self.claim_refresh_s:   # (else no refresh is due)
+            self._refresh_claims(t)
 
     def _hand_velocity(self) -> np.ndarray:
         return (self._motion.velocity(self._rate)
