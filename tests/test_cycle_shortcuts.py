@@ -190,3 +190,49 @@ def test_a_cycles_states_taken_in_one_call_are_taken_as_one_by_one() -> None:
     assert one.heard == all_.heard
     assert list(one.by_id) == list(all_.by_id) == [2, 3]
     assert isinstance(msgs[0], RobotState)
+
+
+class _Opaque:
+    """A transport whose subscriptions show no queue (as over a network)."""
+
+    class _Sub:
+        def __init__(self, sub) -> None:
+            self._sub = sub
+
+        def drain(self) -> list:
+            return self._sub.drain()
+
+        def close(self) -> None:
+            self._sub.close()
+
+    def __init__(self, ep) -> None:
+        self._ep = ep
+
+    def publish(self, topic, msg) -> None:
+        self._ep.publish(topic, msg)
+
+    def subscribe(self, prefix):
+        return self._Sub(self._ep.subscribe(prefix))
+
+    def subscribe_many(self, prefixes):
+        return self._Sub(self._ep.subscribe_many(prefixes))
+
+
+def test_an_agent_on_subscriptions_without_a_queue_drains_the_same_messages() -> None:
+    sc = scenario_from_dict({"robots": 2, "negotiation": False})
+    got = []
+    for opaque in (False, True):
+        bus = InProcessBus()
+        ep = bus.endpoint("robot/1")
+        agent = build_agent(sc, 1, _Opaque(ep) if opaque else ep)
+        assert agent._peek is not opaque
+        other = bus.endpoint("robot/2")
+        q = agent.ctrl.virtual.q.copy()
+        for k in range(12):
+            if k in (2, 7):
+                other.publish("claim", Claim("robot/2", k * 0.002, ClaimKind.BLOCK, k))
+            agent.step(k * 0.002, q)
+        got.append((agent.book.owner(ClaimKind.BLOCK, 2), agent.book.owner(ClaimKind.BLOCK, 7),
+                    dict(agent.received), agent.last.q_d.tobytes()))
+    assert got[0] == got[1]
+    assert got[0][0] == got[0][1] == "robot/2" and got[0][2]["claim"] == 2

@@ -271,50 +271,33 @@ class RobotAgent:
             if n_slow:
                 rx["state/slow"] += n_slow
             self._take_states(states, t)
-        if self._peek:   # (the subscriptions' queues: read, a drain only where one is full)
-            if self._sub_claim.queue:
-                claims = self._drain_claims()
+        # (with queues to read, the in-process bus's, a drain only where one holds something)
+        every = not self._peek
+        if every or self._sub_claim.queue:
+            claims = self._drain_claims()
+            if claims:
                 rx["claim"] += len(claims)
                 self._take_claims(claims, t)
-            if self._sub_hand.queue:
-                hands = self._drain_hands()
+        if every or self._sub_hand.queue:
+            hands = self._drain_hands()
+            if hands:
                 rx["perception/hand"] += len(hands)
                 self._hands.take(hands, t)
-            if self._sub_gripper.queue:
-                grip = self._drain_gripper()
+        if every or self._sub_gripper.queue:
+            grip = self._drain_gripper()
+            if grip:
                 rx["gripper/state"] += len(grip)
                 self._pickplace.take_gripper(grip)
-            if self._sub_block.queue:
-                blocks = self._drain_blocks()
+        if every or self._sub_block.queue:
+            blocks = self._drain_blocks()
+            if blocks:
                 rx["perception/block"] += len(blocks)
                 self._pickplace.take_blocks(blocks, t)
-        else:
-            self._drain_others(t)
         neg = self._drain_negotiation()
         if neg:
             rx["negotiation"] += len(neg)
             neg = [m for m in neg if isinstance(m, NegotiationBid | PriorityRelease)]
         return neg
-
-    def _drain_others(self, t: float) -> None:
-        """The claims, hands, gripper and block messages (a transport's every subscription)."""
-        rx = self.received
-        claims = self._drain_claims()
-        if claims:
-            rx["claim"] += len(claims)
-            self._take_claims(claims, t)
-        hands = self._drain_hands()
-        if hands:
-            rx["perception/hand"] += len(hands)
-            self._hands.take(hands, t)
-        grip = self._drain_gripper()
-        if grip:
-            rx["gripper/state"] += len(grip)
-            self._pickplace.take_gripper(grip)
-        blocks = self._drain_blocks()
-        if blocks:
-            rx["perception/block"] += len(blocks)
-            self._pickplace.take_blocks(blocks, t)
 
     def _take_claims(self, claims: list, t: float) -> None:
         """Claims into the claim book (those on items this agent may take), their senders heard
