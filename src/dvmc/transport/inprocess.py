@@ -49,6 +49,9 @@ from dvmc.errors import ConfigError, check_positive
 from dvmc.interest import topic_category
 from dvmc.messages import Message
 from dvmc.transport.base import (
+    _MESSAGE_TYPE_SET as _MESSAGE_TYPES,
+)
+from dvmc.transport.base import (
     TransportError,
     check_message,
     validate_prefix,
@@ -77,7 +80,11 @@ class BusStats:
 class InProcessSubscription:
     """Queue of the messages received under one prefix. Created by an endpoint's ``subscribe``."""
 
-    __slots__ = ("_endpoint", "_prefix", "_prefixes", "_queue", "_closed", "_category", "_order")
+    __slots__ = ("_endpoint", "_prefix", "_prefixes", "queue", "_closed", "_category", "_order")
+
+    #: the messages received and not drained yet, in arrival order: read it (``if sub.queue:``
+    #: is a cheap test for something to drain), never change it; :meth:`drain` hands it over
+    queue: list[Message]
 
     def __init__(self, endpoint: InProcessEndpoint, prefix: str,
                  more: tuple[str, ...] = ()) -> None:
@@ -85,7 +92,7 @@ class InProcessSubscription:
         self._prefix = prefix
         #: every prefix this queue receives (one, or several for ``subscribe_many``)
         self._prefixes = (prefix, *more)
-        self._queue: list[Message] = []
+        self.queue: list[Message] = []
         self._closed = False
         self._category = topic_category(prefix)
         self._order = 0   # creation rank on the bus (set by the bus): the order of delivery
@@ -104,14 +111,14 @@ class InProcessSubscription:
 
     def __len__(self) -> int:
         """Number of messages queued (visible at the next drain)."""
-        return len(self._queue)
+        return len(self.queue)
 
     def drain(self) -> list[Message]:
         """Return every message received since the last drain, in arrival order (no copy)."""
-        out = self._queue
+        out = self.queue
         if not out:
             return []
-        self._queue = []
+        self.queue = []
         rx = self._endpoint._received
         rx[self._category] = rx.get(self._category, 0) + len(out)
         return out
@@ -120,19 +127,19 @@ class InProcessSubscription:
         if self._closed:
             return
         self._closed = True
-        self._queue = []
+        self.queue = []
         self._endpoint._forget(self)
         self._endpoint._bus._remove_subscription(self)
 
     def __repr__(self) -> str:
-        state = "closed" if self._closed else f"{len(self._queue)} queued"
+        state = "closed" if self._closed else f"{len(self.queue)} queued"
         return f"InProcessSubscription({self._endpoint.name!r}, {self._prefix!r}, {state})"
 
 
 class InProcessEndpoint:
     """One agent's :class:`~dvmc.transport.base.Transport` on an :class:`InProcessBus`."""
 
-    __slots__ = ("_bus", "_name", "_echo", "_closed", "_subscriptions", "_received")
+    __slots__ = ("_bus", "_name", "_echo", "_closed", "_subscriptions", "_received", "_targets")
 
     def __init__(self, bus: InProcessBus, name: str, echo: bool) -> None:
         self._bus = bus
@@ -141,6 +148,9 @@ class InProcessEndpoint:
         self._closed = False
         self._subscriptions: list[InProcessSubscription] = []
         self._received: dict[str, int] = {}
+        #: topic -> the subscriptions a publication of it reaches (InProcessBus._targets_of),
+        #: emptied by the bus whenever a subscription opens or closes
+        self._targets: dict[str, tuple[InProcessSubscription, ...]] = {}
 
     @property
     def name(self) -> str:
@@ -164,7 +174,24 @@ class InProcessEndpoint:
     def publish(self, topic: str, msg: Message) -> None:
         if self._closed:
             raise TransportError(f"endpoint {self._name!r} is closed")
-        self._bus._publish(self, topic, msg)
+        bus = self._bus
+        targets = self._targets.get(topic)
+        if targets is not None and type(msg) in _MESSAGE_TYPES:
+            # a topic published before (valid, routed) on a bus without jitter, drops or codec
+            # pass: what InProcessBus._publish does, without its look-ups
+            if bus._direct:
+                for sub in targets:
+                    sub.queue.append(msg)
+                bus._published += 1
+                bus._delivered += len(targets)
+                return
+            if bus._fixed_direct:
+                if targets:
+                    bus._fifo.append((bus._now + bus._latency, targets, msg))
+                    bus._fifo_n += len(targets)
+                bus._published += 1
+                return
+        bus._publish(self, topic, msg)
 
     def subscribe(self, topic_prefix: str) -> InProcessSubscription:
         if self._closed:
@@ -258,11 +285,15 @@ class InProcessBus:
         self._immediate = self._latency == 0.0 and self._jitter == 0.0 and self._drop == 0.0
         # a fixed latency delivers in publication order: a FIFO queue does what the heap does
         self._fixed = self._latency > 0.0 and self._jitter == 0.0 and self._drop == 0.0
+        #: a message is queued as published, at once, or after the fixed latency, in order
+        #: (InProcessEndpoint.publish's short paths)
+        self._direct = self._immediate and not self._roundtrip
+        self._fixed_direct = self._fixed and not self._roundtrip
         #: (due, subscriptions, message): one entry per publication
         self._fifo: deque[tuple[float, tuple[InProcessSubscription, ...], Message]] = deque()
         self._fifo_n = 0   # deliveries held in the FIFO
-        #: (topic, publishing endpoint) -> the subscriptions it reaches (:meth:`_targets_of`)
-        self._targets: dict[tuple[str, InProcessEndpoint], tuple[InProcessSubscription, ...]] = {}
+        #: a subscription was closed while the FIFO held deliveries (some may be for it)
+        self._fifo_closed = False
 
         self._endpoints: dict[str, InProcessEndpoint] = {}
         self._subscriptions: dict[InProcessSubscription, None] = {}  # ordered set
@@ -348,17 +379,27 @@ class InProcessBus:
     def _deliver_due(self, t: float) -> None:
         fifo = self._fifo
         if fifo and fifo[0][0] <= t:
-            delivered = discarded = 0
-            while fifo and fifo[0][0] <= t:
-                _, subs, msg = fifo.popleft()
-                for sub in subs:
-                    if sub._closed:
-                        discarded += 1
-                    else:
-                        sub._queue.append(msg)
-                        delivered += 1
-                self._fifo_n -= len(subs)
-            self._delivered += delivered
+            popleft = fifo.popleft
+            n = discarded = 0
+            if self._fifo_closed:   # a subscription closed since the FIFO was last empty
+                while fifo and fifo[0][0] <= t:
+                    _, subs, msg = popleft()
+                    n += len(subs)
+                    for sub in subs:
+                        if sub._closed:
+                            discarded += 1
+                        else:
+                            sub.queue.append(msg)
+            else:   # every target is open
+                while fifo and fifo[0][0] <= t:
+                    _, subs, msg = popleft()
+                    n += len(subs)
+                    for sub in subs:
+                        sub.queue.append(msg)
+            if not fifo:
+                self._fifo_closed = False
+            self._fifo_n -= n
+            self._delivered += n - discarded
             self._discarded += discarded
         pending = self._pending
         while pending and pending[0][0] <= t:
@@ -366,7 +407,7 @@ class InProcessBus:
             if sub._closed:
                 self._discarded += 1
             else:
-                sub._queue.append(msg)
+                sub.queue.append(msg)
                 self._delivered += 1
 
     # ---------------------------------------------------------------- internals
@@ -378,13 +419,13 @@ class InProcessBus:
         check_message(msg)
         if self._roundtrip:
             msg = decode(encode(msg))
-        targets = self._targets.get((topic, source))
+        targets = source._targets.get(topic)
         if targets is None:
             targets = self._targets_of(topic, source)
         self._published += 1
         if self._immediate:
             for sub in targets:
-                sub._queue.append(msg)
+                sub.queue.append(msg)
             self._delivered += len(targets)
             return
         if self._fixed:
@@ -414,7 +455,7 @@ class InProcessBus:
                 continue
             due = now + delays[i]
             if due <= now:  # nothing pending is due by now (flushed below / by advance_to)
-                sub._queue.append(msg)
+                sub.queue.append(msg)
                 self._delivered += 1
             else:
                 self._seq += 1
@@ -430,7 +471,7 @@ class InProcessBus:
             routes = self._route(topic)
         targets = routes if source._echo else tuple(
             s for s in routes if s._endpoint is not source)
-        self._targets[(topic, source)] = targets
+        source._targets[topic] = targets
         return targets
 
     def _route(self, topic: str) -> tuple[InProcessSubscription, ...]:
@@ -455,7 +496,7 @@ class InProcessBus:
     def _add_subscription(self, endpoint: InProcessEndpoint, prefix: str,
                           more: tuple[str, ...] = ()) -> InProcessSubscription:
         sub = InProcessSubscription(endpoint, prefix, more)
-        self._targets.clear()
+        self._forget_targets()
         sub._order = self._n_subscriptions
         self._n_subscriptions += 1
         self._subscriptions[sub] = None
@@ -482,7 +523,9 @@ class InProcessBus:
     def _remove_subscription(self, sub: InProcessSubscription) -> None:
         if self._subscriptions.pop(sub, 0) is not None:  # pragma: no cover - idempotent close
             return
-        self._targets.clear()
+        self._forget_targets()
+        if self._fifo:
+            self._fifo_closed = True
         for p in sub._prefixes:
             subs = self._by_prefix.get(p)
             if subs is not None:
@@ -492,6 +535,11 @@ class InProcessBus:
         routes = self._routes
         for topic in self._topics_under(sub):
             routes[topic] = tuple(s for s in routes[topic] if s is not sub)
+
+    def _forget_targets(self) -> None:
+        """Empty every endpoint's cache of targets (a subscription opened or closed)."""
+        for ep in self._endpoints.values():
+            ep._targets.clear()
 
     def _remove_endpoint(self, endpoint: InProcessEndpoint) -> None:
         if self._endpoints.get(endpoint.name) is endpoint:
