@@ -541,8 +541,9 @@ def test_a_block_that_slips_from_the_gripper_is_lost_not_placed(fake, tmp_path):
 def test_camera_tables_start_perception_whose_hands_reach_the_agents(fake, tmp_path):
     """A [[camera]] table (a video of the real hand photos, the camera 2 m to the side of the
     cell so the hand is seen but far from every arm): the launch starts `dvmc perceive`, both
-    agents receive the hand (human 2: the photos show a left hand), the run ends with every
-    robot finished and the perception process is stopped with it (by SIGINT, also when the
+    agents receive the hand (human 2: the photos show a left hand), the run ends by the task's
+    end (every block placed, or every robot finished) and the perception process is stopped
+    with it (by SIGINT, also when the
     launch was started with SIGINT ignored, as a script's or a CI step's background job is).
     Whether both blocks are placed is not asserted here: on a starved machine (this test beside
     another world test on two cores) a robot of this wall-clock run can give its block up
@@ -571,8 +572,8 @@ def test_camera_tables_start_perception_whose_hands_reach_the_agents(fake, tmp_p
         "900"]), capture_output=True, text=True, timeout=1000)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-2000:]
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert s["stop_reason"] == "every block placed" or s["stop_reason"].startswith(
-        "every robot finished"), s["stop_reason"]
+    assert s["stop_reason"].startswith(("every block placed", "every robot finished")), \
+        s["stop_reason"]
     assert s["blocks_placed"] >= 1
     for rid in (1, 2):
         seen = s["agents"][f"robot/{rid}"]["hand_observations"]
