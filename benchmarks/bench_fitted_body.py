@@ -119,7 +119,7 @@ def cycle_cost(n: int = 5000) -> str:
         out, rho, mask, nearest = ctrl._run_kernel(poses, J, ctrl._kernel_args(obs), t, tau)
         a = pin.aba(M, vr.data, vr.q, vr.v, tau)
         q_new, v_new = np.empty(6), np.empty(6)
-        K.integrate_kernel(vr.q, vr.v, a, dt, vr.stop_lo, vr.stop_hi, q_new, v_new)
+        K.integrate_kernel(vr.q, vr.v, a, dt, vr.stop_lo, vr.stop_hi, vr.speed_max, q_new, v_new)
         return q_new, v_new, out, rho, mask, nearest
 
     obs_all = (("alone", Observation(q_measured=Q_HOME)),

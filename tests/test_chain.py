@@ -79,7 +79,7 @@ def _reference_step(ctrl: VMController, obs: Observation, t: float, h: float):
         K.table_stop_kernel(*poses, out[K.ROW_POINTS:K.ROW_POINTS + K.N_POINTS], ctrl._geo,
                             ctrl._sp[K.SP_TABLE_Z], vr.model.joint_axes, v, h, a)
     q_new, v_new = np.empty(NQ), np.empty(NQ)
-    assert K.integrate_kernel(q, v, a, h, vr.stop_lo, vr.stop_hi, q_new, v_new)
+    assert K.integrate_kernel(q, v, a, h, vr.stop_lo, vr.stop_hi, vr.speed_max, q_new, v_new)
     return q_new, v_new, out.copy(), rho, mask & ~K.TABLE_STOP_BIT, nearest
 
 

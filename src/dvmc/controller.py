@@ -500,11 +500,13 @@ class VMController:
             self._H0 = model.base_placement
             self._const = pack_constants(self._sp_fit, self._geo, model.chain,
                                          model.base_placement, self.virtual.stop_lo,
-                                         self.virtual.stop_hi, self._csp, self._cgeo, self._ctab)
+                                         self.virtual.stop_hi, self._csp, self._cgeo, self._ctab,
+                                         self.virtual.speed_max)
             self._cout_shape = (2 * len(self._cgeo), 3)
         else:
             self._const = pack_constants(self._sp, self._geo, model.chain, model.base_placement,
-                                         self.virtual.stop_lo, self.virtual.stop_hi)
+                                         self.virtual.stop_lo, self.virtual.stop_hi,
+                                         speed_max=self.virtual.speed_max)
         self._twin = p.virtual.twin_stiffness > 0
         self._avoids_robots = p.robot_avoidance is not None
         self._has_safety = p.priority_safety is not None

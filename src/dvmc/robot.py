@@ -435,6 +435,14 @@ class VirtualRobotParams:
     ``joint_range`` (:func:`dvmc.kernels.integrate_kernel`): a spring of ``limit_stiffness``
     can be overpowered by the avoidance springs of several hands (hundreds of newtons on a
     0.8 m lever), a stop cannot.
+
+    ``speed_bound`` (None: off): the virtual joints' speeds are held within this fraction of
+    the UR5's joint speed limits (the URDF's, the arm servo's own, :class:`PositionServoArm`),
+    ``|q̇_i| ≤ speed_bound · v_max,i`` after each integration step, so that the target ``q_d``
+    never runs away faster than the arm can follow: a sudden push (a person's hand seen whole
+    beside an arm, hundreds of newtons in one cycle) otherwise drives the virtual elbow past
+    the servo's limit and the physical arm falls behind it, off the path the avoidance
+    checked.
     """
 
     joint_damping: tuple[float, ...] = (4.0, 4.0, 3.0, 1.0, 1.0, 0.5)
@@ -447,6 +455,7 @@ class VirtualRobotParams:
     pan_range: float | None = PAN_RANGE_RAD
     elbow_range: tuple[float, float] | None = ELBOW_RANGE_RAD
     hard_stops: bool = True
+    speed_bound: float | None = None
 
     def __post_init__(self) -> None:
         jd = as_vector("joint_damping", self.joint_damping, NQ)
@@ -472,6 +481,12 @@ class VirtualRobotParams:
             object.__setattr__(self, "elbow_range", (lo, hi))
         if not isinstance(self.hard_stops, bool):
             raise ConfigError("hard_stops", self.hard_stops, "must be true or false")
+        if self.speed_bound is not None:
+            b = check_positive("speed_bound", self.speed_bound)
+            if b > 1.0:
+                raise ConfigError("speed_bound", b, "must be <= 1 (a fraction of the UR5's "
+                                  "joint speed limits) or None")
+            object.__setattr__(self, "speed_bound", b)
 
     def joint_range(self, model: UR5Model) -> tuple[np.ndarray, np.ndarray]:
         """``(q_min, q_max)`` of the virtual robot: the model's limits, the pan narrowed to
@@ -518,6 +533,10 @@ class VirtualUR5:
             self.stop_lo, self.stop_hi = np.full(NQ, -np.inf), np.full(NQ, np.inf)
         self.stop_lo.setflags(write=False)
         self.stop_hi.setflags(write=False)
+        b = self.params.speed_bound
+        self.speed_max = (np.full(NQ, np.inf) if b is None
+                          else np.asarray(self.model.v_max, dtype=float) * b)
+        self.speed_max.setflags(write=False)
 
     def kinematics(self) -> Kinematics:
         return self.model.kinematics(self.data, self.q)
@@ -562,7 +581,8 @@ class VirtualUR5:
         with the hard stops of :func:`dvmc.kernels.integrate_kernel`)."""
         a = pin.aba(self.model.model, self.data, self.q, self.v, tau)
         q_new, v_new = np.empty(NQ), np.empty(NQ)
-        integrate_kernel(self.q, self.v, a, h, self.stop_lo, self.stop_hi, q_new, v_new)
+        integrate_kernel(self.q, self.v, a, h, self.stop_lo, self.stop_hi, self.speed_max,
+                         q_new, v_new)
         self.q, self.v = q_new, v_new
 
     def kinetic_energy(self) -> float:

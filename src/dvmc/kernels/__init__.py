@@ -689,11 +689,15 @@ def table_stop_kernel(H1, H2, H3, H4, H5, H6, P, geo, table_z, axes, v, h, a):
 
 
 @njit(cache=True)
-def _integrate(q, v, a, h, q_lo, q_hi, q_new, v_new):
+def _integrate(q, v, a, h, q_lo, q_hi, v_max, q_new, v_new):
     """The body of :func:`integrate_kernel`."""
     finite = True
     for k in range(q.shape[0]):
         vk = v[k] + h * a[k]
+        if vk > v_max[k]:
+            vk = v_max[k]
+        elif vk < -v_max[k]:
+            vk = -v_max[k]
         qk = q[k] + h * vk
         if qk > q_hi[k] and vk > 0.0:
             qk = max(q_hi[k], q[k])
@@ -707,13 +711,14 @@ def _integrate(q, v, a, h, q_lo, q_hi, q_new, v_new):
     return finite
 
 
-@njit(types.boolean(_R1, _R1, _R1, _F, _R1, _R1, _W1, _W1), cache=True)
-def integrate_kernel(q, v, a, h, q_lo, q_hi, q_new, v_new):
-    """Semi-implicit Euler: ``q̇' = q̇ + h q̈``, ``q' = q + h q̇'`` (into ``q_new``, ``v_new``),
-    with hard stops at ``[q_lo, q_hi]``: a joint that would pass a stop ends on it (or where it
-    was, if it already lay beyond) with its velocity into the stop set to 0 (an inelastic stop;
-    it never jumps inward). Returns whether the new state is finite."""
-    return _integrate(q, v, a, h, q_lo, q_hi, q_new, v_new)
+@njit(types.boolean(_R1, _R1, _R1, _F, _R1, _R1, _R1, _W1, _W1), cache=True)
+def integrate_kernel(q, v, a, h, q_lo, q_hi, v_max, q_new, v_new):
+    """Semi-implicit Euler: ``q̇' = clip(q̇ + h q̈, -v_max, v_max)``, ``q' = q + h q̇'`` (into
+    ``q_new``, ``v_new``), with hard stops at ``[q_lo, q_hi]``: a joint that would pass a stop
+    ends on it (or where it was, if it already lay beyond) with its velocity into the stop set
+    to 0 (an inelastic stop; it never jumps inward). ``v_max`` [rad/s] per joint (``inf``: no
+    bound; the same floats as without the clip). Returns whether the new state is finite."""
+    return _integrate(q, v, a, h, q_lo, q_hi, v_max, q_new, v_new)
 
 
 # the kernels of dvmc.kernels.chain (the virtual UR5's rigid-body algorithms), .fitted (the

@@ -49,7 +49,8 @@ C_CHAIN = C_GEO + N_POINTS * GEO_COLS
 C_H0 = C_CHAIN + N_JOINTS * CH_SIZE
 C_LO = C_H0 + 16
 C_HI = C_LO + N_JOINTS
-C_CSP = C_HI + N_JOINTS
+C_VMAX = C_HI + N_JOINTS                   # the virtual joints' speed bounds [rad/s] (inf: none)
+C_CSP = C_VMAX + N_JOINTS
 C_CAPS = C_CSP + CSP_SIZE                  # cgeo (n_e, 8), then ctab (n_e / 2, 3)
 
 #: the step's status: the state was advanced; ρ was not finite (nothing was integrated); the
@@ -61,9 +62,11 @@ _C1 = types.Array(types.float64, 1, "C", readonly=True)
 
 def pack_constants(sp: np.ndarray, geo: np.ndarray, chain: np.ndarray, base: np.ndarray,
                    stop_lo: np.ndarray, stop_hi: np.ndarray, csp: np.ndarray | None = None,
-                   cgeo: np.ndarray | None = None, ctab: np.ndarray | None = None) -> np.ndarray:
+                   cgeo: np.ndarray | None = None, ctab: np.ndarray | None = None,
+                   speed_max: np.ndarray | None = None) -> np.ndarray:
     """The read-only constant vector of :func:`robot_step_kernel` (layout ``C_*``); the fitted
-    avoidance's ``csp``, ``cgeo`` (2C, 8) and ``ctab`` (C, 3) all or none."""
+    avoidance's ``csp``, ``cgeo`` (2C, 8) and ``ctab`` (C, 3) all or none; ``speed_max`` the
+    joints' speed bounds [rad/s] (None: none)."""
     fitted = cgeo is not None
     n_e = len(cgeo) if fitted else 0
     c = np.zeros(C_CAPS + 8 * n_e + 3 * (n_e // 2))
@@ -73,7 +76,8 @@ def pack_constants(sp: np.ndarray, geo: np.ndarray, chain: np.ndarray, base: np.
     c[C_CHAIN:C_H0] = np.asarray(chain, dtype=float).reshape(-1)
     c[C_H0:C_LO] = np.asarray(base, dtype=float).reshape(-1)
     c[C_LO:C_HI] = stop_lo
-    c[C_HI:C_CSP] = stop_hi
+    c[C_HI:C_VMAX] = stop_hi
+    c[C_VMAX:C_CSP] = np.inf if speed_max is None else speed_max
     if fitted:
         c[C_CSP:C_CAPS] = csp
         c[C_CAPS:C_CAPS + 8 * n_e] = np.asarray(cgeo, dtype=float).reshape(-1)
@@ -122,7 +126,8 @@ def robot_step_kernel(const, goal, q, v, q_meas, Q, hands, hand_vel, goal_active
     if mask & TABLE_STOP_BIT:
         _table_stop(Hs, out[ROW_POINTS:ROW_POINTS + N_POINTS], geo, sp[SP_TABLE_Z],
                     chain[:, CH_AXIS], v, h, a)
-    if not _integrate(q, v, a, h, const[C_LO:C_HI], const[C_HI:C_CSP], qva[0], qva[1]):
+    if not _integrate(q, v, a, h, const[C_LO:C_HI], const[C_HI:C_VMAX],
+                      const[C_VMAX:C_CSP], qva[0], qva[1]):
         return rho, mask, nearest, STEP_DIVERGED
     return rho, mask, nearest, STEP_OK
 
