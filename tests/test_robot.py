@@ -375,7 +375,9 @@ def test_hard_stop_holds_the_elbow_up_against_a_push(ur5: UR5Model) -> None:
     push[TOOL_INDEX] = (-150.0, 0.0, 150.0)   # the robot faces +x: back and up
     ends = {}
     for stops in (True, False):
-        vr = VirtualUR5(ur5, Q_HOME, VirtualRobotParams(hard_stops=stops))
+        # (the spring-only elbow without the speed bound either, which slows the overshoot)
+        params = VirtualRobotParams(hard_stops=stops, speed_bound=1.0 if stops else None)
+        vr = VirtualUR5(ur5, Q_HOME, params)
         low = math.inf
         for _ in range(1500):                 # 3 s
             vr.integrate(vr.total_torque(vr.kinematics(), push), 0.002)

@@ -41,7 +41,7 @@ def test_the_speed_bound_is_validated(bad) -> None:
     with pytest.raises(ConfigError) as err:
         VirtualRobotParams(speed_bound=bad)
     assert err.value.field == "speed_bound"
-    assert VirtualRobotParams().speed_bound is None
+    assert VirtualRobotParams().speed_bound == 1.0
 
 
 def _running(bound: float | None) -> tuple[VMController, np.ndarray]:

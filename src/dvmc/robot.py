@@ -436,8 +436,8 @@ class VirtualRobotParams:
     can be overpowered by the avoidance springs of several hands (hundreds of newtons on a
     0.8 m lever), a stop cannot.
 
-    ``speed_bound`` (None: off): the virtual joints' speeds are held within this fraction of
-    the UR5's joint speed limits (the URDF's, the arm servo's own, :class:`PositionServoArm`),
+    ``speed_bound`` (default 1.0; None: off): the virtual joints' speeds are held within this
+    fraction of the UR5's joint speed limits (the URDF's, the arm servo's own, :class:`PositionServoArm`),
     ``|q̇_i| ≤ speed_bound · v_max,i`` after each integration step, so that the target ``q_d``
     never runs away faster than the arm can follow: a sudden push (a person's hand seen whole
     beside an arm, hundreds of newtons in one cycle) otherwise drives the virtual elbow past
@@ -455,7 +455,7 @@ class VirtualRobotParams:
     pan_range: float | None = PAN_RANGE_RAD
     elbow_range: tuple[float, float] | None = ELBOW_RANGE_RAD
     hard_stops: bool = True
-    speed_bound: float | None = None
+    speed_bound: float | None = 1.0
 
     def __post_init__(self) -> None:
         jd = as_vector("joint_damping", self.joint_damping, NQ)

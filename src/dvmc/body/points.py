@@ -56,6 +56,16 @@ CONTACT_BAND_M = 0.01
 """The default contact band [m] (:attr:`BodyParams.contact_band`): the body margin of the
 fitted capsules (:data:`dvmc.body.fit.MARGIN_M`)."""
 
+CLOSING_DAMPING = 150.0
+"""The default closing damper's ``c0`` [N s/m] (:attr:`BodyParams.closing_damping`): the paper's
+hand damper's (Section IV, ``c0 = 150 N s/m``)."""
+
+CLOSING_RADIUS_M = 0.1
+"""The default gap [m] below which the closing damper acts (:attr:`BodyParams.closing_radius`)."""
+
+CLOSING_FORCE_MAX = 60.0
+"""The default peak [N] of the closing damper (:attr:`BodyParams.closing_force_max`)."""
+
 CONTACT_BAND_GAIN = 4.0
 """The default gain of the contact band's barrier (:attr:`BodyParams.band_gain`): at contact
 the robot spring or the table barrier pushes with ``1 + 4 = 5`` times its peak."""
@@ -110,6 +120,17 @@ class BodyParams:
     goal springs (40 N each) resume towards each other, or the hand springs at a wrist whose
     shoulder-lift torque presses an arm capsule into the table. ``band_gain`` 0: off.
 
+    ``closing_damping`` [N s/m], ``closing_radius`` [m], ``closing_force_max`` [N]: with the
+    fitted avoidance, a unilateral saturating damper (the paper's eq. 4, there between the
+    tool and a hand) between every pair of own and foreign capsules whose surface gap ``g`` is
+    below ``closing_radius``: on the own closest point moving toward the other robot's at
+    ``ṙ > 0``, ``min(c0 (1 - g/R) ṙ, f_max)`` away from it
+    (:func:`dvmc.kernels.fitted.closing_force`). The Gaussian robot spring is a force of
+    position only: two robots released toward each other at 1 m/s (the end of a priority
+    period, an arm thrown by a hand seen whole) cross its range in a few cycles. Each robot
+    brakes only its own approach (it does not know the other's velocity), so two approaching
+    robots are both braked. ``closing_damping`` 0: off.
+
     The default is the fitted model for both, ``sigma_scale`` 0.3 with the hand springs
     unscaled (``hand_sigma_scale`` 1.0): the setting that kept the meshes apart over the
     measured campaigns (docs/body.md); :meth:`points` is the model of the paper.
@@ -130,6 +151,11 @@ class BodyParams:
                                                          optional=True))
     contact_band: float = field(default=CONTACT_BAND_M, metadata=bounds(0.0, 0.1))
     band_gain: float = field(default=CONTACT_BAND_GAIN, metadata=bounds(0.0, 100.0))
+    closing_damping: float = field(default=CLOSING_DAMPING, metadata=bounds(0.0, 1e4))
+    closing_radius: float = field(default=CLOSING_RADIUS_M,
+                                  metadata=bounds(0.0, 1.0, lo_open=True))
+    closing_force_max: float = field(default=CLOSING_FORCE_MAX,
+                                     metadata=bounds(0.0, 1e4, lo_open=True))
 
     def __post_init__(self) -> None:
         for name in ("figures", "avoidance"):
@@ -149,7 +175,8 @@ class BodyParams:
         object.__setattr__(self, "hand_exempt_parts", tuple(dict.fromkeys(parts)))
         if self.hand_force_cap is not None:
             object.__setattr__(self, "hand_force_cap", float(self.hand_force_cap))
-        for name in ("contact_band", "band_gain"):
+        for name in ("contact_band", "band_gain", "closing_damping", "closing_radius",
+                     "closing_force_max"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
     @property

@@ -731,6 +731,9 @@ from dvmc.kernels.chain import (  # noqa: E402, F401
     chains_points_kernel,
 )
 from dvmc.kernels.fitted import (  # noqa: E402, F401
+    CSP_CLOSE_C0,
+    CSP_CLOSE_FMAX,
+    CSP_CLOSE_R,
     CSP_CUT_HUM,
     CSP_CUT_ROB,
     CSP_CUT_SAFE,
@@ -739,6 +742,7 @@ from dvmc.kernels.fitted import (  # noqa: E402, F401
     CSP_KP_RADIUS,
     CSP_SIZE,
     CSP_TABLE_CLEAR,
+    closing_force,
     fitted_mechanism_kernel,
     foreign_capsules_kernel,
     frame_points_kernel,

@@ -60,8 +60,9 @@ from dvmc.kernels import (  # the core kernel's helpers and constants
 
 #: the capsule parameter vector ``csp`` of :func:`fitted_mechanism_kernel`
 (CSP_KP_RADIUS, CSP_HUM_K, CSP_HUM_SIGMA, CSP_TABLE_CLEAR, CSP_CUT_ROB, CSP_CUT_SAFE,
- CSP_CUT_HUM, CSP_HUM_EXEMPT, CSP_HUM_CAP, CSP_BAND, CSP_BAND_GAIN) = range(11)
-CSP_SIZE = 11
+ CSP_CUT_HUM, CSP_HUM_EXEMPT, CSP_HUM_CAP, CSP_BAND, CSP_BAND_GAIN, CSP_CLOSE_C0, CSP_CLOSE_R,
+ CSP_CLOSE_FMAX) = range(14)
+CSP_SIZE = 14
 #: body point offsets the rebuilding of another robot's frames reads (dvmc.robot's defaults)
 _SHOULDER_Z = 0.089159
 _FOREARM_P5 = 0.10
@@ -214,6 +215,36 @@ def band_force(g, f_peak, band, gain):
 
 
 @njit(cache=True)
+def closing_force(g, r_dot, c0, radius, f_max):
+    """The closing damper between fitted capsules: the magnitude of the repulsive force on
+    the own closest point that approaches another robot's at ``r_dot`` [m/s] (its own velocity
+    along the direction to the other, ``> 0``: closing) across the surface gap ``g`` [m]:
+    ``min(c(g) r_dot, f_max)`` with ``c(g) = c0 (1 - max(g, 0)/radius)`` for ``g < radius``,
+    else 0 — the paper's unilateral saturating damper (eq. 4) with the gap for ``‖d‖`` and
+    the own speed for ``-ṙ`` (another robot's velocity is not known to it, so each robot
+    brakes its own approach)."""
+    if r_dot <= 0.0 or g >= radius:
+        return 0.0
+    c = c0 * (1.0 - max(g, 0.0) / radius)
+    return min(c * r_dot, f_max)
+
+
+@njit(cache=True)
+def _ends_velocity(J, E, v, cgeo, VE):
+    """The velocities ``VE`` (n, 3) of the capsule ends ``E``: ``Σ_{k < j_i} (J_v,k + J_ω,k ×
+    E_i) q̇_k`` (``J`` the world Jacobian at the origin, as :func:`_ends_torque`)."""
+    for i in range(E.shape[0]):
+        x = y = z = 0.0
+        px, py, pz = E[i, 0], E[i, 1], E[i, 2]
+        for k in range(int(cgeo[i, 0])):
+            wx, wy, wz = J[3, k], J[4, k], J[5, k]
+            x += (J[0, k] + wy * pz - wz * py) * v[k]
+            y += (J[1, k] + wz * px - wx * pz) * v[k]
+            z += (J[2, k] + wx * py - wy * px) * v[k]
+        VE[i, 0], VE[i, 1], VE[i, 2] = x, y, z
+
+
+@njit(cache=True)
 def _push(FE, i0, s, f0, f1, f2):
     """A force ``f`` at ``(1 - s) E[i0] + s E[i0 + 1]``: ``(1 - s) f`` on end ``i0`` and ``s f``
     on end ``i0 + 1`` (the closest point's Jacobian is that interpolation of the ends')."""
@@ -275,7 +306,8 @@ def _mid_spheres(E, rr, i0, n_c, mid, half):
 
 
 @njit(cache=True)
-def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, g):
+def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, g, VE, c0,
+                   r_c, f_c):
     """Robot avoidance on the fitted capsules: for every own capsule ``a`` (ends ``E[2a]``,
     ``E[2a+1]``) and foreign capsule ``b`` (``B[2b]``, ``B[2b+1]``, radius ``rb[b % C]``) with
     surface gap ``g_ab = ‖y - x‖ - r_a - r_b ≤ cut`` (``x``, ``y`` the closest axis points),
@@ -283,11 +315,19 @@ def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, 
     (2C consecutive rows of ``B``) or a pair whose bounding spheres are more than ``cut``
     apart is skipped (every gap between them is larger). Below ``band`` the contact band's
     barrier (:func:`band_force`, ``gain`` times the spring's peak ``|k| σ e^{-1/2}``) is added
-    along the same direction. Returns ``Σ ‖f‖`` when ``per_component``."""
+    along the same direction. With ``c0 > 0`` the closing damper (:func:`closing_force`, on
+    the own closest point's velocity ``(1 - s) VE[2a] + s VE[2a+1]`` from the ends' velocities
+    ``VE``, read only then) acts along it too, on pairs whose gap is below ``r_c`` (its peak
+    ``f_c``). Returns ``Σ ‖f‖`` when
+    ``per_component``."""
     n_c = radii.shape[0]
     n_r = B.shape[0] // (2 * n_c)
     f_peak = abs(k) * sig * math.exp(-0.5)
+    damp = c0 > 0.0 and r_c > 0.0
+    cut_s = cut
     cut = max(cut, band)
+    if damp:
+        cut = max(cut, r_c)
     tot = 0.0
     ox, oy, oz, orad = _bounding_sphere(E, radii, 0, n_c)
     # every capsule's mid-point and half-extent (half its axis plus its radius), once; the
@@ -327,7 +367,22 @@ def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, 
                 gap = d - radii[a] - r_b
                 if gap > cut or d < _EPS:
                     continue
-                w = _gap_spring(FE, i, s, ux, uy, uz, d, gap, k, sig, g)
+                w = 0.0
+                if not damp or gap <= max(cut_s, band):
+                    w = _gap_spring(FE, i, s, ux, uy, uz, d, gap, k, sig, g)
+                if damp and gap < r_c:
+                    w0 = 1.0 - s
+                    rd = ((w0 * VE[i, 0] + s * VE[i + 1, 0]) * ux
+                          + (w0 * VE[i, 1] + s * VE[i + 1, 1]) * uy
+                          + (w0 * VE[i, 2] + s * VE[i + 1, 2]) * uz) / d
+                    fc = closing_force(gap, rd, c0, r_c, f_c)
+                    if fc > 0.0:
+                        mc = -fc / d
+                        _push(FE, i, s, mc * ux, mc * uy, mc * uz)
+                        g[0] += mc * ux
+                        g[1] += mc * uy
+                        g[2] += mc * uz
+                        w += fc
                 fb = band_force(gap, f_peak, band, gain)
                 if fb > 0.0:
                     mb = -fb / d
@@ -485,8 +540,16 @@ def _fitted_mechanism(Hs, J, q, v, q_meas, Q, hands, hand_vel, goal_active, robo
             k, sig, cut, grp = sp[SP_ROB_K], sp[SP_ROB_SIGMA], csp[CSP_CUT_ROB], G_ROBOT
         else:
             k, sig, cut, grp = sp[SP_SAFE_K], sp[SP_SAFE_SIGMA], csp[CSP_CUT_SAFE], G_SAFETY
-        tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND], csp[CSP_BAND_GAIN],
-                              per_c, FE, G[grp])
+        c0 = csp[CSP_CLOSE_C0]
+        if c0 > 0.0:
+            VE = np.empty((n_e, 3))
+            _ends_velocity(J, E, v, cgeo, VE)
+            tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND],
+                                  csp[CSP_BAND_GAIN], per_c, FE, G[grp], VE, c0,
+                                  csp[CSP_CLOSE_R], csp[CSP_CLOSE_FMAX])
+        else:
+            tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND],
+                                  csp[CSP_BAND_GAIN], per_c, FE, G[grp], E, 0.0, 0.0, 0.0)
         mask |= 1 << grp
 
     if hands.shape[0] > 0:
