@@ -437,7 +437,8 @@ class VirtualRobotParams:
     0.8 m lever), a stop cannot.
 
     ``speed_bound`` (default 1.0; None: off): the virtual joints' speeds are held within this
-    fraction of the UR5's joint speed limits (the URDF's, the arm servo's own, :class:`PositionServoArm`),
+    fraction of the UR5's joint speed limits (the URDF's, the arm servo's own,
+    :class:`PositionServoArm`),
     ``|q̇_i| ≤ speed_bound · v_max,i`` after each integration step, so that the target ``q_d``
     never runs away faster than the arm can follow: a sudden push (a person's hand seen whole
     beside an arm, hundreds of newtons in one cycle) otherwise drives the virtual elbow past
