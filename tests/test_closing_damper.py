@@ -26,7 +26,14 @@ BASE, YAW = (0.3, -0.2, 0.05), 0.7
     (0.12, 0.4, 0.0),                   # beyond the radius
 ])
 def test_closing_force_is_the_unilateral_saturating_damper(g, r_dot, expect):
-    assert closing_force(g, r_dot, 150.0, 0.1, 60.0) == pytest.approx(expect, rel=1e-12)
+    assert closing_force(g, r_dot, 150.0, 0.1, 60.0, 0.0) == pytest.approx(expect, rel=1e-12)
+
+
+def test_the_closing_speed_below_the_free_speed_goes_undamped():
+    # the same damper on the closing speed in excess of v_free = 0.3 m/s
+    assert closing_force(0.05, 0.5, 150.0, 0.1, 60.0, 0.3) == pytest.approx(150.0 * 0.5 * 0.2)
+    assert closing_force(0.05, 0.3, 150.0, 0.1, 60.0, 0.3) == 0.0
+    assert closing_force(0.05, 0.25, 150.0, 0.1, 60.0, 0.3) == 0.0
 
 
 def test_the_capsule_ends_velocities_are_the_time_derivative_of_the_ends():
@@ -57,7 +64,7 @@ def _pair(gap: float, ve: np.ndarray, c0: float):
     VE = np.array([ve, ve], dtype=float)
     FE, g = np.zeros((2, 3)), np.zeros(3)
     tot = _capsule_field(E, np.array([r_a]), B, np.array([r_b]), k, sig, 0.1, 0.0, 0.0, True,
-                         FE, g, VE, c0, 0.1, 60.0)
+                         FE, g, VE, c0, 0.1, 60.0, 0.0)
     return FE.sum(axis=0), tot
 
 
@@ -67,7 +74,7 @@ def test_the_pair_field_adds_the_damper_only_to_an_approach(gap):
     toward, tot = _pair(gap, np.array([0.5, 0.3, 0.0]), 150.0)
     away, _ = _pair(gap, np.array([-0.5, 0.3, 0.0]), 150.0)
     # the closing speed is the component along the direction to the other robot (+x)
-    fc = closing_force(gap, 0.5, 150.0, 0.1, 60.0)
+    fc = closing_force(gap, 0.5, 150.0, 0.1, 60.0, 0.0)
     assert fc > 1.0
     assert toward == pytest.approx(spring + np.array([-fc, 0.0, 0.0]), abs=1e-12)
     assert tot == pytest.approx(abs(spring[0]) + fc, rel=1e-12)
@@ -91,8 +98,9 @@ def test_the_controllers_damper_takes_power_out_of_every_motion_and_none_at_rest
     model, Q = _robots()
     p = ControllerParams(table_z=-2.0)
     q = Q_HOME + np.array([0.9, 0.2, -0.3, 0.0, 0.0, 0.0])
-    on = VMController(model, q, p, body=BodyParams(closing_damping=150.0, closing_radius=0.3))
-    off = VMController(model, q, p, body=BodyParams())
+    on = VMController(model, q, p, body=BodyParams(closing_damping=150.0, closing_radius=0.3,
+                                                  closing_free_speed=0.0))
+    off = VMController(model, q, p, body=BodyParams(closing_damping=0.0))
     obs = Observation(q_measured=q, robot_points=Q, goal_active=False)
 
     def damper_torque(v):
@@ -116,6 +124,7 @@ def test_the_controllers_damper_takes_power_out_of_every_motion_and_none_at_rest
     ({"closing_damping": -1.0}, "body.closing_damping"),
     ({"closing_radius": 0.0}, "body.closing_radius"),
     ({"closing_force_max": 0.0}, "body.closing_force_max"),
+    ({"closing_free_speed": -0.1}, "body.closing_free_speed"),
 ])
 def test_body_params_refuse_bad_closing_damper_values(kw, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):

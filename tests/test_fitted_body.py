@@ -496,7 +496,7 @@ def test_a_robot_pair_in_the_band_pushes_with_the_peak_plus_the_band(gap):
     B = np.array([[r_a + r_b + gap, 0.0, 0.0]] * 2)
     FE, g = np.zeros((2, 3)), np.zeros(3)
     tot = _capsule_field(E, np.array([r_a]), B, np.array([r_b]), k, sig, 0.1, b, gain, True,
-                         FE, g, E, 0.0, 0.0, 0.0)
+                         FE, g, E, 0.0, 0.0, 0.0, 0.0)
     f_peak = abs(k) * sig * np.exp(-0.5)
     expect = abs(K.gap_force(gap, k, sig)) + (gain * f_peak * (b - gap) / b if gap < b else 0)
     if gap < sig:

@@ -417,7 +417,8 @@ def fitted_inputs(p: ControllerParams, model: UR5Model, sp: np.ndarray,
                   sigma_scale: float = 1.0, hand_sigma_scale: float | None = None,
                   safety_sigma_scale: float | None = None, hand_exempt_mask: int = 0,
                   hand_force_cap: float | None = None, contact_band: float = 0.0,
-                  band_gain: float = 0.0, closing: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                  band_gain: float = 0.0,
+                  closing: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The constant inputs of :func:`dvmc.kernels.fitted_mechanism_kernel`: ``(sp`` with the
     12 points' hand spring off, ``cgeo`` (2C, 8), ``ctab`` (C, 3), ``csp``); every avoidance
@@ -429,7 +430,7 @@ def fitted_inputs(p: ControllerParams, model: UR5Model, sp: np.ndarray,
     :attr:`~dvmc.body.points.BodyParams.hand_force_cap`); the contact band's barrier below
     the gap ``contact_band`` with ``band_gain`` (0: off;
     :attr:`~dvmc.body.points.BodyParams.contact_band`); ``closing`` the closing damper's
-    ``(c0, radius, f_max)`` (``c0`` 0: off;
+    ``(c0, radius, f_max, v_free)`` (``c0`` 0: off;
     :attr:`~dvmc.body.points.BodyParams.closing_damping`)."""
     hs = sigma_scale if hand_sigma_scale is None else hand_sigma_scale
     ss = sigma_scale if safety_sigma_scale is None else safety_sigma_scale
@@ -462,7 +463,8 @@ def fitted_inputs(p: ControllerParams, model: UR5Model, sp: np.ndarray,
         csp[CSP_HUM_CAP] = hand_force_cap * abs(p.human_avoidance.f_max)
     csp[CSP_BAND] = contact_band
     csp[CSP_BAND_GAIN] = band_gain
-    csp[K.CSP_CLOSE_C0], csp[K.CSP_CLOSE_R], csp[K.CSP_CLOSE_FMAX] = closing
+    (csp[K.CSP_CLOSE_C0], csp[K.CSP_CLOSE_R], csp[K.CSP_CLOSE_FMAX],
+     csp[K.CSP_CLOSE_FREE]) = closing
     for a in (sp_fit, cgeo, ctab, csp):
         a.setflags(write=False)
     return sp_fit, cgeo, ctab, csp
@@ -502,7 +504,7 @@ class VMController:
                 self.body.safety_sigma_scale, self.body.hand_exempt_mask,
                 self.body.hand_force_cap, self.body.contact_band, self.body.band_gain,
                 (self.body.closing_damping, self.body.closing_radius,
-                 self.body.closing_force_max))
+                 self.body.closing_force_max, self.body.closing_free_speed))
             self._H0 = model.base_placement
             self._const = pack_constants(self._sp_fit, self._geo, model.chain,
                                          model.base_placement, self.virtual.stop_lo,

@@ -66,6 +66,11 @@ CLOSING_RADIUS_M = 0.1
 CLOSING_FORCE_MAX = 60.0
 """The default peak [N] of the closing damper (:attr:`BodyParams.closing_force_max`)."""
 
+CLOSING_FREE_SPEED = 0.3
+"""The default closing speed [m/s] the closing damper lets pass
+(:attr:`BodyParams.closing_free_speed`): the robot speed ``v_r`` of the protective separation
+distance (``[ssm]``)."""
+
 CONTACT_BAND_GAIN = 4.0
 """The default gain of the contact band's barrier (:attr:`BodyParams.band_gain`): at contact
 the robot spring or the table barrier pushes with ``1 + 4 = 5`` times its peak."""
@@ -120,14 +125,17 @@ class BodyParams:
     goal springs (40 N each) resume towards each other, or the hand springs at a wrist whose
     shoulder-lift torque presses an arm capsule into the table. ``band_gain`` 0: off.
 
-    ``closing_damping`` [N s/m], ``closing_radius`` [m], ``closing_force_max`` [N]: with the
-    fitted avoidance, a unilateral saturating damper (the paper's eq. 4, there between the
-    tool and a hand) between every pair of own and foreign capsules whose surface gap ``g`` is
-    below ``closing_radius``: on the own closest point moving toward the other robot's at
-    ``ṙ > 0``, ``min(c0 (1 - g/R) ṙ, f_max)`` away from it
-    (:func:`dvmc.kernels.fitted.closing_force`). The Gaussian robot spring is a force of
-    position only: two robots released toward each other at 1 m/s (the end of a priority
-    period, an arm thrown by a hand seen whole) cross its range in a few cycles. Each robot
+    ``closing_damping`` [N s/m], ``closing_radius`` [m], ``closing_force_max`` [N],
+    ``closing_free_speed`` [m/s]: with the fitted avoidance, a unilateral saturating damper
+    (the paper's eq. 4, there between the tool and a hand) between every pair of own and
+    foreign capsules whose surface gap ``g`` is below ``closing_radius``: on the own closest
+    point moving toward the other robot's at ``ṙ > v_free``,
+    ``min(c0 (1 - g/R) (ṙ - v_free), f_max)`` away from it
+    (:func:`dvmc.kernels.fitted.closing_force`); the free speed keeps it out of the ordinary
+    passing of two robots (the goal filter's 0.4 m/s tool speed, mostly not toward each
+    other). The Gaussian robot spring is a force of position only: two robots released
+    toward each other at 1 m/s (the end of a priority period, an arm thrown by a hand seen
+    whole) cross its range in a few cycles. Each robot
     brakes only its own approach (it does not know the other's velocity), so two approaching
     robots are both braked. ``closing_damping`` 0: off.
 
@@ -156,6 +164,7 @@ class BodyParams:
                                   metadata=bounds(0.0, 1.0, lo_open=True))
     closing_force_max: float = field(default=CLOSING_FORCE_MAX,
                                      metadata=bounds(0.0, 1e4, lo_open=True))
+    closing_free_speed: float = field(default=CLOSING_FREE_SPEED, metadata=bounds(0.0, 10.0))
 
     def __post_init__(self) -> None:
         for name in ("figures", "avoidance"):
@@ -176,7 +185,7 @@ class BodyParams:
         if self.hand_force_cap is not None:
             object.__setattr__(self, "hand_force_cap", float(self.hand_force_cap))
         for name in ("contact_band", "band_gain", "closing_damping", "closing_radius",
-                     "closing_force_max"):
+                     "closing_force_max", "closing_free_speed"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
     @property

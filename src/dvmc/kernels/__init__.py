@@ -733,6 +733,7 @@ from dvmc.kernels.chain import (  # noqa: E402, F401
 from dvmc.kernels.fitted import (  # noqa: E402, F401
     CSP_CLOSE_C0,
     CSP_CLOSE_FMAX,
+    CSP_CLOSE_FREE,
     CSP_CLOSE_R,
     CSP_CUT_HUM,
     CSP_CUT_ROB,

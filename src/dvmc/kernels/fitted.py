@@ -61,8 +61,8 @@ from dvmc.kernels import (  # the core kernel's helpers and constants
 #: the capsule parameter vector ``csp`` of :func:`fitted_mechanism_kernel`
 (CSP_KP_RADIUS, CSP_HUM_K, CSP_HUM_SIGMA, CSP_TABLE_CLEAR, CSP_CUT_ROB, CSP_CUT_SAFE,
  CSP_CUT_HUM, CSP_HUM_EXEMPT, CSP_HUM_CAP, CSP_BAND, CSP_BAND_GAIN, CSP_CLOSE_C0, CSP_CLOSE_R,
- CSP_CLOSE_FMAX) = range(14)
-CSP_SIZE = 14
+ CSP_CLOSE_FMAX, CSP_CLOSE_FREE) = range(15)
+CSP_SIZE = 15
 #: body point offsets the rebuilding of another robot's frames reads (dvmc.robot's defaults)
 _SHOULDER_Z = 0.089159
 _FOREARM_P5 = 0.10
@@ -215,18 +215,19 @@ def band_force(g, f_peak, band, gain):
 
 
 @njit(cache=True)
-def closing_force(g, r_dot, c0, radius, f_max):
+def closing_force(g, r_dot, c0, radius, f_max, v_free):
     """The closing damper between fitted capsules: the magnitude of the repulsive force on
     the own closest point that approaches another robot's at ``r_dot`` [m/s] (its own velocity
     along the direction to the other, ``> 0``: closing) across the surface gap ``g`` [m]:
-    ``min(c(g) r_dot, f_max)`` with ``c(g) = c0 (1 - max(g, 0)/radius)`` for ``g < radius``,
-    else 0 — the paper's unilateral saturating damper (eq. 4) with the gap for ``‖d‖`` and
-    the own speed for ``-ṙ`` (another robot's velocity is not known to it, so each robot
-    brakes its own approach)."""
-    if r_dot <= 0.0 or g >= radius:
+    ``min(c(g) (r_dot - v_free), f_max)`` for ``r_dot > v_free``, with
+    ``c(g) = c0 (1 - max(g, 0)/radius)`` for ``g < radius``, else 0 — the paper's unilateral
+    saturating damper (eq. 4) with the gap for ``‖d‖``, the own speed for ``-ṙ`` (another
+    robot's velocity is not known to it, so each robot brakes its own approach) and a free
+    closing speed ``v_free`` below which it does not act."""
+    if r_dot <= v_free or g >= radius:
         return 0.0
     c = c0 * (1.0 - max(g, 0.0) / radius)
-    return min(c * r_dot, f_max)
+    return min(c * (r_dot - v_free), f_max)
 
 
 @njit(cache=True)
@@ -307,7 +308,7 @@ def _mid_spheres(E, rr, i0, n_c, mid, half):
 
 @njit(cache=True)
 def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, g, VE, c0,
-                   r_c, f_c):
+                   r_c, f_c, v_c):
     """Robot avoidance on the fitted capsules: for every own capsule ``a`` (ends ``E[2a]``,
     ``E[2a+1]``) and foreign capsule ``b`` (``B[2b]``, ``B[2b+1]``, radius ``rb[b % C]``) with
     surface gap ``g_ab = ‖y - x‖ - r_a - r_b ≤ cut`` (``x``, ``y`` the closest axis points),
@@ -318,7 +319,7 @@ def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, 
     along the same direction. With ``c0 > 0`` the closing damper (:func:`closing_force`, on
     the own closest point's velocity ``(1 - s) VE[2a] + s VE[2a+1]`` from the ends' velocities
     ``VE``, read only then) acts along it too, on pairs whose gap is below ``r_c`` (its peak
-    ``f_c``). Returns ``Σ ‖f‖`` when
+    ``f_c``, its free closing speed ``v_c``). Returns ``Σ ‖f‖`` when
     ``per_component``."""
     n_c = radii.shape[0]
     n_r = B.shape[0] // (2 * n_c)
@@ -375,7 +376,7 @@ def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, 
                     rd = ((w0 * VE[i, 0] + s * VE[i + 1, 0]) * ux
                           + (w0 * VE[i, 1] + s * VE[i + 1, 1]) * uy
                           + (w0 * VE[i, 2] + s * VE[i + 1, 2]) * uz) / d
-                    fc = closing_force(gap, rd, c0, r_c, f_c)
+                    fc = closing_force(gap, rd, c0, r_c, f_c, v_c)
                     if fc > 0.0:
                         mc = -fc / d
                         _push(FE, i, s, mc * ux, mc * uy, mc * uz)
@@ -546,10 +547,11 @@ def _fitted_mechanism(Hs, J, q, v, q_meas, Q, hands, hand_vel, goal_active, robo
             _ends_velocity(J, E, v, cgeo, VE)
             tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND],
                                   csp[CSP_BAND_GAIN], per_c, FE, G[grp], VE, c0,
-                                  csp[CSP_CLOSE_R], csp[CSP_CLOSE_FMAX])
+                                  csp[CSP_CLOSE_R], csp[CSP_CLOSE_FMAX], csp[CSP_CLOSE_FREE])
         else:
             tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND],
-                                  csp[CSP_BAND_GAIN], per_c, FE, G[grp], E, 0.0, 0.0, 0.0)
+                                  csp[CSP_BAND_GAIN], per_c, FE, G[grp], E, 0.0, 0.0, 0.0,
+                                  0.0)
         mask |= 1 << grp
 
     if hands.shape[0] > 0:
