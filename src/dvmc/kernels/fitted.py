@@ -259,6 +259,17 @@ def _push(FE, i0, s, f0, f1, f2):
 
 
 @njit(cache=True)
+def _push_along(FE, g, i0, s, m, ux, uy, uz):
+    """The force ``m u`` at ``(1 - s) E[i0] + s E[i0 + 1]`` (:func:`_push`), added to the group
+    sum ``g``."""
+    f0, f1, f2 = m * ux, m * uy, m * uz
+    _push(FE, i0, s, f0, f1, f2)
+    g[0] += f0
+    g[1] += f1
+    g[2] += f2
+
+
+@njit(cache=True)
 def _gap_spring(FE, i0, s, ux, uy, uz, d, gap, k, sig, g):
     """The spring of :func:`gap_force` on gap ``gap`` along ``u = (ux, uy, uz)`` (``‖u‖ = d``),
     at ``(1 - s) E[i0] + s E[i0 + 1]`` (:func:`_push`), added to the group sum ``g``; returns
@@ -378,19 +389,11 @@ def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, 
                           + (w0 * VE[i, 2] + s * VE[i + 1, 2]) * uz) / d
                     fc = closing_force(gap, rd, c0, r_c, f_c, v_c)
                     if fc > 0.0:
-                        mc = -fc / d
-                        _push(FE, i, s, mc * ux, mc * uy, mc * uz)
-                        g[0] += mc * ux
-                        g[1] += mc * uy
-                        g[2] += mc * uz
+                        _push_along(FE, g, i, s, -fc / d, ux, uy, uz)
                         w += fc
                 fb = band_force(gap, f_peak, band, gain)
                 if fb > 0.0:
-                    mb = -fb / d
-                    _push(FE, i, s, mb * ux, mb * uy, mb * uz)
-                    g[0] += mb * ux
-                    g[1] += mb * uy
-                    g[2] += mb * uz
+                    _push_along(FE, g, i, s, -fb / d, ux, uy, uz)
                     w += fb
                 if per_component:
                     tot += w
