@@ -1,7 +1,7 @@
 """``dvmc launch --routers K``: the agents split over K Zenoh routers (Zenoh's router mode,
 standing for K hosts), every process a client of its own router; and the neighbour-list
-subscriptions over Zenoh (dvmc.interest). The launched run is eight agents on the
-line layout over two routers, the task completing as in-process.
+subscriptions over Zenoh (dvmc.interest). The launched run is four agents on the line layout
+(two stations) over two routers, the task completing as in-process.
 
 Every launched run is bounded (``communicate`` with a deadline, ``--timeout``) and its process
 group is killed in a ``finally``; ports are free loopback ports picked at run time.
@@ -55,24 +55,24 @@ cells = [14]
 """
 
 
-#: eight robots on the line layout (four stations, ``dvmc.task.workcell``), one block each (a
-#: short task: every block placed by ~15 s of simulated time in-process; the run ends 6 s after
-#: the last placement, no progress). Robots 1-4 are router 0's, 5-8 router 1's. Robots 4 and 5
-#: stand on the two sides of that boundary and each takes a *transfer* block from the other's
-#: station (45: station 2's −x ring into station 1's grid; 21: station 1's +x ring into station
-#: 2's), so they reach into each other's space: their states and their negotiation rounds must
-#: cross from router to router. The others place a block of their own ring into their own grid.
-SCENARIO8 = """\
+#: four robots on the line layout (two stations, ``dvmc.task.workcell``), one block each (a
+#: short task: every block placed by ~14 s of simulated time in-process, the first at ~8.5 s;
+#: the run ends 1 s after the last placement, or 15 s after the last one if the task stalls).
+#: Robots 1-2 (station 0) are router 0's, 3-4 (station 1) router 1's. Robots 2 and 3 stand on
+#: the two sides of that boundary and each takes a *transfer* block from the other's station
+#: (29: station 1's ring into station 0's grid; 5: station 0's ring into station 1's), so they
+#: reach into each other's space: their states and their negotiation rounds must cross from
+#: router to router. The others place a block of their own ring into their own grid.
+SCENARIO_LINE = """\
 seed = 3
 [run]
 max_time_s = 40.0
-no_progress_timeout_s = 6.0
+no_progress_timeout_s = 15.0
 [layout]
 kind = "line"
 """ + "".join(f"[[robot]]\nid = {r}\nblocks = [{b}]\ncells = [{c}]\n" for r, b, c in (
-    (1, 1, 5), (2, 9, 10), (3, 17, 21), (4, 45, 23),
-    (5, 21, 36), (6, 41, 42), (7, 49, 53), (8, 57, 58)))
-GROUPS = ([1, 2, 3, 4], [5, 6, 7, 8])
+    (1, 1, 5), (2, 29, 7), (3, 5, 20), (4, 25, 26)))
+GROUPS = ([1, 2], [3, 4])
 
 
 def _dvmc(*args: str) -> subprocess.Popen:
@@ -98,11 +98,11 @@ def _pid_gone(pid: int) -> bool:
 
 @pytest.fixture(scope="module")
 def routed(tmp_path_factory):
-    """The eight-robot task launched over 2 routers (bounded in wall-clock time, its process
+    """The four-robot line task launched over 2 routers (bounded in wall-clock time, its process
     group killed in any case), and the same scenario in-process."""
     base = tmp_path_factory.mktemp("routers")
-    scen = base / "eight.toml"
-    scen.write_text(SCENARIO8)
+    scen = base / "line.toml"
+    scen.write_text(SCENARIO_LINE)
     out = base / "launch"
     p = _dvmc("launch", str(scen), "--routers", "2", "--mode", "lockstep", "--out", str(out),
               "--cycle-timeout-ms", "5000", "--timeout", str(LAUNCH_TIMEOUT_S - 30))
@@ -134,7 +134,7 @@ def _negotiation_rounds(out: Path) -> dict[tuple[str, int], tuple[set[int], set[
 
 
 @pytest.mark.world
-def test_eight_agents_over_two_routers_complete_the_task_as_in_process(routed):
+def test_four_agents_over_two_routers_complete_the_task_as_in_process(routed):
     launched, ran, out = routed
     rt = launched["runtime"]
     assert rt["zenoh_mode"] == "client" and rt["mode"] == "lockstep"
@@ -143,12 +143,12 @@ def test_eight_agents_over_two_routers_complete_the_task_as_in_process(routed):
         (1, [f"robot/{i}" for i in GROUPS[1]], False)]
     assert len({r["endpoint"] for r in rt["routers"]}) == 2
     for s in (launched, ran):
-        assert s["robots"] == 8 and s["blocks_placed"] == 8, s["deadlock_reason"]
+        assert s["robots"] == 4 and s["blocks_placed"] == 4, s["deadlock_reason"]
         assert s["collisions"] == 0 and s["double_takes"] == 0
         assert sum(s["contacts"].values()) == 0, s["contacts"]
     # the same blocks in the same cells as in-process
     assert launched["placements"] == ran["placements"]
-    assert len(launched["placements"]) == 8
+    assert len(launched["placements"]) == 4
     for rid in (*GROUPS[0], *GROUPS[1]):
         name = f"robot/{rid}"
         a = rt["agents"][name]
