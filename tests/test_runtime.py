@@ -120,16 +120,31 @@ def _check_processes_exited(summary: dict, killed: tuple[str, ...] = ()) -> None
 
 
 # ------------------------------------------------------------------------------------------
-# a full run: dvmc launch vs dvmc run
+# a whole task: dvmc launch vs dvmc run
 # ------------------------------------------------------------------------------------------
+
+#: the paper's blocks on the table's +x and -x sides (blocks 4-7 and 12-15 of
+#: ``Layout.paper_default``): eight blocks for the two robots of scenario A, which share every
+#: block and cell, claiming them one by one (in-process: 8/8 placed by ~29 s of simulated time,
+#: with negotiation rounds on the way; the paper's 16 blocks take ~57 s)
+SIDE_BLOCKS = (4, 5, 6, 7, 12, 13, 14, 15)
+
+
+def _side_blocks_scenario(path: Path) -> Path:
+    from dvmc.task.layout import Layout
+
+    blocks = ", ".join("[{:.4f}, {:.4f}, {:.4f}]".format(*Layout.paper_default().blocks[b])
+                       for b in SIDE_BLOCKS)
+    path.write_text(f'scenario = "A"\nrobots = 2\nseed = 0\n[layout]\nblocks = [{blocks}]\n')
+    return path
 
 
 @pytest.fixture(scope="module")
 def full_runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("full")
-    launched = _launch(base / "launch", "--robots", "2", "--scenario", "A", "--seed", "0")
-    p = _dvmc("run", "--robots", "2", "--scenario", "A", "--seed", "0", "--no-figures",
-              "--out", str(base / "run"))
+    scen = _side_blocks_scenario(base / "a8.toml")
+    launched = _launch(base / "launch", str(scen))
+    p = _dvmc("run", str(scen), "--no-figures", "--out", str(base / "run"))
     log = _finish(p, 120.0)
     assert p.returncode == 0, log
     ran = json.loads((base / "run" / "summary.json").read_text())
@@ -140,13 +155,14 @@ def full_runs(tmp_path_factory):
 def test_launch_two_robots_completes_like_run(full_runs):
     launched, ran, _ = full_runs
     for s in (launched, ran):
+        assert s["robots"] == 2 and s["scenario"] == "A"
         assert not s["deadlocked"], s["deadlock_reason"]
-        assert s["blocks_placed"] == s["blocks_total"] == 16
+        assert s["blocks_placed"] == s["blocks_total"] == len(SIDE_BLOCKS)
         assert s["collisions"] == 0
         assert s["double_takes"] == 0
-        # nothing taken twice: 16 distinct blocks in 16 distinct cells
-        assert len(s["placements"]) == 16
-        assert len(set(s["placements"].values())) == 16
+        # nothing taken twice: 8 distinct blocks in 8 distinct cells
+        assert len(s["placements"]) == len(SIDE_BLOCKS)
+        assert len(set(s["placements"].values())) == len(SIDE_BLOCKS)
     # the same outcome, and the same summary keys (plus the runtime section)
     assert set(ran) <= set(launched)
     assert set(launched) - set(ran) == {"runtime"}
