@@ -55,7 +55,7 @@ perception: $(PSTAMP) $(HANDS)
 
 test: lint perception browser
 	$(BIN)/python -c "import dvmc.kernels, dvmc.sim.mujoco_world"  # (re)compile the kernels before workers start
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder  # files in the order of tests/conftest.py
 
 # The unit suite alone (no whole-workcell runs): seconds, not minutes
 unit: $(STAMP)
