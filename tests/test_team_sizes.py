@@ -156,18 +156,36 @@ def test_hand_waits_for_an_arm_in_its_way_and_goes_around() -> None:
 # whole runs: bigger mixed teams complete without any contact
 
 
+def _team_run(robots: int, humans: int, scen: str, seed: int):
+    """The whole run of a mixed team, capped at 200 s of simulated time (the cap only bounds the
+    number of cycles: a run that completes before it is the same run under any longer cap)."""
+    sc = scenario_from_dict({"robots": robots, "humans": humans, "scenario": scen,
+                             "seed": seed, "run": {"max_time_s": 200.0}})
+    return World(sc).run()
+
+
+#: 4 robots in B, people at the corners (seed 14): a case of the team sizes below and the case of
+#: the person reaching between two bases, one run shared by both
+B14 = (4, 2, "B", 14)
+
+
+@pytest.fixture(scope="module")
+def b14_run():
+    return _team_run(*B14)
+
+
 @pytest.mark.world
 @pytest.mark.parametrize(("robots", "humans", "scen", "seed"), [
-    (3, 1, "A", 11), (3, 1, "B", 12), (4, 2, "A", 13), (4, 2, "B", 14), (3, 1, "A", 15),
+    (3, 1, "A", 11), (3, 1, "B", 12), (4, 2, "A", 13), B14, (3, 1, "A", 15),
     (4, 2, "B", 16),
     # crowded teams that deadlocked before the elbow-up range and hard stops of the virtual
     # robot (an arm pushed through the straight-arm singularity, trapped elbow-down)
     (3, 4, "A", 301), (4, 4, "A", 301),
 ])
-def test_bigger_mixed_teams_complete_without_contact(robots, humans, scen, seed) -> None:
-    sc = scenario_from_dict({"robots": robots, "humans": humans, "scenario": scen,
-                             "seed": seed, "run": {"max_time_s": 200.0}})
-    res = World(sc).run()
+def test_bigger_mixed_teams_complete_without_contact(robots, humans, scen, seed,
+                                                     request) -> None:
+    key = (robots, humans, scen, seed)
+    res = request.getfixturevalue("b14_run") if key == B14 else _team_run(*key)
     assert res.blocks_placed == 16 and not res.deadlocked, res.deadlock_reason
     assert res.collisions == [], [vars(c) for c in res.collisions[:3]]
     assert res.double_takes == 0
@@ -178,16 +196,15 @@ def test_bigger_mixed_teams_complete_without_contact(robots, humans, scen, seed)
 
 
 @pytest.mark.world
-def test_a_person_reaching_between_two_bases_is_not_stood_off() -> None:
+def test_a_person_reaching_between_two_bases_is_not_stood_off(b14_run) -> None:
     """4 robots in B, people at the corners: the person at (-0.42, -0.42) reaches for blocks
     between robot 1's and robot 3's bases, within the body margin of robot 3's shoulder. It
     reaches past the shoulder keeping the base margin (instead of hovering beside it, held
     back for ever, while its hand's springs hold both arms folded), places its blocks within
-    seconds, and the robots complete the task without contact."""
-    sc = scenario_from_dict({"robots": 4, "humans": 2, "scenario": "B", "seed": 14,
-                             "run": {"max_time_s": 90.0}})
-    res = World(sc).run()
+    seconds, and the robots complete the task without contact, within 90 s."""
+    res = b14_run
     assert res.blocks_placed == 16 and not res.deadlocked, res.deadlock_reason
+    assert res.completion_time_s is not None and res.completion_time_s < 90.0
     assert res.collisions == [] and res.double_takes == 0
     s = res.safety
     assert s is not None and s.d_min_rh_body_m > 0 and s.d_min_rr_body_m > 0
