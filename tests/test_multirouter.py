@@ -57,12 +57,12 @@ cells = [14]
 
 #: four robots on the line layout (two stations, ``dvmc.task.workcell``), one block each (a
 #: short task: every block placed by ~14 s of simulated time in-process, the first at ~8.5 s;
-#: the run ends 1 s after the last placement, or 15 s after the last one if the task stalls).
+#: the run ends 1 s after the last placement; 15 s without one would end a stalled run).
 #: Robots 1-2 (station 0) are router 0's, 3-4 (station 1) router 1's. Robots 2 and 3 stand on
 #: the two sides of that boundary and each takes a *transfer* block from the other's station
-#: (29: station 1's ring into station 0's grid; 5: station 0's ring into station 1's), so they
-#: reach into each other's space: their states and their negotiation rounds must cross from
-#: router to router. The others place a block of their own ring into their own grid.
+#: (29: of station 1's −x ring, into station 0's grid; 5: of station 0's +x ring, into station
+#: 1's), so they reach into each other's space: their states and their negotiation rounds must
+#: cross from router to router. The others place a block of their own ring into their own grid.
 SCENARIO_LINE = """\
 seed = 3
 [run]
