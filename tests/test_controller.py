@@ -500,14 +500,17 @@ def test_table_stop_removes_exactly_the_crossing_speed_along_the_finite_differen
 
 def test_table_stop_keeps_an_arm_shoved_at_the_table_off_it(ur5: UR5Model) -> None:
     """Three hands 12 cm above the upper arm, elbow and forearm with springs of 250 N each shove
-    the arm down at speeds the barrier (150 N, σ 5 mm) cannot stop: without the stop its links
-    go deep into the table; with it every link capsule (but the tool's) stays above it."""
+    the arm down at speeds the barrier (150 N, σ 5 mm) cannot stop: without the stop (and
+    without the virtual joints' speed bound) its links go deep into the table; with it every
+    link capsule (but the tool's) stays above it. The speed bound alone (the default) slows the
+    shove enough for the barrier to hold it."""
     from dvmc.capsules import CAPSULE_RADII, CAPSULES, TABLE_TOLERANCE_M, TOOL_POINT
 
     lowest = {}
-    for margin in (None, 0.005):
+    for margin, bound in ((None, None), (0.005, None), ("bound", 1.0)):
         p = ControllerParams(human_avoidance=GaussianSpring(sigma=0.18, f_max=-250.0),
-                             table_stop_margin=margin)
+                             table_stop_margin=margin if margin != "bound" else None,
+                             virtual=VirtualRobotParams(speed_bound=bound))
         ctrl = points_controller(ur5, Q_HOME, p)
         kin = ctrl.virtual.kinematics()
         hands = np.stack([np.repeat(kin.points[i][None] + [0, 0, 0.12], 21, 0) for i in (3, 4, 6)])
@@ -520,6 +523,7 @@ def test_table_stop_keeps_an_arm_shoved_at_the_table_off_it(ur5: UR5Model) -> No
         lowest[margin] = low
     assert lowest[None] < -0.05, lowest          # the shove is real: through the table
     assert lowest[0.005] > -TABLE_TOLERANCE_M, lowest
+    assert lowest["bound"] > -TABLE_TOLERANCE_M, lowest
 
 
 def test_table_stop_margin_is_checked() -> None:
