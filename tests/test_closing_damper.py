@@ -129,3 +129,16 @@ def test_the_controllers_damper_takes_power_out_of_every_motion_and_none_at_rest
 def test_body_params_refuse_bad_closing_damper_values(kw, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         BodyParams(**kw)
+
+
+def test_the_broad_phase_reaches_as_far_as_a_wide_closing_damper():
+    from dvmc.body.points import SURFACE_REACH_M
+    from dvmc.sim.scenario import scenario_from_options
+    from dvmc.sim.world import build_interest
+
+    sc = scenario_from_options(None, robots=3, seed=1)
+    default = build_interest(sc, 1)["interest"].margin_m
+    # the default damper (0.1 m) lies within the springs' reach: no wider margin
+    assert build_interest(sc, 1, BodyParams(closing_damping=0.0))["interest"].margin_m == default
+    wide = build_interest(sc, 1, BodyParams(closing_radius=0.9))["interest"].margin_m
+    assert wide == pytest.approx(0.9 + 2 * SURFACE_REACH_M, abs=1e-12) and wide > default

@@ -69,7 +69,8 @@ def build_interest(scenario: Scenario, robot_id: int, body: BodyParams | None = 
 
     Margin ``m`` (:class:`~dvmc.interest.InterestParams`): the robot springs' cut-off
     (:func:`~dvmc.neighbourhood.spring_cutoff` of the wider of robot avoidance and the priority
-    safety spring), at least ``negotiation.proximity_m``. ``v_max``:
+    safety spring; with the fitted avoidance widened by twice ``SURFACE_REACH_M``, and at least
+    the closing damper's radius so widened), at least ``negotiation.proximity_m``. ``v_max``:
     :func:`~dvmc.neighbourhood.point_speed_bound` of the fastest robot's goal speed. ``T_lat``:
     the scenario's message latency plus 10 ms (delivery and the declaration of a new
     subscription; a LAN's latency is below 1 ms). Hands: their spring's cut-off plus
@@ -90,10 +91,13 @@ def build_interest(scenario: Scenario, robot_id: int, body: BodyParams | None = 
     springs = [sp for sp in (p.robot_avoidance, p.priority_safety) if sp is not None]
     springs = springs or [ControllerParams().robot_avoidance]
     neg = scenario.negotiation_params
-    fitted = agent_body(scenario, body).fitted_avoidance
+    bp = agent_body(scenario, body)
+    fitted = bp.fitted_avoidance
     grow = 2.0 * SURFACE_REACH_M if fitted else 0.0
+    # with the fitted avoidance the closing damper reaches to its radius on the surface gap
+    damper = [bp.closing_radius + grow] if fitted and bp.closing_damping > 0 else []
     margin = max([nbh.spring_cutoff(sp.sigma, sp.f_max) + grow for sp in springs]
-                 + [neg.proximity_m])
+                 + damper + [neg.proximity_m])
     interest = InterestParams(margin_m=margin, max_point_speed_m_s=v,
                               latency_s=0.01 + scenario.run.bus_latency_s)
     horizon = interest.eval_period * dt
