@@ -336,10 +336,8 @@ def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, 
     n_r = B.shape[0] // (2 * n_c)
     f_peak = abs(k) * sig * math.exp(-0.5)
     damp = c0 > 0.0 and r_c > 0.0
-    cut_s = cut
-    cut = max(cut, band)
-    if damp:
-        cut = max(cut, r_c)
+    cut_s = max(cut, band)                # the spring's and the band's reach
+    cut = max(cut_s, r_c) if damp else cut_s
     tot = 0.0
     ox, oy, oz, orad = _bounding_sphere(E, radii, 0, n_c)
     # every capsule's mid-point and half-extent (half its axis plus its radius), once; the
@@ -380,7 +378,7 @@ def _capsule_field(E, radii, B, rb, k, sig, cut, band, gain, per_component, FE, 
                 if gap > cut or d < _EPS:
                     continue
                 w = 0.0
-                if not damp or gap <= max(cut_s, band):
+                if gap <= cut_s:   # (always, without the damper's wider reach)
                     w = _gap_spring(FE, i, s, ux, uy, uz, d, gap, k, sig, g)
                 if damp and gap < r_c:
                     w0 = 1.0 - s
@@ -545,16 +543,13 @@ def _fitted_mechanism(Hs, J, q, v, q_meas, Q, hands, hand_vel, goal_active, robo
         else:
             k, sig, cut, grp = sp[SP_SAFE_K], sp[SP_SAFE_SIGMA], csp[CSP_CUT_SAFE], G_SAFETY
         c0 = csp[CSP_CLOSE_C0]
+        VE = E   # the ends' velocities, read only with the closing damper on
         if c0 > 0.0:
             VE = np.empty((n_e, 3))
             _ends_velocity(J, E, v, cgeo, VE)
-            tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND],
-                                  csp[CSP_BAND_GAIN], per_c, FE, G[grp], VE, c0,
-                                  csp[CSP_CLOSE_R], csp[CSP_CLOSE_FMAX], csp[CSP_CLOSE_FREE])
-        else:
-            tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND],
-                                  csp[CSP_BAND_GAIN], per_c, FE, G[grp], E, 0.0, 0.0, 0.0,
-                                  0.0)
+        tot += _capsule_field(E, radii, B, rb, k, sig, cut, csp[CSP_BAND], csp[CSP_BAND_GAIN],
+                              per_c, FE, G[grp], VE, c0, csp[CSP_CLOSE_R],
+                              csp[CSP_CLOSE_FMAX], csp[CSP_CLOSE_FREE])
         mask |= 1 << grp
 
     if hands.shape[0] > 0:
